@@ -1,0 +1,88 @@
+# uam_impedance: every default parameter, in the ROS 2 params-file form.
+# All values sit under /** so each node (plant, planner, observer, controller, recorder)
+# takes the ones it declares. Units and allowed ranges: docs/parameters.md
+# (generated from uam_control/config.py). Gain profiles are laid over this file:
+# config/profile_tuned.yaml (default) and config/profile_paper.yaml (Table 2).
+/**:
+  ros__parameters:
+    case: case2
+    arm:
+      link_lengths: [0.12, 0.12, 0.12]          # Table 1, a_i (m)
+      link_masses: [0.20, 0.15, 0.10]           # kg (not given by the paper)
+      link_com: [0.5, 0.5, 0.5]                 # centre of mass at mid-link
+      link_inertias: [2.4e-4, 1.8e-4, 1.2e-4]   # m a^2 / 12, kg m^2
+      base_position: [0.10, 0.05]               # joint 1 in the body frame [x, z] (m)
+      tool_length: 0.10                         # end of link 3 to the gripper point (m)
+      gripper_mass: 0.10                        # kg
+      gravity: [0.0, 9.81]                      # body frame, z down (m/s^2)
+      joint_lower: [-0.6, -0.3, -0.3]           # rad
+      joint_upper: [1.8, 2.4, 2.4]              # rad
+      joint_damping: [0.005, 0.005, 0.005]      # N m s/rad
+    transmission:
+      motor_inertia: [2.0e-3, 1.5e-3, 1.0e-3]   # J_m reflected to the joint (kg m^2)
+      motor_damping: [0.02, 0.02, 0.02]         # D_m (N m s/rad)
+      cable_stiffness: [4000.0, 3000.0, 2000.0] # K (N m/rad)
+      cable_damping: [1.0, 0.8, 0.5]            # D_c (N m s/rad): about 20% of critical on the motor side
+      torque_limit: [5.0, 3.0, 2.0]             # tau_max (N m)
+    target:
+      mass: 0.1                                  # m_e (kg)
+      stiffness: 40.0                            # K_e (N/m)
+      damping: 2.0                               # B_e (N s/m)
+      grasp_stiffness: 3000.0                    # k_g (N/m)
+      grasp_damping: 20.0                        # b_g (N s/m)
+      anchor_offset: [0.0, 0.0]                  # tether anchor - initial gripper point (m)
+    disturbance:
+      seed: 2024
+      force_amplitude: [0.3, 0.3]                # RMS force at the gripper (N)
+      base_accel_amplitude: [0.3, 0.3]           # RMS hover acceleration (m/s^2)
+      frequency_min: 0.2                         # Hz
+      frequency_max: 5.0                         # Hz
+      components: 16
+    simulation:
+      dt: 0.001                                  # 1 kHz, as the paper
+      substeps: 4                                # RK4 sub-steps per period (test_plant: step-size study)
+    impedance:
+      mass: [1.0, 1.0]                           # M_x (kg)
+      damping: [40.0, 40.0]                      # B_x (N s/m): critically damped with M_x, K_x
+      stiffness: [400.0, 400.0]                  # K_x (N/m)
+    controller:
+      algorithm: fontsm_dob
+      fontsm:
+        k: [30.0, 30.0]
+        r: [0.5, 0.5]
+        beta: [0.5, 0.5]
+        eta: [5.0, 5.0]
+        h: [300.0, 300.0]
+        boundary_layer: [0.0, 0.0]
+        fractional_derivative: caputo
+      fontsm_dob:
+        k: [30.0, 30.0]
+        r: [0.5, 0.5]
+        beta: [0.5, 0.5]
+        eta: [5.0, 5.0]
+        h: [300.0, 300.0]
+        boundary_layer: [0.0, 0.0]
+        fractional_derivative: caputo
+      dob:
+        gain: [200.0, 200.0]                     # l (1/s), Table 2
+        form: auxiliary
+      pd_leso:
+        omega_o: [500.0, 500.0]                  # Table 2
+        omega_c: [800.0, 800.0]
+      nullspace:
+        stiffness: [0.5, 0.5, 0.5]
+        damping: [0.05, 0.05, 0.05]
+    case1:
+      kind: step
+      duration: 5.0
+      move_time: 5.0
+      start: [0.25, 0.35]                        # home point (the paper gives none)
+      goal: [0.4, 0.3]                           # Case 1 step target
+      ik_seed: [0.0, 0.9, 0.9]
+    case2:
+      kind: quintic
+      duration: 5.0
+      move_time: 5.0                             # T = 5 s
+      start: [0.482, 0.160]
+      goal: [0.312, 0.384]
+      ik_seed: [0.0, 0.9, 0.9]

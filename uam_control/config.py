@@ -1,0 +1,471 @@
+"""Typed, validated configuration: the one source of every default.
+
+The defaults live in ``config/uam.yaml`` (ROS 2 params-file form, every value
+under ``/**: ros__parameters:`` so that each node picks what it declares).
+Controller gain profiles (``config/profile_*.yaml``) and user files are laid
+over it, in order, key by key. The result is a tree of frozen dataclasses;
+every field carries its unit and allowed range in ``metadata`` and a bad value
+fails with one :class:`ConfigError` naming the parameter, the value and the
+range. No field has a Python default: a value missing from the YAML is an
+error, so a default cannot drift between two places.
+
+The same dataclasses are used by the core, the nodes (which declare the
+flattened keys as ROS parameters), the launcher and the tests.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+CONTROLLERS = ("fontsm_dob", "fontsm", "pd_leso")
+CASES = ("case1", "case2")
+PROFILES = ("tuned", "paper")
+
+
+class ConfigError(ValueError):
+    """An invalid or missing configuration value (an ordinary user mistake)."""
+
+
+def _f(unit: str, desc: str, *, check: str | None = None, length: int | None = None,
+       choices: Sequence[str] | None = None):
+    """Field metadata: unit, description, a range check and the array length."""
+    return field(metadata={"unit": unit, "desc": desc, "check": check, "length": length,
+                           "choices": tuple(choices) if choices else None})
+
+
+# check names -> (predicate, human-readable allowed range)
+_CHECKS = {
+    "pos": (lambda v: v > 0, "> 0"),
+    "nonneg": (lambda v: v >= 0, ">= 0"),
+    "unit_open": (lambda v: 0 < v < 1, "in the open interval (0, 1)"),
+    "any": (lambda v: True, "finite"),
+    "int_pos": (lambda v: v >= 1, "an integer >= 1"),
+    "int_any": (lambda v: True, "an integer"),
+}
+
+
+@dataclass(frozen=True)
+class ArmParams:
+    """Planar 3-link arm in the body x-z plane (x forward, z down).
+
+    Joint angles are measured in the x-z plane from the body x axis toward
+    +z (the joint axis is body -y), so a link at angle phi points along
+    ``[cos phi, sin phi]``. The DH table of the paper (Table 1: a_i = 0.12 m,
+    alpha_i = 0, d_i = 0) gives the links; the base transform (body to joint 1)
+    and the tool transform (link 3 to the gripper point), which the paper never
+    gives, are ``base_position`` and ``tool_length``.
+    """
+
+    link_lengths: tuple = _f("m", "DH link lengths a_i (Table 1)", check="pos", length=3)
+    link_masses: tuple = _f("kg", "link masses", check="pos", length=3)
+    link_com: tuple = _f("1", "centre of mass along each link, fraction of a_i", check="nonneg", length=3)
+    link_inertias: tuple = _f("kg m^2", "link inertia about its centre of mass (axis y)", check="nonneg", length=3)
+    base_position: tuple = _f("m", "joint-1 axis in the body frame [x, z]", check="any", length=2)
+    tool_length: float = _f("m", "link-3 end to the gripper point, along link 3", check="nonneg")
+    gripper_mass: float = _f("kg", "gripper, a point mass at the gripper point", check="nonneg")
+    gravity: tuple = _f("m/s^2", "gravity in the body frame [x, z] (z down: +9.81)", check="any", length=2)
+    joint_lower: tuple = _f("rad", "lower joint limits (workspace sampling, IK)", check="any", length=3)
+    joint_upper: tuple = _f("rad", "upper joint limits", check="any", length=3)
+    joint_damping: tuple = _f("N m s/rad", "link-side viscous joint friction", check="nonneg", length=3)
+
+
+@dataclass(frozen=True)
+class TransmissionParams:
+    """Cable transmission per joint, Spong flexible-joint form (reflected to the joint)."""
+
+    motor_inertia: tuple = _f("kg m^2", "J_m, motor rotor inertia reflected to the joint", check="pos", length=3)
+    motor_damping: tuple = _f("N m s/rad", "D_m, motor-side viscous damping", check="nonneg", length=3)
+    cable_stiffness: tuple = _f("N m/rad", "K, cable/joint torsional stiffness", check="pos", length=3)
+    cable_damping: tuple = _f("N m s/rad", "D_c, cable internal damping, on theta' - q'", check="nonneg", length=3)
+    torque_limit: tuple = _f("N m", "tau_max of the smooth saturation tau_max*tanh(tau/tau_max)", check="pos", length=3)
+
+
+@dataclass(frozen=True)
+class TargetParams:
+    """The grasped cylinder: a mass on a spring-damper tether to its anchor.
+
+    The gripper holds it through a stiff spring-damper (the grasp). The contact
+    force ``F_e`` is the grasp force the gripper exerts on the cylinder.
+    """
+
+    mass: float = _f("kg", "m_e, cylinder mass", check="pos")
+    stiffness: float = _f("N/m", "K_e, tether stiffness (isotropic in x-z)", check="nonneg")
+    damping: float = _f("N s/m", "B_e, tether damping", check="nonneg")
+    grasp_stiffness: float = _f("N/m", "k_g, gripper-cylinder coupling stiffness", check="pos")
+    grasp_damping: float = _f("N s/m", "b_g, gripper-cylinder coupling damping", check="nonneg")
+    anchor_offset: tuple = _f("m", "tether anchor relative to the gripper's initial position [x, z]", check="any", length=2)
+
+
+@dataclass(frozen=True)
+class DisturbanceParams:
+    """Seeded lumped disturbance (Fig. 4): a force at the gripper and the hover perturbation."""
+
+    seed: int = _f("1", "random seed of the realisation", check="int_any")
+    force_amplitude: tuple = _f("N", "RMS of the disturbance force [x, z]", check="nonneg", length=2)
+    base_accel_amplitude: tuple = _f("m/s^2", "RMS of the quadrotor hover acceleration [x, z]", check="nonneg", length=2)
+    frequency_min: float = _f("Hz", "lowest component frequency", check="pos")
+    frequency_max: float = _f("Hz", "highest component frequency", check="pos")
+    components: int = _f("1", "number of sinusoidal components per signal", check="int_pos")
+
+
+@dataclass(frozen=True)
+class SimulationParams:
+    dt: float = _f("s", "control period (1 kHz in the paper)", check="pos")
+    substeps: int = _f("1", "RK4 sub-steps of the plant per control period", check="int_pos")
+
+
+@dataclass(frozen=True)
+class ImpedanceParams:
+    """Desired impedance, eq. (12): M_x (Xdd_d - Xdd) + B_x (Xd_d - Xd) + K_x (X_d - X) = F_e."""
+
+    mass: tuple = _f("kg", "M_x, desired inertia [x, z]", check="pos", length=2)
+    damping: tuple = _f("N s/m", "B_x, desired damping [x, z]", check="nonneg", length=2)
+    stiffness: tuple = _f("N/m", "K_x, desired stiffness [x, z]", check="pos", length=2)
+
+
+@dataclass(frozen=True)
+class FontsmParams:
+    """Surface eq. (24) s = e' + k D^(r-1) sig(e)^beta, reaching law eq. (27)."""
+
+    k: tuple = _f("1/s^(1+r) m^(1-beta)", "k, fractional term gain [x, z]", check="pos", length=2)
+    r: tuple = _f("1", "r (gamma in Table 2), fractional order, 0 < r < 1", check="unit_open", length=2)
+    beta: tuple = _f("1", "beta, sig exponent, 0 < beta < 1", check="unit_open", length=2)
+    eta: tuple = _f("m/s^2", "eta, switching gain of the reaching law", check="nonneg", length=2)
+    h: tuple = _f("1/s", "h, proportional gain of the reaching law", check="nonneg", length=2)
+    boundary_layer: tuple = _f("m/s", "phi: sign(s) is replaced by sat(s/phi); 0 = pure sign", check="nonneg", length=2)
+    fractional_derivative: str = _f("", "D^r in u_eq", choices=("caputo", "riemann_liouville"))
+
+
+@dataclass(frozen=True)
+class DobParams:
+    """Disturbance observer, eqs. (17)-(19)."""
+
+    gain: tuple = _f("1/s", "l, observer gain [x, z]: estimation error obeys e' = -l e", check="pos", length=2)
+    form: str = _f("", "auxiliary (acceleration-free) or paper (needs the measured acceleration)",
+                   choices=("auxiliary", "paper"))
+
+
+@dataclass(frozen=True)
+class LesoParams:
+    """PD-LESO in the bandwidth form (Gao): observer omega_o, controller omega_c."""
+
+    omega_o: tuple = _f("rad/s", "observer bandwidth [x, z]", check="pos", length=2)
+    omega_c: tuple = _f("rad/s", "controller bandwidth [x, z]", check="pos", length=2)
+
+
+@dataclass(frozen=True)
+class NullspaceParams:
+    """Posture task in the null space of J: tau_0 = K_n (q_ref - q) - D_n qdot."""
+
+    stiffness: tuple = _f("N m/rad", "K_n", check="nonneg", length=3)
+    damping: tuple = _f("N m s/rad", "D_n", check="nonneg", length=3)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    algorithm: str = _f("", "which controller runs", choices=CONTROLLERS)
+    fontsm: FontsmParams = _f("", "surface and reaching law of FONTSM (no observer)")
+    fontsm_dob: FontsmParams = _f("", "surface and reaching law of FONTSM-DOB")
+    dob: DobParams = _f("", "disturbance observer (FONTSM-DOB)")
+    pd_leso: LesoParams = _f("", "PD-LESO")
+    nullspace: NullspaceParams = _f("", "redundancy resolution")
+
+
+@dataclass(frozen=True)
+class CaseParams:
+    """One scenario. The arm starts at rest at IK(``start``) (seeded at ``ik_seed``).
+    ``kind`` step: the desired point jumps to ``goal`` at t = 0 (Case 1). ``kind`` quintic:
+    quintic joint trajectory from IK(``start``) to IK(``goal``) over ``move_time`` (Case 2)."""
+
+    kind: str = _f("", "step or quintic", choices=("step", "quintic"))
+    duration: float = _f("s", "simulated time", check="pos")
+    move_time: float = _f("s", "T of the quintic, eq. (36) (unused by a step)", check="pos")
+    start: tuple = _f("m", "initial gripper point [x, z]", check="any", length=2)
+    goal: tuple = _f("m", "goal point [x, z]", check="any", length=2)
+    ik_seed: tuple = _f("rad", "IK seed and null-space rest posture for the start point", check="any", length=3)
+
+
+@dataclass(frozen=True)
+class Config:
+    arm: ArmParams = _f("", "arm")
+    transmission: TransmissionParams = _f("", "transmission")
+    target: TargetParams = _f("", "contact target")
+    disturbance: DisturbanceParams = _f("", "disturbance")
+    simulation: SimulationParams = _f("", "simulation")
+    impedance: ImpedanceParams = _f("", "impedance")
+    controller: ControllerParams = _f("", "controller")
+    case1: CaseParams = _f("", "Case 1, step")
+    case2: CaseParams = _f("", "Case 2, harmonic (quintic) trajectory")
+    case: str = _f("", "the case a node runs", choices=CASES)
+
+    def case_params(self, name: str | None = None) -> CaseParams:
+        name = name or self.case
+        if name not in CASES:
+            raise ConfigError(f"case = {name!r}: must be one of {', '.join(CASES)}")
+        return getattr(self, name)
+
+    def with_overrides(self, overrides: Mapping[str, Any]) -> "Config":
+        """A new validated Config with dotted keys replaced, e.g. {'controller.algorithm': 'fontsm'}."""
+        tree = to_dict(self)
+        for key, value in overrides.items():
+            _set_dotted(tree, key, value)
+        return from_dict(tree)
+
+
+# ----------------------------------------------------------------------------- building
+
+def _is_dc(tp) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def _resolve_type(cls, f):
+    tp = f.type
+    if isinstance(tp, str):
+        tp = {"tuple": tuple, "float": float, "int": int, "str": str}.get(tp) or globals()[tp]
+    return tp
+
+
+def _number(name: str, v: Any, integer: bool) -> float | int:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{name} = {v!r}: must be a number")
+    if not math.isfinite(v):
+        raise ConfigError(f"{name} = {v!r}: must be finite")
+    if integer:
+        if float(v) != int(v):
+            raise ConfigError(f"{name} = {v!r}: must be an integer")
+        return int(v)
+    return float(v)
+
+
+def _check(name: str, v: float, check: str | None) -> None:
+    if check is None:
+        return
+    pred, allowed = _CHECKS[check]
+    if not pred(v):
+        raise ConfigError(f"{name} = {v!r}: must be {allowed}")
+
+
+def _build(cls, data: Any, prefix: str):
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{prefix or 'configuration'}: expected a mapping of parameters, got {data!r}")
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        where = f"{prefix}." if prefix else ""
+        raise ConfigError(f"unknown parameter {where}{unknown[0]} (known here: {', '.join(sorted(known))})")
+    kw = {}
+    for f in fields(cls):
+        name = f"{prefix}.{f.name}" if prefix else f.name
+        if f.name not in data:
+            raise ConfigError(f"missing parameter {name} ({f.metadata['desc']})")
+        v = data[f.name]
+        tp = _resolve_type(cls, f)
+        md = f.metadata
+        if _is_dc(tp):
+            kw[f.name] = _build(tp, v, name)
+        elif md["choices"]:
+            if v not in md["choices"]:
+                raise ConfigError(f"{name} = {v!r}: must be one of {', '.join(md['choices'])}")
+            kw[f.name] = v
+        elif tp is tuple:
+            if isinstance(v, (str, bytes)) or not isinstance(v, Sequence):
+                raise ConfigError(f"{name} = {v!r}: must be a list of {md['length']} numbers")
+            if md["length"] is not None and len(v) != md["length"]:
+                raise ConfigError(f"{name} = {list(v)!r}: must have {md['length']} elements, got {len(v)}")
+            vals = tuple(_number(name, x, False) for x in v)
+            for x in vals:
+                _check(name, x, md["check"])
+            kw[f.name] = vals
+        elif tp is int:
+            x = _number(name, v, True)
+            _check(name, x, md["check"])
+            kw[f.name] = x
+        elif tp is float:
+            x = _number(name, v, False)
+            _check(name, x, md["check"])
+            kw[f.name] = x
+        elif tp is str:
+            if not isinstance(v, str):
+                raise ConfigError(f"{name} = {v!r}: must be a string")
+            kw[f.name] = v
+        else:  # pragma: no cover - programming error
+            raise TypeError(f"unsupported field type {tp} for {name}")
+    obj = cls(**kw)
+    _cross_checks(obj, prefix)
+    return obj
+
+
+def _cross_checks(obj, prefix: str) -> None:
+    if isinstance(obj, DisturbanceParams) and obj.frequency_max < obj.frequency_min:
+        raise ConfigError(f"{prefix}.frequency_max = {obj.frequency_max}: must be >= "
+                          f"{prefix}.frequency_min = {obj.frequency_min}")
+    if isinstance(obj, ArmParams):
+        for i, (lo, hi) in enumerate(zip(obj.joint_lower, obj.joint_upper)):
+            if not lo < hi:
+                raise ConfigError(f"{prefix}.joint_upper[{i}] = {hi}: must be > {prefix}.joint_lower[{i}] = {lo}")
+
+
+def from_dict(tree: Mapping[str, Any]) -> Config:
+    """Validate a nested mapping (the contents of ``ros__parameters``) into a Config."""
+    return _build(Config, tree, "")
+
+
+def to_dict(obj) -> dict:
+    """The nested-dict form of a Config (or any part), lists for arrays."""
+    out = {}
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if dataclasses.is_dataclass(v):
+            out[f.name] = to_dict(v)
+        elif isinstance(v, tuple):
+            out[f.name] = list(v)
+        else:
+            out[f.name] = v
+    return out
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{'a': {'b': 1}} -> {'a.b': 1}``: the names ROS 2 gives nested params-file keys."""
+    out: dict[str, Any] = {}
+    for k, v in tree.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def unflatten(flat: Mapping[str, Any]) -> dict[str, Any]:
+    tree: dict[str, Any] = {}
+    for k, v in flat.items():
+        _set_dotted(tree, k, v)
+    return tree
+
+
+def _set_dotted(tree: dict, key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = tree
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"cannot set {key}: {p} is not a group")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def _deep_merge(base: dict, over: Mapping) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), dict):
+            out[k] = _deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+# ----------------------------------------------------------------------------- files
+
+def config_dir() -> Path:
+    """The directory of the shipped YAML files: the source tree's ``config/`` or, when
+    installed, ``share/uam_impedance/config`` (found through the ament index or sys.prefix)."""
+    env = os.environ.get("UAM_CONFIG_DIR")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent.parent / "config"
+    if (here / "uam.yaml").is_file():
+        return here
+    import sys
+    cand = Path(sys.prefix) / "share" / "uam_impedance" / "config"
+    if (cand / "uam.yaml").is_file():
+        return cand
+    try:  # a colcon install
+        from ament_index_python.packages import get_package_share_directory
+        cand = Path(get_package_share_directory("uam_impedance")) / "config"
+        if (cand / "uam.yaml").is_file():
+            return cand
+    except Exception:  # noqa: BLE001 - any failure means "not found"
+        pass
+    raise ConfigError("cannot find the shipped config/uam.yaml (set UAM_CONFIG_DIR)")
+
+
+def read_params_file(path: str | os.PathLike) -> dict[str, dict]:
+    """Read a ROS 2 params file into {node_name: parameters}. Fails with a ConfigError on a
+    missing or malformed file."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"config file {str(p)!r} does not exist")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file {str(p)!r} is not valid YAML: {exc}".splitlines()[0]) from None
+    if data is None:
+        return {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"config file {str(p)!r}: top level must map node names to "
+                          "'ros__parameters' (ROS 2 params-file form)")
+    out = {}
+    for node, body in data.items():
+        if not isinstance(body, Mapping) or "ros__parameters" not in body:
+            raise ConfigError(f"config file {str(p)!r}: section {node!r} has no 'ros__parameters' "
+                              "(ROS 2 params-file form: <node>: {ros__parameters: {...}})")
+        params = body["ros__parameters"]
+        if not isinstance(params, Mapping):
+            raise ConfigError(f"config file {str(p)!r}: {node}.ros__parameters must be a mapping")
+        out[str(node)] = dict(params)
+    return out
+
+
+def profile_path(profile: str) -> Path:
+    if profile not in PROFILES:
+        raise ConfigError(f"profile = {profile!r}: must be one of {', '.join(PROFILES)}")
+    return config_dir() / f"profile_{profile}.yaml"
+
+
+def default_files(profile: str = "tuned") -> list[Path]:
+    return [config_dir() / "uam.yaml", profile_path(profile)]
+
+
+def load_config(*paths: str | os.PathLike, profile: str | None = "tuned", node: str | None = None,
+                overrides: Mapping[str, Any] | None = None) -> Config:
+    """Load the shipped defaults, a gain profile, then each file in ``paths`` (later wins).
+
+    Parameters under ``/**`` apply to every node; those under ``node`` (when given) are laid
+    over them, as ROS 2 does for a params file.
+    """
+    files = [config_dir() / "uam.yaml"]
+    if profile is not None:
+        files.append(profile_path(profile))
+    files.extend(Path(p) for p in paths)
+    tree: dict = {}
+    for fpath in files:
+        sections = read_params_file(fpath)
+        for sect in ("/**", node):
+            if sect and sect in sections:
+                tree = _deep_merge(tree, unflatten(flatten(sections[sect])))
+    if overrides:
+        for k, v in overrides.items():
+            _set_dotted(tree, k, v)
+    return from_dict(tree)
+
+
+def describe_parameters() -> list[tuple[str, str, str]]:
+    """(dotted name, unit, description) for every parameter, for docs and node declarations."""
+    rows = []
+
+    def walk(cls, prefix):
+        for f in fields(cls):
+            tp = _resolve_type(cls, f)
+            name = f"{prefix}.{f.name}" if prefix else f.name
+            if _is_dc(tp):
+                walk(tp, name)
+            else:
+                rows.append((name, f.metadata["unit"], f.metadata["desc"]))
+    walk(Config, "")
+    return rows
