@@ -91,7 +91,7 @@ class Plant:
         self.x = x
         self.k = 0
         self.t = 0.0
-        self.tau_applied = saturate(self.arm.gravity(q0), self.tau_max)  # what held it at rest
+        self.tau_applied = self.arm.gravity(q0)  # the applied torque that held it at rest: K(theta0 - q0)
 
     # ------------------------------------------------------------------ dynamics
     def _rhs(self, x, ua, d):
