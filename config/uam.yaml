@@ -23,20 +23,20 @@
       motor_damping: [0.02, 0.02, 0.02]         # D_m (N m s/rad)
       cable_stiffness: [4000.0, 3000.0, 2000.0] # K (N m/rad)
       cable_damping: [1.0, 0.8, 0.5]            # D_c (N m s/rad): about 20% of critical on the motor side
-      torque_limit: [5.0, 3.0, 2.0]             # tau_max (N m)
+      torque_limit: [6.0, 4.0, 2.5]             # tau_max (N m)
     target:
       mass: 0.1                                  # m_e (kg)
-      stiffness: 40.0                            # K_e (N/m)
+      stiffness: 25.0                            # K_e (N/m)
       damping: 2.0                               # B_e (N s/m)
       grasp_stiffness: 3000.0                    # k_g (N/m)
       grasp_damping: 20.0                        # b_g (N s/m)
       anchor_offset: [0.0, 0.0]                  # tether anchor - initial gripper point (m)
     disturbance:
       seed: 2024
-      force_amplitude: [0.3, 0.3]                # RMS force at the gripper (N)
-      base_accel_amplitude: [0.3, 0.3]           # RMS hover acceleration (m/s^2)
+      force_amplitude: [1.0, 1.0]                # RMS force at the gripper: gusts, rotor downwash (N)
+      base_accel_amplitude: [0.5, 0.5]           # RMS hover acceleration of the quadrotor (m/s^2)
       frequency_min: 0.2                         # Hz
-      frequency_max: 5.0                         # Hz
+      frequency_max: 10.0                        # Hz
       components: 16
     simulation:
       dt: 0.001                                  # 1 kHz, as the paper

@@ -74,17 +74,21 @@ def test_another_seed_gives_another_disturbance():
     assert np.max(np.abs(a.disturbance - b.disturbance)) > 0.05
 
 
-def test_the_observer_reduces_the_error_against_a_large_constant_push():
-    # A large steady disturbance force the reaching law alone cannot cancel quickly: with the
-    # same surface and reaching-law gains, adding the DOB must cut the tracking RMSE.
-    over = {"disturbance.force_amplitude": [3.0, 3.0], "disturbance.frequency_min": 0.2,
-            "disturbance.frequency_max": 0.5}
+def test_the_observer_cuts_the_error_of_a_disturbance_inside_its_bandwidth():
+    # Same surface and reaching-law gains with and without the DOB, a 3 N RMS force disturbance in
+    # 2-5 Hz (12-31 rad/s): well inside the observer bandwidth l (~90 rad/s, tuned profile), so the
+    # estimate follows it with a small lag and u_eq cancels most of it; FONTSM alone must reject it
+    # with its reaching law. (Very slow disturbances are rejected by the fractional integral term
+    # of the surface anyway, so a constant push would not show the observer's benefit.)
+    over = {"disturbance.force_amplitude": [3.0, 3.0], "disturbance.base_accel_amplitude": [0.0, 0.0],
+            "disturbance.frequency_min": 2.0, "disturbance.frequency_max": 5.0}
     cfg = CFG.with_overrides(over)
+    assert min(cfg.controller.dob.gain) > 2 * np.pi * 5.0 * 2
     same = {f"controller.fontsm.{k}": list(getattr(cfg.controller.fontsm_dob, k)) for k in ("k", "eta", "h")}
     cfg = cfg.with_overrides(same)
     with_dob = simulate(cfg, case="case2", controller="fontsm_dob", duration=1.0)
     without = simulate(cfg, case="case2", controller="fontsm", duration=1.0)
-    assert np.mean(rmse(with_dob.tracking_error[200:])) < np.mean(rmse(without.tracking_error[200:]))
+    assert np.all(rmse(with_dob.tracking_error[200:]) < rmse(without.tracking_error[200:]) / 3)
 
 
 def test_nullspace_torque_gives_no_task_acceleration():
