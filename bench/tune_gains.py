@@ -3,7 +3,7 @@
 
 Procedure (docs/decisions.md, "Gains"):
 
-* each controller gets the same number of closed-loop evaluations (``--budget``, default 32),
+* each controller gets the same number of closed-loop evaluations (``--budget``, default 48),
   the points of a scrambled Sobol sequence (seed 0) over log-scaled ranges of its own gains;
   the fractional order r and exponent beta stay at Table 2's 0.5, the x and z gains equal;
 * every evaluation runs Case 2 in-process with a *tuning* disturbance realisation
@@ -15,7 +15,7 @@ Procedure (docs/decisions.md, "Gains"):
 * the best point of each controller is written to ``config/profile_tuned.yaml`` with the
   objective and the cost of the search in its header.
 
-Run:  python bench/tune_gains.py [--budget 32] [--out config/profile_tuned.yaml]
+Run:  python bench/tune_gains.py [--budget 48] [--out config/profile_tuned.yaml]
 """
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ def write_profile(path: Path, results: dict, budget: int, seed: int) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--budget", type=int, default=32, help="evaluations per controller (default 32)")
+    ap.add_argument("--budget", type=int, default=48, help="evaluations per controller (default 48)")
     ap.add_argument("--out", type=Path, default=ROOT / "config" / "profile_tuned.yaml")
     ap.add_argument("--controllers", nargs="+", default=list(SPACES), choices=list(SPACES))
     ap.add_argument("--json", type=Path, default=None, help="also write the full result as JSON")

@@ -1,0 +1,74 @@
+# uam_impedance: make demo | test | bench | install | clean | distclean
+#
+# Everything runs from a venv ($(VENV), made here with python3.11 or python3),
+# into which the package is pip-installed non-editable with its test extras,
+# exactly as a user would (`pip install '.[test]'`). After that first full
+# install, every `make test` only reinstalls the package itself (--no-deps,
+# a few seconds) so that the installed copy matches the tree; the full install
+# runs again when setup.py changes (a stamp file in the venv).
+
+VENV ?= .venv
+PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
+PYTEST_ARGS ?=
+DEMO_ARGS ?=
+
+VPY := $(VENV)/bin/python
+VENV_ABS := $(abspath $(VENV))
+DEPS_STAMP := $(VENV)/.uam-deps-installed
+
+# ROS environment of test, demo and bench. Discovery stays on this machine:
+# override only on the command line (`make demo DISCOVERY_RANGE=SUBNET`), not
+# from the shell environment. The domain id is random-ish per make run (tests
+# pick their own in test/conftest.py); a ROS_DOMAIN_ID in the environment wins.
+DISCOVERY_RANGE := LOCALHOST
+ROS_DOMAIN_ID ?= $(shell expr $$$$ % 100 + 1)
+UAM_AMENT_PREFIX_PATH := $(VENV_ABS)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+
+test demo bench: export ROS_AUTOMATIC_DISCOVERY_RANGE := $(DISCOVERY_RANGE)
+test demo bench: export ROS_DOMAIN_ID := $(ROS_DOMAIN_ID)
+test demo bench: export AMENT_PREFIX_PATH := $(UAM_AMENT_PREFIX_PATH)
+test demo bench: export PATH := $(VENV_ABS)/bin:$(PATH)
+# A static peer would be contacted whatever the range; ROS_LOCALHOST_ONLY is
+# deprecated in Jazzy and overrides the range.
+unexport ROS_STATIC_PEERS ROS_LOCALHOST_ONLY
+
+.PHONY: all venv install test demo bench clean distclean
+
+all: test
+
+$(VPY):
+	@test -n "$(PYTHON)" || { echo "make: need python3.11 or python3 on PATH" >&2; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+
+# wheel: lets `install` below build with the venv's own setuptools (no build
+# isolation, no index: about 2 s instead of 7 s).
+# COLCON_IGNORE: colcon must not crawl the venv when the repo sits in a colcon
+# workspace (the ROS wheels put 71 share/*/package.xml files in it; colcon
+# skips a hidden .venv anyway, but not VENV=venv).
+$(DEPS_STAMP): setup.py | $(VPY)
+	$(VPY) -m pip install --disable-pip-version-check wheel '.[test]'
+	touch $(VENV)/COLCON_IGNORE $@
+
+venv: $(DEPS_STAMP)
+
+install: $(DEPS_STAMP)
+	$(VPY) -m pip install --disable-pip-version-check --quiet --no-index --no-deps \
+	    --no-build-isolation --force-reinstall .
+
+test: install
+	$(VENV)/bin/pytest $(PYTEST_ARGS)
+
+demo: install
+	$(VENV)/bin/uam-case --out results/demo $(DEMO_ARGS)
+
+bench: install
+	@set -e; found=0; for f in bench/*.py; do \
+	    [ -e "$$f" ] || continue; found=1; echo "== $$f"; $(VPY) "$$f"; \
+	done; [ $$found = 1 ] || echo "bench: no bench/*.py yet"
+
+clean:
+	rm -rf build install log .pytest_cache .hypothesis *.egg-info
+	find . -path ./$(VENV) -prune -o -name __pycache__ -type d -prune -exec rm -rf {} +
+
+distclean: clean
+	rm -rf $(VENV) results
