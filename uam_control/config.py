@@ -469,3 +469,35 @@ def describe_parameters() -> list[tuple[str, str, str]]:
                 rows.append((name, f.metadata["unit"], f.metadata["desc"]))
     walk(Config, "")
     return rows
+
+
+def parameters_markdown(cfg: Config | None = None) -> str:
+    """docs/parameters.md: every parameter with its value in the shipped files, unit and meaning."""
+    cfg = cfg or load_config()
+    flat = flatten(to_dict(cfg))
+    out = ["# Parameters", "",
+           "Generated from `uam_control/config.py` (units, descriptions) and `config/uam.yaml` + "
+           "`config/profile_tuned.yaml` (values) by `python -m uam_control.config --markdown`; "
+           "`test/test_docs.py` checks it is current. Every parameter is required: the YAML files "
+           "are the only place defaults live.", "",
+           "| parameter | value | unit | meaning |", "|---|---|---|---|"]
+    for name, unit, desc in describe_parameters():
+        out.append(f"| `{name}` | `{flat[name]}` | {unit} | {desc} |")
+    return "\n".join(out) + "\n"
+
+
+if __name__ == "__main__":  # pragma: no cover - documentation helper
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(description="Validate config files, or print the parameter table.")
+    ap.add_argument("files", nargs="*", help="params files laid over the defaults")
+    ap.add_argument("--profile", default="tuned", choices=PROFILES)
+    ap.add_argument("--markdown", action="store_true", help="print docs/parameters.md")
+    a = ap.parse_args()
+    try:
+        c = load_config(*a.files, profile=a.profile)
+    except ConfigError as exc:
+        print(f"config: {exc}", file=sys.stderr)
+        raise SystemExit(2)
+    print(parameters_markdown(c) if a.markdown else "configuration OK", end="" if a.markdown else "\n")
