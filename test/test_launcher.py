@@ -1,0 +1,133 @@
+"""uam-case, the launcher: a real short run, bad arguments, and a node killed mid-run.
+
+The launcher runs as a subprocess (``python -m uam_control.tools.launcher``, what the
+``uam-case`` console script calls) with this session's ROS isolation; every node it starts
+inherits the test's process tag, so teardown finds and ends anything left behind.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import sys
+import time
+
+import numpy as np
+import pytest
+
+LAUNCHER = [sys.executable, '-m', 'uam_control.tools.launcher']
+RUN_TIMEOUT = 180.0
+
+
+def _pid_of(text: str, node: str) -> int | None:
+    m = re.search(rf'started {node} \(pid (\d+)\)', text)
+    return int(m.group(1)) if m else None
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
+    from uam_control.config import load_config
+    from uam_control.ros.common import load_run_log
+    from uam_sim.simulate import simulate
+
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'fontsm_dob',
+                                        '--duration', '0.2', '--out', str(out)])
+    assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
+    run = out / 'case2_fontsm_dob'
+    for f in ('run.npz', 'metrics.json', 'commands.txt', 'logs/plant.err', 'logs/controller.err',
+              'logs/observer.err', 'logs/planner.err'):
+        assert (run / f).is_file(), f
+    for f in ('metrics.md', 'metrics.csv', 'metrics.json'):
+        assert (out / f).is_file(), f
+    assert len(list((out / 'figures').glob('case2_*.png'))) >= 4
+    stdout, stderr = procs.stdout('uam-case'), procs.stderr('uam-case')
+    assert '| FONTSM-DOB |' in stdout and 'rmse_x' in stdout
+    # (progress lines need the launcher's monitor to discover the plant: not asserted, a
+    # 0.2 s run can end before that)
+    assert 'discovery LOCALHOST' in stderr and "started plant (pid" in stderr
+    rows = json.loads((out / 'metrics.json').read_text())
+    assert [(r['case'], r['controller']) for r in rows] == [('case2', 'fontsm_dob')]
+    assert rows[0]['speed'] > 0 and np.isfinite(rows[0]['rmse_x'])
+    # the launcher's run is a lockstep run too: simulate()'s numbers (auxiliary-form DOB)
+    got, _, meta = load_run_log(run / 'run.npz')
+    ref = simulate(load_config(), case='case2', controller='fontsm_dob', duration=0.2)
+    for f in ref.ARRAY_FIELDS:
+        assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= 1e-9, f
+    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in (run / 'commands.txt').read_text()
+
+
+@pytest.mark.cli
+@pytest.mark.parametrize('args, message', [
+    (['--case', 'case9'], "invalid choice: 'case9'"),
+    (['--duration', '-1'], 'must be > 0'),
+    (['--controller', 'pid'], "invalid choice: 'pid'"),
+    (['--params-file', '/nonexistent/x.yaml'], 'no such file'),
+])
+def test_bad_argument_gives_a_clean_error(procs, tmp_path, args, message):
+    procs.start('uam-case', LAUNCHER + args + ['--out', str(tmp_path / 'out')])
+    assert procs.wait('uam-case', 60) == 2
+    err = procs.stderr('uam-case')
+    assert message in err and 'Traceback' not in err
+    assert not (tmp_path / 'out').exists()
+
+
+@pytest.mark.cli
+def test_bad_parameter_value_is_named_before_anything_starts(procs, tmp_path):
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('/**:\n  ros__parameters:\n    controller: {dob: {gain: [-1.0, 200.0]}}\n')
+    procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'fontsm_dob',
+                                        '--params-file', str(bad), '--out', str(tmp_path / 'out')])
+    assert procs.wait('uam-case', 60) == 2
+    err = procs.stderr('uam-case')
+    assert 'controller.dob.gain' in err and 'Traceback' not in err
+    assert 'started' not in err
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_killed_node_fails_the_run_naming_it(procs, tmp_path):
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'case1', '--controller', 'fontsm',
+                                        '--duration', '3', '--lockstep-timeout', '2',
+                                        '--no-plots', '--out', str(out)])
+    plant_log = out / 'case1_fontsm' / 'logs' / 'plant.err'
+    deadline = time.monotonic() + RUN_TIMEOUT
+    pid = None
+    while time.monotonic() < deadline:
+        pid = pid or _pid_of(procs.stderr('uam-case'), 'controller')
+        if pid and plant_log.is_file() and 'running' in plant_log.read_text():
+            break
+        assert procs.procs['uam-case'].poll() is None, procs.describe()
+        time.sleep(0.05)
+    else:
+        pytest.fail('the run did not start\n' + procs.describe())
+    os.kill(pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    assert procs.wait('uam-case', 60) == 1
+    assert time.monotonic() - t0 < 20
+    err = procs.stderr('uam-case')
+    assert "node 'controller' was killed by SIGKILL" in err, err
+    assert str(out / 'case1_fontsm' / 'logs') in err
+    assert not (out / 'case1_fontsm' / 'run.npz').exists()
+
+
+@pytest.mark.unit
+def test_run_environment_isolates_unless_told_otherwise():
+    from uam_control.tools.launcher import ros_arguments, run_environment
+    env = run_environment({'PATH': '/bin'})
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert 1 <= int(env['ROS_DOMAIN_ID']) <= 101
+    env = run_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET', 'ROS_DOMAIN_ID': '42'})
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET' and env['ROS_DOMAIN_ID'] == '42'
+    assert run_environment({'ROS_DOMAIN_ID': '42'}, domain_id=9)['ROS_DOMAIN_ID'] == '9'
+    args = ros_arguments(case='case1', controller='fontsm', mode='lockstep', files=['a.yaml', 'b.yaml'],
+                         profile='tuned', duration=0.2, log_npz='/x/run.npz', lockstep_timeout=5,
+                         startup_timeout=30)
+    # parameters after the files: with ROS 2 the later of the two wins
+    assert args.index('-p') > max(i for i, a in enumerate(args) if a == '--params-file')
+    assert 'controller.algorithm:=fontsm' in args and 'duration:=0.2' in args

@@ -1,0 +1,316 @@
+"""The ROS nodes: message helpers, URDF, and real runs checked against simulate().
+
+The strongest check of the node stack: a lockstep run over topics (separate processes, and
+composed in one process) gives the very numbers of the in-process
+:func:`uam_sim.simulate.simulate` for the same configuration (float64 goes through CDR
+unchanged, and every node reproduces simulate()'s order of one tick). A missing peer ends
+the run with a timeout naming the missing topic, never a hang. Runs are 0.2-0.3 s of
+simulated time (two shared cores).
+"""
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import time
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from uam_control.config import config_dir, load_config
+from uam_sim.arm import ArmModel
+
+NODES = {
+    'plant': 'uam_sim.ros.plant_node',
+    'planner': 'uam_control.ros.planner_node',
+    'observer': 'uam_control.ros.observer_node',
+    'controller': 'uam_control.ros.controller_node',
+    'composed': 'uam_control.ros.composed',
+}
+# Start-up of a node (interpreter re-exec, numpy/scipy/rclpy imports, DDS discovery) takes
+# seconds on a loaded two-core machine; the waits below are generous upper bounds.
+RUN_TIMEOUT = 120.0
+
+
+# ----------------------------------------------------------------------------- helpers
+
+def node_argv(name: str, params_files, **params) -> list[str]:
+    argv = [sys.executable, '-m', NODES[name], '--ros-args']
+    for f in params_files:
+        argv += ['--params-file', str(f)]
+    for key, value in {'use_sim_time': True, **params}.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        argv += ['-p', f'{key}:={text}']
+    return argv
+
+
+def default_files(*extra):
+    return [config_dir() / 'uam.yaml', config_dir() / 'profile_tuned.yaml', *extra]
+
+
+def assert_same_as_simulate(npz, cfg, case, controller, duration, tol=1e-9):
+    """Every SimResult field of the logged run equals simulate()'s (within ``tol``)."""
+    from uam_control.ros.common import load_run_log
+    from uam_sim.simulate import simulate
+    got, extras, meta = load_run_log(npz)
+    ref = simulate(cfg, case=case, controller=controller, duration=duration)
+    assert meta['case'] == case and meta['controller'] == controller
+    assert meta['controller_state_missing'] == 0
+    assert got.t.shape == ref.t.shape
+    worst = {}
+    for f in ref.ARRAY_FIELDS:
+        a, b = getattr(got, f), getattr(ref, f)
+        assert a.shape == b.shape, f
+        worst[f] = float(np.max(np.abs(a - b)))
+    bad = {f: d for f, d in worst.items() if not d <= tol}
+    assert not bad, f'fields differing from simulate() by more than {tol}: {bad}'
+    return got, extras, meta
+
+
+def wait_all(procs, names, timeout):
+    deadline = time.monotonic() + timeout
+    return {n: procs.wait(n, max(0.1, deadline - time.monotonic())) for n in names}
+
+
+@pytest.fixture
+def override_file(tmp_path):
+    """A params file changing parameters of the plant, the observer and the controller, so
+    the runs also check that every node really reads its parameters from the files."""
+    path = tmp_path / 'override.yaml'
+    path.write_text(
+        '/**:\n'
+        '  ros__parameters:\n'
+        '    disturbance: {seed: 7, force_amplitude: [0.5, 0.4]}\n'
+        '    controller:\n'
+        '      dob: {gain: [150.0, 180.0], form: paper}\n'
+        '    impedance: {stiffness: [350.0, 420.0]}\n')
+    return path
+
+
+# ----------------------------------------------------------------------------- helpers, URDF
+
+def test_message_helpers_reject_nan_inf_and_wrong_length():
+    from uam_control.ros import common as c
+    stamp = c.tick_stamp(7, 1_000_000)
+    assert c.stamp_tick(stamp, 1_000_000) == 7 and (stamp.sec, stamp.nanosec) == (0, 7_000_000)
+    msg = c.joint_state_msg(stamp, c.JOINT_NAMES, [0.1, 0.2, 0.3], [1.0, 2.0, 3.0])
+    v = c.joint_state_arrays(msg, c.JOINT_NAMES, ('position', 'velocity'), '/joint_states')
+    assert v['position'].tolist() == [0.1, 0.2, 0.3]
+    for bad in ([0.1, math.nan, 0.3], [0.1, math.inf, 0.3], [0.1, 0.2]):
+        with pytest.raises(c.MessageError, match='finite|expected 3'):
+            c.joint_state_msg(stamp, c.JOINT_NAMES, bad)
+    msg.position[1] = math.nan
+    with pytest.raises(c.MessageError, match=r'/joint_states\.position: values must be finite'):
+        c.joint_state_arrays(msg, c.JOINT_NAMES, ('position',), '/joint_states')
+    msg.name = ['joint_1', 'joint_3', 'joint_2']
+    with pytest.raises(c.MessageError, match='joint names'):
+        c.joint_state_arrays(msg, c.JOINT_NAMES, ('position',), '/joint_states')
+    w = c.wrench_msg(stamp, [1.5, -2.5])
+    assert c.wrench_xz(w, '/w').tolist() == [1.5, -2.5]
+    w.wrench.force.z = math.inf
+    with pytest.raises(c.MessageError, match='/w'):
+        c.wrench_xz(w, '/w')
+    with pytest.raises(c.MessageError, match='not a multiple'):
+        c.stamp_tick(c.tick_stamp(3, 1_000_000), 3_000_007)
+    row = {'q_d': [1, 2, 3], 'X_d': [4, 5], 'qd_d': [0, 0, 0], 'Xd_d': [0, 0],
+           'qdd_d': [0, 0, 0], 'Xdd_d': [0, 0]}
+    ref = c.reference_arrays(c.reference_msg(stamp, row))
+    assert ref['q_d'].tolist() == [1, 2, 3] and ref['X_d'].tolist() == [4, 5]
+    st = c.labelled_msg('fontsm_dob', c.CONTROLLER_STATE_FIELDS,
+                        {n: np.arange(k, dtype=float) for n, k in c.CONTROLLER_STATE_FIELDS})
+    assert st.layout.dim[1].label.startswith('k,t,X_d.x,X_d.z,X_r.x')
+    label, back = c.labelled_arrays(st, c.CONTROLLER_STATE_FIELDS, '/s')
+    assert label == 'fontsm_dob' and back['q_d'].tolist() == [0, 1, 2]
+    st.data = st.data[:-1]
+    with pytest.raises(c.MessageError, match='expected 20'):
+        c.labelled_arrays(st, c.CONTROLLER_STATE_FIELDS, '/s')
+
+
+@pytest.mark.unit
+def test_shipped_urdf_is_the_generator_output(repo_root):
+    from uam_control.ros.urdf import default_urdf
+    shipped = (repo_root / 'urdf' / 'uam_arm.urdf').read_text()
+    assert shipped == default_urdf(), (
+        'urdf/uam_arm.urdf is stale: regenerate it with '
+        '`python -m uam_control.ros.urdf -o urdf/uam_arm.urdf`')
+
+
+def _rot_axis(axis, angle):
+    """Rotation matrix about a unit axis (Rodrigues)."""
+    k = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+
+
+def _rpy(r, p, y):
+    return _rot_axis([0, 0, 1], y) @ _rot_axis([0, 1, 0], p) @ _rot_axis([1, 0, 0], r)
+
+
+def _urdf_fk(root, q, base='body', tip='gripper'):
+    """Compose the joint origins and rotations from ``base`` to ``tip`` (4x4)."""
+    joints = {j.find('child').get('link'): j for j in root.findall('joint')}
+    chain = []
+    link = tip
+    while link != base:
+        j = joints[link]
+        chain.append(j)
+        link = j.find('parent').get('link')
+    T = np.eye(4)
+    qi = iter(q)
+    for j in reversed(chain):
+        o = j.find('origin')
+        A = np.eye(4)
+        A[:3, :3] = _rpy(*map(float, o.get('rpy').split()))
+        A[:3, 3] = list(map(float, o.get('xyz').split()))
+        if j.get('type') == 'revolute':
+            R = np.eye(4)
+            R[:3, :3] = _rot_axis(list(map(float, j.find('axis').get('xyz').split())), next(qi))
+            A = A @ R
+        T = T @ A
+    return T
+
+
+@pytest.mark.unit
+def test_urdf_fk_matches_the_arm_model():
+    """The gripper point of the URDF chain (body frame) is ArmModel.fk at random angles, the
+    chain lies in the x-z plane, and masses and joint limits are those of the config."""
+    from uam_control.ros.urdf import make_urdf
+    cfg = load_config(profile=None)
+    root = ET.fromstring(make_urdf(cfg))
+    model = ArmModel(cfg.arm)
+    rng = np.random.default_rng(3)
+    lo, hi = np.array(cfg.arm.joint_lower), np.array(cfg.arm.joint_upper)
+    for q in rng.uniform(lo - 0.5, hi + 0.5, size=(50, 3)):
+        p = _urdf_fk(root, q)[:3, 3]
+        x, z = model.fk(q)
+        assert p == pytest.approx([x, 0.0, z], abs=1e-12)
+    # base_link (REP 103, z up) sees the body frame's gravity (+z body) pointing down
+    T = _urdf_fk(root, [], base='base_link', tip='body')
+    assert (T[:3, :3] @ [0, 0, 1]) == pytest.approx([0, 0, -1])
+    masses = {ln.get('name'): float(ln.find('inertial/mass').get('value'))
+              for ln in root.findall('link') if ln.find('inertial') is not None}
+    assert [masses[f'link_{i}'] for i in (1, 2, 3)] == list(cfg.arm.link_masses)
+    assert masses['gripper'] == cfg.arm.gripper_mass
+    limits = [root.find(f"joint[@name='joint_{i}']/limit") for i in (1, 2, 3)]
+    assert [float(lim.get('lower')) for lim in limits] == list(cfg.arm.joint_lower)
+    assert [float(lim.get('effort')) for lim in limits] == list(cfg.transmission.torque_limit)
+
+
+# ----------------------------------------------------------------------------- real runs
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_lockstep_separate_processes_equal_simulate(procs, tmp_path, override_file):
+    """Four processes (paper-form DOB, so /ee_accel is on the loop too) give simulate()'s numbers."""
+    case, ctrl, duration = 'case2', 'fontsm_dob', 0.3
+    files = default_files(override_file)
+    npz = tmp_path / 'run.npz'
+    common = dict(case=case, mode='lockstep')
+    procs.start('planner', node_argv('planner', files, **common))
+    procs.start('observer', node_argv('observer', files, **common))
+    procs.start('controller', node_argv('controller', files, **{'controller.algorithm': ctrl}, **common))
+    procs.start('plant', node_argv('plant', files, duration=duration, log_npz=npz, **common))
+    codes = wait_all(procs, ['plant', 'planner', 'observer', 'controller'], RUN_TIMEOUT)
+    assert codes == dict.fromkeys(codes, 0), procs.describe()
+    cfg = load_config(override_file)
+    assert cfg.controller.dob.form == 'paper' and cfg.disturbance.seed == 7
+    _, extras, meta = assert_same_as_simulate(npz, cfg, case, ctrl, duration)
+    assert meta['mode'] == 'lockstep'
+    assert extras['cmd_tick'].tolist() == list(range(301))   # every tick had its own command
+    assert 'run complete' in procs.stderr('controller')
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('case, ctrl', [('case1', 'pd_leso'), ('case2', 'fontsm')])
+def test_lockstep_composed_equals_simulate(procs, tmp_path, case, ctrl):
+    duration = 0.25
+    npz = tmp_path / 'run.npz'
+    procs.start('composed', node_argv('composed', default_files(), case=case, duration=duration,
+                                      log_npz=npz, **{'controller.algorithm': ctrl}))
+    assert procs.wait('composed', RUN_TIMEOUT) == 0, procs.describe()
+    assert_same_as_simulate(npz, load_config(), case, ctrl, duration)
+    err = procs.stderr('composed')
+    assert '[observer]' not in err      # FONTSM and PD-LESO run without the DOB
+    for node in ('plant', 'planner', 'controller'):
+        assert f'[{node}]: run complete' in err
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_realtime_composed_counts_commands(procs, tmp_path):
+    """Real time: the plant steps on the wall clock and accounts for every tick."""
+    from uam_control.ros.common import load_run_log
+    duration = 0.3
+    npz = tmp_path / 'rt.npz'
+    procs.start('composed', node_argv('composed', default_files(), case='case2', mode='realtime',
+                                      duration=duration, log_npz=npz,
+                                      **{'controller.algorithm': 'fontsm_dob'}))
+    assert procs.wait('composed', RUN_TIMEOUT) == 0, procs.describe()
+    result, extras, meta = load_run_log(npz)
+    n = meta['ticks']
+    assert n == 301 and meta['mode'] == 'realtime'
+    assert meta['on_time'] + meta['missing'] == n - 1      # ticks 1..N-1 (0: the handshake)
+    assert np.all(np.isfinite(result.q)) and np.all(np.isfinite(result.tau))
+    k = np.arange(n)
+    assert np.all(extras['cmd_tick'] <= k) and extras['cmd_tick'][0] == 0
+    assert 0.0 <= meta['within_1ms'] <= 1.0 and meta['overruns'] >= 0
+    # paced by the wall clock: never faster than real time (a lockstep plant would not wait)
+    assert meta['wall_time'] >= 0.95 * meta['sim_time']
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_killed_peer_ends_the_run_with_a_timeout(procs, tmp_path):
+    """Killing the controller mid-run: the plant stops with exit 3 naming the missing
+    command within the lockstep timeout, and the others stop too (no hang)."""
+    files = default_files()
+    common = dict(case='case2', lockstep_timeout=1.0)
+    procs.start('planner', node_argv('planner', files, **common))
+    procs.start('controller', node_argv('controller', files, **{'controller.algorithm': 'fontsm'},
+                                        **common))
+    procs.start('plant', node_argv('plant', files, duration=5.0, log_npz=tmp_path / 'x.npz', **common))
+    procs.wait_for_output('plant', 'running', RUN_TIMEOUT)
+    os.kill(procs.procs['controller'].pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    assert procs.wait('plant', 30) == 3
+    assert time.monotonic() - t0 < 15
+    err = procs.stderr('plant')
+    assert 'lockstep timeout: no /effort_command stamped tick' in err and 'within 1 s' in err
+    assert procs.wait('planner', 30) in (3, 4)   # told by /run_status, or its own timeout
+    assert not (tmp_path / 'x.npz').exists()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # lark, imported by rclpy
+def test_nan_command_is_rejected_with_a_clear_error(procs, tmp_path):
+    """A command with NaN ends the run (exit 1) with a message naming the topic and field."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+    from sensor_msgs.msg import JointState
+
+    from uam_control.ros.common import JOINT_NAMES, QOS_STREAM, TOPICS
+
+    procs.start('plant', node_argv('plant', default_files(), case='case2', duration=0.1))
+    ctx = Context()
+    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node('nan_sender', context=ctx)
+        pub = node.create_publisher(JointState, TOPICS['effort_command'], QOS_STREAM)
+        msg = JointState()
+        msg.name = list(JOINT_NAMES)
+        msg.effort = [0.0, math.nan, 0.0]       # stamp 0 = tick 0, the one the plant awaits
+        deadline = time.monotonic() + RUN_TIMEOUT
+        while procs.procs['plant'].poll() is None and time.monotonic() < deadline:
+            if pub.get_subscription_count():
+                pub.publish(msg)
+            time.sleep(0.1)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    assert procs.wait('plant', 10) == 1
+    assert '/effort_command.effort: values must be finite' in procs.stderr('plant')

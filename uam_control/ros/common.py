@@ -1,0 +1,720 @@
+"""What every node shares: topics and their QoS, message <-> array helpers, parameters,
+the lockstep protocol and the spin loop.
+
+Topics (all messages are standard common_interfaces types)
+----------------------------------------------------------
+========================  ==================================  =========================  ==========
+topic                     type                                publisher                  QoS
+========================  ==================================  =========================  ==========
+/clock                    rosgraph_msgs/Clock                 plant                      STREAM
+/joint_states             sensor_msgs/JointState              plant                      STREAM
+/motor_states             sensor_msgs/JointState              plant                      STREAM
+/contact_wrench           geometry_msgs/WrenchStamped         plant                      STREAM
+/ee_accel                 geometry_msgs/AccelStamped          plant                      STREAM
+/disturbance              geometry_msgs/WrenchStamped         plant                      STREAM
+/base_accel               geometry_msgs/AccelStamped          plant                      STREAM
+/plant_status             std_msgs/Float64MultiArray          plant                      STREAM
+/reference                trajectory_msgs/JointTrajectory     planner                    STREAM
+/plan                     trajectory_msgs/JointTrajectory     planner                    LATCHED
+/disturbance_estimate     geometry_msgs/WrenchStamped         observer                   STREAM
+/effort_command           sensor_msgs/JointState              controller                 STREAM
+/controller_state         std_msgs/Float64MultiArray          controller                 STREAM
+/run_status               std_msgs/String                     plant (any node on error)  STATUS
+========================  ==================================  =========================  ==========
+
+QoS: STREAM = reliable, keep_last 10, volatile in lockstep (nothing is lost; at most two
+ticks are in flight); in real time the loop topics (all STREAM topics but
+/controller_state, which the plant logs) use keep_last 1 (QOS_LATEST: the newest sample
+only, no backlog). LATCHED = reliable, keep_last 1,
+transient_local (a late subscriber still gets the plan, or the latest plant status). STATUS = reliable, keep_last 5,
+transient_local (a node that starts or joins late still learns that the run ended).
+
+Stamps and ticks
+----------------
+Every message of tick k is stamped ``t_k = k dt`` on the simulation timeline, the time the
+plant publishes on ``/clock`` (``k * round(dt * 1e9)`` ns). Nodes compute with
+``k * dt`` recovered from the stamp, exactly as :func:`uam_sim.simulate.simulate` does, and
+never read their own clock for a stamp, so a run does not depend on ``use_sim_time``
+(set it true, as the launcher does, so that logs and tools agree with the stamps).
+Frames: ``body`` is the quadrotor body frame of the model (x forward, z down); task
+vectors [x, z] go to the x and z fields of the geometry messages, y stays 0.
+
+Lockstep protocol
+-----------------
+The plant publishes tick k (``/clock`` first, then its measurements) and waits for the
+``/effort_command`` stamped k; the planner answers ``/clock`` k with ``/reference`` k, the
+observer answers the measurements k (after the command k-1) with
+``/disturbance_estimate`` k, the controller answers the full set of tick k with
+``/controller_state`` k and ``/effort_command`` k. Each node processes ticks strictly in
+order and caches its last answer: while the plant waits it re-publishes tick k every
+``resend_period`` s, and a node that sees a tick again re-publishes its cached answer (this
+covers the discovery race at start-up; in a healthy run nothing is re-sent after tick 0).
+Nothing for ``lockstep_timeout`` s (wall clock) ends the node with exit code 3 and a message
+naming the missing topic; before the first tick the limit is ``startup_timeout``.
+At the end the plant publishes ``done`` on ``/run_status`` and every node exits 0; a node
+that fails publishes ``failed <node>: <reason>`` and the others exit with code 4.
+"""
+from __future__ import annotations
+
+import array
+import functools
+import math
+import time
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Duration as DurationMsg
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import AccelStamped, WrenchStamped
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from uam_control.config import (ConfigError, describe_parameters, flatten, from_dict,
+                                load_config, to_dict, unflatten)
+
+# ----------------------------------------------------------------------------- names, QoS
+
+TOPICS = {
+    'clock': '/clock',
+    'joint_states': '/joint_states',
+    'motor_states': '/motor_states',
+    'contact_wrench': '/contact_wrench',
+    'ee_accel': '/ee_accel',
+    'disturbance': '/disturbance',
+    'base_accel': '/base_accel',
+    'plant_status': '/plant_status',
+    'reference': '/reference',
+    'plan': '/plan',
+    'disturbance_estimate': '/disturbance_estimate',
+    'effort_command': '/effort_command',
+    'controller_state': '/controller_state',
+    'run_status': '/run_status',
+}
+
+QOS_STREAM = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+#: The loop topics in real time: only the newest sample counts (a backlog of depth 10 at
+#: 1 kHz is 10 ms of stale data, which is what an overloaded loop then works through).
+QOS_LATEST = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+JOINT_NAMES = ('joint_1', 'joint_2', 'joint_3')
+MOTOR_NAMES = ('motor_1', 'motor_2', 'motor_3')
+#: /reference and /plan: the joint posture reference and the gripper point as two
+#: pseudo-joints (positions m, velocities m/s, accelerations m/s^2).
+REFERENCE_NAMES = JOINT_NAMES + ('gripper_x', 'gripper_z')
+BODY_FRAME = 'body'
+
+#: /controller_state entries, in order (the column dimension's label lists them).
+CONTROLLER_STATE_FIELDS = (('k', 1), ('t', 1), ('X_d', 2), ('X_r', 2), ('u', 2), ('s', 2),
+                           ('phi_hat', 2), ('w_hat', 2), ('q_d', 3), ('tau', 3))
+#: /plant_status entries, in order.
+PLANT_STATUS_FIELDS = (('k', 1), ('t', 1), ('duration', 1), ('ticks', 1), ('on_time', 1),
+                       ('late', 1), ('missing', 1), ('resent', 1), ('wall', 1), ('realtime', 1))
+
+MODES = ('lockstep', 'realtime')
+
+# exit codes shared by every node and the launcher
+EXIT_OK = 0
+EXIT_ERROR = 1        # an error in this node (bad configuration, bad message, exception)
+EXIT_TIMEOUT = 3      # lockstep timeout: a peer is missing
+EXIT_ABORTED = 4      # another node reported a failure on /run_status
+
+STATUS_DONE = 'done'
+STATUS_FAILED = 'failed'
+
+
+class MessageError(ValueError):
+    """A message that cannot be turned into the arrays a core object expects."""
+
+
+# ----------------------------------------------------------------------------- time
+
+def dt_nanoseconds(dt: float) -> int:
+    """The control period in whole nanoseconds; a period that is not one is refused."""
+    ns = dt * 1e9
+    if abs(ns - round(ns)) > 1e-6 * max(1.0, ns) or round(ns) <= 0:
+        raise ConfigError(f'simulation.dt = {dt!r}: must be a whole number of nanoseconds')
+    return int(round(ns))
+
+
+def tick_stamp(k: int, dt_ns: int) -> TimeMsg:
+    ns = int(k) * dt_ns
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_tick(stamp: TimeMsg, dt_ns: int, topic: str = 'message') -> int:
+    """The tick index k of a stamp ``k * dt``; a stamp between ticks is refused."""
+    ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    k, rem = divmod(ns, dt_ns)
+    if rem:
+        raise MessageError(f'{topic}: stamp {ns} ns is not a multiple of the period '
+                           f'{dt_ns} ns (not a tick of the simulation timeline)')
+    return int(k)
+
+
+# ----------------------------------------------------------------------------- arrays
+
+def _checked(values, n: int, what: str) -> list[float]:
+    """``values`` as a list of ``n`` finite floats, or a MessageError naming ``what``.
+
+    Plain Python (math.isfinite) rather than numpy: a few microseconds per message matter
+    at 1 kHz with a dozen messages per tick.
+    """
+    try:
+        vals = list(map(float, values.tolist() if isinstance(values, np.ndarray) else values))
+    except (TypeError, ValueError):
+        raise MessageError(f'{what}: not numbers: {values!r}') from None
+    if len(vals) != n:
+        raise MessageError(f'{what}: expected {n} values, got {len(vals)}')
+    if not all(map(math.isfinite, vals)):
+        raise MessageError(f'{what}: values must be finite, got {vals}')
+    return vals
+
+
+def _vec(values, n: int, what: str) -> np.ndarray:
+    """``values`` as a finite float64 vector of length ``n``, or a MessageError naming it."""
+    return np.array(_checked(values, n, what))
+
+
+def _darray(values, n: int, what: str) -> array.array:
+    """For a float64[] message field (an array.array is assigned without a per-item check)."""
+    return array.array('d', _checked(values, n, what))
+
+
+def joint_state_msg(stamp: TimeMsg, names: Sequence[str], position=None, velocity=None,
+                    effort=None) -> JointState:
+    """A JointState; each given field must have one finite value per name."""
+    n = len(names)
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(names)
+    if position is not None:
+        msg.position = _darray(position, n, 'JointState.position')
+    if velocity is not None:
+        msg.velocity = _darray(velocity, n, 'JointState.velocity')
+    if effort is not None:
+        msg.effort = _darray(effort, n, 'JointState.effort')
+    return msg
+
+
+def joint_state_arrays(msg: JointState, names: Sequence[str], fields: Iterable[str],
+                       topic: str) -> dict[str, np.ndarray]:
+    """The requested fields ('position', 'velocity', 'effort') of a JointState whose names
+    must be exactly ``names`` in that order."""
+    if list(msg.name) != list(names):
+        raise MessageError(f'{topic}: joint names {list(msg.name)} != expected {list(names)}')
+    return {f: _vec(getattr(msg, f), len(names), f'{topic}.{f}') for f in fields}
+
+
+def wrench_msg(stamp: TimeMsg, force_xz, frame: str = BODY_FRAME) -> WrenchStamped:
+    f = _checked(force_xz, 2, 'WrenchStamped force [x, z]')
+    msg = WrenchStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame
+    msg.wrench.force.x = f[0]
+    msg.wrench.force.z = f[1]
+    return msg
+
+
+def wrench_xz(msg: WrenchStamped, topic: str) -> np.ndarray:
+    f = msg.wrench.force
+    return _vec((f.x, f.z), 2, f'{topic}.wrench.force [x, z]')
+
+
+def accel_msg(stamp: TimeMsg, accel_xz, frame: str = BODY_FRAME) -> AccelStamped:
+    a = _checked(accel_xz, 2, 'AccelStamped linear [x, z]')
+    msg = AccelStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame
+    msg.accel.linear.x = a[0]
+    msg.accel.linear.z = a[1]
+    return msg
+
+
+def accel_xz(msg: AccelStamped, topic: str) -> np.ndarray:
+    a = msg.accel.linear
+    return _vec((a.x, a.z), 2, f'{topic}.accel.linear [x, z]')
+
+
+def _duration(t: float) -> DurationMsg:
+    ns = int(round(t * 1e9))
+    return DurationMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def reference_point(row: Mapping[str, Any], time_from_start: float = 0.0) -> JointTrajectoryPoint:
+    """A JointTrajectoryPoint over REFERENCE_NAMES from one plan sample (q_d, X_d, ...)."""
+    pt = JointTrajectoryPoint()
+    pt.positions = array.array('d', _checked(row['q_d'], 3, 'q_d') + _checked(row['X_d'], 2, 'X_d'))
+    pt.velocities = array.array('d', _checked(row['qd_d'], 3, 'qd_d')
+                                + _checked(row['Xd_d'], 2, 'Xd_d'))
+    pt.accelerations = array.array('d', _checked(row['qdd_d'], 3, 'qdd_d')
+                                   + _checked(row['Xdd_d'], 2, 'Xdd_d'))
+    pt.time_from_start = _duration(time_from_start)
+    return pt
+
+
+def reference_msg(stamp: TimeMsg, row: Mapping[str, Any]) -> JointTrajectory:
+    """/reference of one tick: a JointTrajectory with one point, stamped t_k."""
+    msg = JointTrajectory()
+    msg.header.stamp = stamp
+    msg.header.frame_id = BODY_FRAME
+    msg.joint_names = list(REFERENCE_NAMES)
+    msg.points = [reference_point(row)]
+    return msg
+
+
+def reference_arrays(msg: JointTrajectory, topic: str = '/reference') -> dict[str, np.ndarray]:
+    """The plan sample of a /reference message: X_d, Xd_d, Xdd_d (2,), q_d, qd_d, qdd_d (3,)."""
+    if list(msg.joint_names) != list(REFERENCE_NAMES):
+        raise MessageError(f'{topic}: joint_names {list(msg.joint_names)} != {list(REFERENCE_NAMES)}')
+    if len(msg.points) != 1:
+        raise MessageError(f'{topic}: expected exactly one point, got {len(msg.points)}')
+    pt = msg.points[0]
+    p = _vec(pt.positions, 5, f'{topic}.positions')
+    v = _vec(pt.velocities, 5, f'{topic}.velocities')
+    a = _vec(pt.accelerations, 5, f'{topic}.accelerations')
+    return {'q_d': p[:3], 'X_d': p[3:], 'qd_d': v[:3], 'Xd_d': v[3:], 'qdd_d': a[:3], 'Xdd_d': a[3:]}
+
+
+def labelled_msg(row_label: str, fields: Sequence[tuple[str, int]],
+                 values: Mapping[str, Any]) -> Float64MultiArray:
+    """A 1 x n Float64MultiArray: dim[0] (size 1) is labelled ``row_label``, dim[1] lists the
+    entries, comma-separated (``X_r.x,X_r.z,...``; scalars by name, vectors by component)."""
+    data = []
+    for name, n in fields:
+        v = values[name]
+        data.extend(_checked([v] if n == 1 and np.ndim(v) == 0 else v, n, f'{row_label}.{name}'))
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=row_label, size=1, stride=len(data)),
+                      MultiArrayDimension(label=column_labels(fields), size=len(data),
+                                          stride=len(data))]
+    msg.data = array.array('d', data)
+    return msg
+
+
+def _components(n: int) -> Sequence[str]:
+    return ('x', 'z') if n == 2 else tuple(str(i + 1) for i in range(n))
+
+
+@functools.lru_cache(maxsize=None)
+def column_labels(fields: tuple) -> str:
+    """``'k,t,X_d.x,X_d.z,...'``: the column label of a labelled array of ``fields``."""
+    labels = []
+    for name, n in fields:
+        labels.extend([name] if n == 1 else [f'{name}.{c}' for c in _components(n)])
+    return ','.join(labels)
+
+
+def labelled_arrays(msg: Float64MultiArray, fields: Sequence[tuple[str, int]],
+                    topic: str) -> tuple[str, dict[str, np.ndarray]]:
+    """(row label, {name: array}) of a :func:`labelled_msg`; the layout must match ``fields``."""
+    expected = column_labels(tuple(fields))
+    dims = msg.layout.dim
+    if len(dims) != 2 or dims[1].label != expected:
+        raise MessageError(f'{topic}: unexpected layout {[d.label for d in dims]} (expected the '
+                           f'columns {expected!r})')
+    total = sum(n for _, n in fields)
+    data = _vec(msg.data, total, f'{topic}.data')
+    out, i = {}, 0
+    for name, n in fields:
+        out[name] = data[i:i + n]
+        i += n
+    return dims[0].label, out
+
+
+# ----------------------------------------------------------------------------- parameters
+
+_UNITS = {name: (unit, desc) for name, unit, desc in describe_parameters()}
+
+#: Config sections each node declares as ROS parameters.
+NODE_SECTIONS = {
+    'plant': ('case', 'case1', 'case2', 'arm', 'transmission', 'target', 'disturbance', 'simulation'),
+    'planner': ('case', 'case1', 'case2', 'arm', 'simulation'),
+    'observer': ('arm', 'transmission', 'simulation', 'controller.dob'),
+    'controller': ('arm', 'transmission', 'simulation', 'impedance', 'controller'),
+}
+
+
+def _in_sections(key: str, sections: Sequence[str]) -> bool:
+    return any(key == s or key.startswith(s + '.') for s in sections)
+
+
+def _plain(value):
+    """A ROS parameter value as plain Python (arrays as lists)."""
+    if isinstance(value, (str, bytes, bool, int, float)) or value is None:
+        return value
+    return list(value)
+
+
+def declare_config(node: Node, sections: Sequence[str]):
+    """Declare the Config parameters of ``sections`` on ``node`` and build the Config.
+
+    First the parameter ``profile`` (``tuned``, ``paper`` or ``none``) selects the shipped
+    defaults (config/uam.yaml plus config/profile_<profile>.yaml); every key of the sections
+    is declared with that default (dynamically typed, so ``[1, 2]`` for a float list is
+    fine: the Config validates and names a bad value), and what the params files and ``-p``
+    give wins. Keys outside ``sections`` do not affect this node; they keep the defaults.
+
+    Returns the validated Config; raises ConfigError.
+    """
+    profile = node.declare_parameter(
+        'profile', 'tuned', ParameterDescriptor(
+            description='gain profile whose shipped defaults the parameters start from: '
+                        'tuned, paper or none (config/uam.yaml alone)')).value
+    base = load_config(profile=None if profile in ('none', '') else profile)
+    flat = flatten(to_dict(base))
+    for key in sorted(flat):
+        if not _in_sections(key, sections):
+            continue
+        unit, desc = _UNITS.get(key, ('', ''))
+        descriptor = ParameterDescriptor(description=f'{desc} [{unit}]' if unit else desc,
+                                         dynamic_typing=True)
+        flat[key] = _plain(node.declare_parameter(key, flat[key], descriptor).value)
+    return from_dict(unflatten(flat))
+
+
+def declare(node: Node, name: str, default, description: str):
+    """Declare one run-level parameter and return its value."""
+    descriptor = ParameterDescriptor(description=description, dynamic_typing=True)
+    return _plain(node.declare_parameter(name, default, descriptor).value)
+
+
+def declare_run_parameters(node: Node) -> dict[str, Any]:
+    """Parameters every node has: mode and the lockstep time limits (wall-clock seconds)."""
+    p = {
+        'mode': declare(node, 'mode', 'lockstep', 'lockstep (deterministic, sim time) or realtime '
+                        '(the plant steps on a 1/dt wall-clock timer)'),
+        'lockstep_timeout': declare(node, 'lockstep_timeout', 5.0,
+                                    'wall-clock seconds without the awaited message before the node '
+                                    'ends the run (exit code 3)'),
+        'startup_timeout': declare(node, 'startup_timeout', 30.0,
+                                   'wall-clock seconds to wait for the first tick (peers starting)'),
+    }
+    if p['mode'] not in MODES:
+        raise ConfigError(f"mode = {p['mode']!r}: must be one of {', '.join(MODES)}")
+    for k in ('lockstep_timeout', 'startup_timeout'):
+        if isinstance(p[k], bool) or not (isinstance(p[k], (int, float)) and math.isfinite(p[k])
+                                         and p[k] > 0):
+            raise ConfigError(f'{k} = {p[k]!r}: must be a number > 0 (s)')
+        p[k] = float(p[k])
+    return p
+
+
+# ----------------------------------------------------------------------------- run protocol
+
+class RunNode(Node):
+    """A node that takes part in one run: /run_status, time limits, an exit code.
+
+    Subclasses call :meth:`touch` whenever the awaited input arrives, set
+    :attr:`waiting_for` to a description of what they wait for, and :meth:`fail` or
+    :meth:`finish`. The spin loop (:func:`spin_nodes`) calls :meth:`check` periodically.
+    """
+
+    def __init__(self, name: str, **kwargs):
+        super().__init__(name, **kwargs)
+        self.exit_code: int | None = None
+        self.reason = ''
+        self.run = declare_run_parameters(self)
+        #: QoS of the loop topics: every sample in lockstep, the newest in real time
+        self.qos = QOS_STREAM if self.run['mode'] == 'lockstep' else QOS_LATEST
+        self.started = False           # saw the first tick
+        self.t_created = time.monotonic()
+        self.t_last = self.t_created   # last awaited input
+        self.waiting_for = 'the first tick from the plant (/clock, /joint_states)'
+        self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
+        self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
+
+    # -- status ------------------------------------------------------------------------
+    def _on_status(self, msg: String) -> None:
+        if self.exit_code is not None:
+            return
+        text = msg.data
+        if text == STATUS_DONE:
+            self.finish()
+        elif text.startswith(STATUS_FAILED):
+            self.exit_code = EXIT_ABORTED
+            self.reason = f'run aborted: {text}'
+            self.get_logger().error(self.reason)
+
+    def touch(self) -> None:
+        self.t_last = time.monotonic()
+        self.started = True
+
+    def finish(self, message: str = 'run complete') -> None:
+        if self.exit_code is None:
+            self.exit_code = EXIT_OK
+            self.reason = message
+            self.get_logger().info(message)
+
+    def fail(self, code: int, message: str) -> None:
+        """End this node with ``code`` and tell the others (``failed <node>: message``)."""
+        if self.exit_code is not None:
+            return
+        self.exit_code = code
+        self.reason = message
+        self.get_logger().error(message)
+        self.status_pub.publish(String(data=f'{STATUS_FAILED} {self.get_name()}: {message}'))
+
+    def check(self, now: float) -> None:
+        """Time limits (wall clock); called by the spin loop."""
+        if self.exit_code is not None:
+            return
+        if not self.started:
+            limit = self.run['startup_timeout']
+            if now - self.t_created > limit:
+                self.fail(EXIT_TIMEOUT, f'startup timeout: no {self.awaiting()} within {limit:g} s')
+            return
+        limit = self.run['lockstep_timeout']
+        if now - self.t_last > limit:
+            self.fail(EXIT_TIMEOUT, f'lockstep timeout: no {self.awaiting()} within {limit:g} s')
+
+    def awaiting(self) -> str:
+        """What this node waits for, for the timeout message."""
+        return self.waiting_for
+
+    def deadline(self) -> float | None:
+        """time.monotonic() at which :meth:`on_deadline` must run (real-time stepping), or None."""
+        return None
+
+    def on_deadline(self, now: float) -> None:
+        """Called by the spin loop once :meth:`deadline` has passed."""
+
+    def interrupted(self) -> None:
+        """Called once when the process is interrupted (SIGINT) before the run ended."""
+        if self.exit_code is None:
+            self.get_logger().info('interrupted')
+
+    def flush_status(self, timeout: float = 2.0) -> None:
+        """Give /run_status time to reach the others before the process exits."""
+        from rclpy.duration import Duration
+        try:
+            self.status_pub.wait_for_all_acked(Duration(seconds=timeout))
+        except Exception:  # noqa: BLE001 - best effort at shutdown
+            pass
+
+
+class TickBuffer:
+    """Inputs of each tick, collected until every required one has arrived.
+
+    Messages of one tick come on several topics, whose relative order DDS does not keep;
+    a node computes tick k only when all of them are in.
+    """
+
+    def __init__(self, required: Iterable[str]):
+        self.required = frozenset(required)
+        self.ticks: dict[int, dict[str, Any]] = {}
+
+    def put(self, k: int, name: str, value) -> None:
+        self.ticks.setdefault(k, {})[name] = value
+
+    def ready(self, k: int) -> bool:
+        return k in self.ticks and self.required <= self.ticks[k].keys()
+
+    def missing(self, k: int) -> list[str]:
+        return sorted(self.required - self.ticks.get(k, {}).keys())
+
+    def newest_ready(self) -> int | None:
+        done = [k for k in self.ticks if self.ready(k)]
+        return max(done) if done else None
+
+    def pop(self, k: int) -> dict[str, Any]:
+        return self.ticks.pop(k)
+
+    def drop_through(self, k: int) -> None:
+        for old in [j for j in self.ticks if j <= k]:
+            del self.ticks[old]
+
+    def lowest(self) -> int | None:
+        return min(self.ticks) if self.ticks else None
+
+
+# ----------------------------------------------------------------------------- run log
+
+def save_run_log(path, arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> None:
+    """Write a run log: one array per SimResult field (plus extras), ``meta`` as JSON."""
+    import json
+    import os
+    from pathlib import Path
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + '.part')
+    with open(tmp, 'wb') as f:
+        np.savez(f, meta=np.array(json.dumps(dict(meta), default=float)), **arrays)
+    os.replace(tmp, p)  # a reader never sees half a file
+
+
+def load_run_log(path):
+    """Read a run log written by the plant node: (SimResult, extras dict, meta dict).
+
+    ``t`` is rebuilt as ``k dt``; extras are the arrays that are not SimResult fields
+    (cmd_tick, cmd_latency, wall, w_hat, tau_controller).
+    """
+    import json
+
+    from uam_control.result import SimResult
+    with np.load(path, allow_pickle=False) as z:
+        meta = json.loads(str(z['meta']))
+        arrays = {k: z[k] for k in z.files if k != 'meta'}
+    n = arrays['q'].shape[0]
+    arrays['t'] = np.arange(n) * float(meta['dt'])
+    fields = {k: arrays[k] for k in SimResult.ARRAY_FIELDS}
+    extras = {k: v for k, v in arrays.items() if k not in SimResult.ARRAY_FIELDS}
+    slim = {k: v for k, v in meta.items() if k != 'config'}
+    result = SimResult(case=meta['case'], controller=meta['controller'], meta=slim, **fields)
+    return result, extras, meta
+
+
+def make_executor(context=None):
+    """The EventsExecutor (3-4x faster here), or the SingleThreadedExecutor without it.
+
+    Only ``spin_once`` is used: EventsExecutor.spin() of this rclpy never runs a callback.
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
+               linger: float = 2.0) -> int:
+    """Spin ``nodes`` on one executor until they have all ended; return the exit code.
+
+    A node that fails ends the loop for all (after ``linger`` s for the others to see the
+    status). Exceptions from callbacks end the run with EXIT_ERROR, named after the node.
+    The result is the first failing node's code, else 0. Raises KeyboardInterrupt through.
+    """
+    import rclpy
+    executor = executor or make_executor()
+    for n in nodes:
+        executor.add_node(n)
+    next_check = 0.0
+    failed_at = None
+    # Real-time stepping is driven from here rather than by an rclpy timer: an overrun timer
+    # fires back to back and starves the subscriptions; here each period is one call and
+    # the messages of the loop are served between periods.
+    timed = [n for n in nodes if type(n).deadline is not RunNode.deadline]
+    while True:
+        timeout = poll
+        if timed:
+            now = time.monotonic()
+            for n in timed:
+                d = n.deadline()
+                if d is not None:
+                    if d <= now:
+                        _guarded(n, n.on_deadline, now, nodes)
+                        d = n.deadline()
+                    if d is not None:
+                        timeout = min(timeout, max(0.0, d - time.monotonic()))
+        try:
+            executor.spin_once(timeout_sec=timeout)
+        except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a callback raised: end the run loudly
+            culprit = _culprit(nodes, exc)
+            culprit.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
+        now = time.monotonic()
+        if now >= next_check:
+            next_check = now + poll
+            for n in nodes:
+                n.check(now)
+            codes = [n.exit_code for n in nodes]
+            if all(c is not None for c in codes):
+                break
+            if any(c not in (None, EXIT_OK) for c in codes):
+                failed_at = failed_at or now
+                if now - failed_at > linger:
+                    break
+            if not rclpy.ok():
+                break
+    for n in nodes:
+        if n.exit_code not in (None, EXIT_OK):
+            n.flush_status(0.5)
+    bad = [n for n in nodes if n.exit_code not in (None, EXIT_OK, EXIT_ABORTED)]
+    if bad:
+        return bad[0].exit_code
+    if any(n.exit_code == EXIT_ABORTED for n in nodes):
+        return EXIT_ABORTED
+    return EXIT_OK if all(n.exit_code == EXIT_OK for n in nodes) else EXIT_ERROR
+
+
+def _guarded(node: RunNode, fn, now: float, nodes) -> None:
+    try:
+        fn(now)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as exc:  # noqa: BLE001
+        node.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
+
+
+def _culprit(nodes: Sequence[RunNode], exc: BaseException) -> RunNode:
+    """The node whose code raised ``exc`` (from the traceback), else the first node."""
+    tb = exc.__traceback__
+    found = None
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get('self')
+        if any(obj is n for n in nodes):
+            found = obj
+        tb = tb.tb_next
+    return found or nodes[0]
+
+
+def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
+    """The shared ``main()``: -h/--help before rclpy.init, spin, clean shutdown.
+
+    ``make_nodes()`` returns the nodes to spin (created after rclpy.init). A ConfigError
+    (a user mistake) is reported in one line without a traceback.
+    """
+    import argparse
+    import sys
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if argv is None else argv
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description,
+        epilog='ROS arguments follow --ros-args (e.g. --params-file config/uam.yaml '
+               '-p use_sim_time:=true); see the module docstring for topics and parameters.')
+    parser.parse_args(remove_ros_args(argv)[1:])
+
+    rclpy.init(args=argv)
+    nodes = []
+    code = EXIT_ERROR
+    try:
+        nodes = make_nodes()
+        code = spin_nodes(nodes)
+        # nodes that only relayed another's failure first: the last line names the culprit
+        failed = sorted((n for n in nodes if n.exit_code not in (None, EXIT_OK)),
+                        key=lambda n: n.exit_code != EXIT_ABORTED)
+        for n in failed:
+            print(f'{prog}: node {n.get_name()!r} failed (exit {n.exit_code}): {n.reason}',
+                  file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # SIGINT is how the launcher ends a node that outlived the run: not a failure.
+        code = EXIT_OK
+        for n in nodes:
+            n.interrupted()
+    except (ConfigError, MessageError) as exc:
+        print(f'{prog}: {exc}', file=sys.stderr)
+        code = EXIT_ERROR
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return code

@@ -1,0 +1,48 @@
+"""All nodes of a run composed in one process, on one executor.
+
+Hosts the controller, the planner, the plant and, when the controller uses it (FONTSM-DOB),
+the observer: the same node classes, topics, QoS and parameters as the separate
+executables (see their module docstrings), spun together on
+``rclpy.experimental.EventsExecutor`` (with ``spin_once``; its ``spin()`` never runs a
+callback in this rclpy). One process avoids the inter-process hops: about 3-4x faster in
+lockstep and the only way the 1 kHz real-time loop keeps up on two cores.
+
+Every ``-p`` and ``--params-file`` applies to all hosted nodes (each declares what it
+uses). The process ends with the plant's run: exit 0 when it completed, else the exit
+code of the first node that failed (3 a lockstep timeout, 1 an error), with a line
+``composed: node '<name>' failed (exit <code>): <reason>`` on stderr.
+
+Parameters of its own: ``observer`` (string: auto | on | off, default auto = only when the
+controller uses the estimate).
+"""
+from __future__ import annotations
+
+import sys
+
+from uam_control.ros.common import declare, run_main
+from uam_control.ros.controller_node import ControllerNode
+from uam_control.ros.observer_node import ObserverNode
+from uam_control.ros.planner_node import PlannerNode
+from uam_sim.ros.plant_node import PlantNode
+
+
+def make_nodes() -> list:
+    from uam_control.config import ConfigError
+    controller = ControllerNode()
+    want = declare(controller, 'observer', 'auto',
+                   'composed only: host the observer (auto: when the controller uses it, on, off)')
+    if want not in ('auto', 'on', 'off'):
+        raise ConfigError(f"observer = {want!r}: must be auto, on or off")
+    nodes = [controller, PlannerNode()]
+    if want == 'on' or (want == 'auto' and controller.uses_observer):
+        nodes.append(ObserverNode())
+    nodes.append(PlantNode())  # last: its first tick goes out when the others exist
+    return nodes
+
+
+def main(argv=None) -> int:
+    return run_main('composed', __doc__.splitlines()[0], make_nodes, argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,182 @@
+"""Controller node: FONTSM-DOB, FONTSM or PD-LESO (:func:`uam_control.controllers.make_controller`).
+
+Tick k: with the measurements of tick k (q, qdot, F_e), the reference of tick k and, for
+FONTSM-DOB, the observer's Phi_hat_k, it runs ``controller.step`` and publishes the state
+and then the command, both stamped t_k. In lockstep it computes every tick in order once
+all its inputs are in; in real time it computes the newest tick whose measurements
+(joint states, contact wrench) are in, skipping older ones, with the newest reference and
+estimate it has (held, possibly from an earlier tick).
+
+Publishes
+---------
+/effort_command (sensor_msgs/JointState, STREAM, stamp t_k)
+    joint_1..3 effort: motor torque command tau_k (N m, before the plant's saturation).
+/controller_state (std_msgs/Float64MultiArray, STREAM)
+    A 1 x 20 array; dim[0].label is the algorithm, dim[1].label the columns:
+    k, t (s), X_d.x/.z (m, planned), X_r.x/.z (m, impedance-shaped reference), u.x/.z (N,
+    Cartesian control), s.x/.z (sliding variable; 0 for PD-LESO), phi_hat.x/.z (N,
+    disturbance estimate used: the observer's for FONTSM-DOB, the LESO's for PD-LESO, 0 for
+    FONTSM), w_hat.x/.z (m/s^2, the same in acceleration units), q_d.1..3 (rad), tau.1..3 (N m).
+/run_status (std_msgs/String, STATUS): only ``failed controller: <reason>``.
+
+Subscribes
+----------
+/joint_states (sensor_msgs/JointState, STREAM), /contact_wrench (geometry_msgs/WrenchStamped,
+STREAM), /reference (trajectory_msgs/JointTrajectory, STREAM), /disturbance_estimate
+(geometry_msgs/WrenchStamped, STREAM; FONTSM-DOB only), /run_status (std_msgs/String, STATUS).
+
+Parameters
+----------
+controller.algorithm (string: fontsm_dob, fontsm or pd_leso) and the other Config sections
+arm.*, transmission.*, simulation.*, impedance.*, controller.* (``profile`` picks the shipped
+defaults). mode, lockstep_timeout, startup_timeout (see common.py).
+"""
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from uam_control.controllers import Reference, make_controller
+from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
+                                    QOS_STREAM, TOPICS, RunNode, TickBuffer, declare_config,
+                                    dt_nanoseconds, joint_state_arrays, joint_state_msg,
+                                    labelled_msg, reference_arrays, run_main, stamp_tick,
+                                    wrench_xz)
+
+_SOURCES = {'q': '/joint_states from the plant', 'F_e': '/contact_wrench from the plant',
+            'ref': '/reference from the planner', 'phi_hat': '/disturbance_estimate from the observer'}
+
+
+class ControllerNode(RunNode):
+    def __init__(self, **kwargs):
+        super().__init__('controller', **kwargs)
+        cfg = declare_config(self, NODE_SECTIONS['controller'])
+        self.dt = cfg.simulation.dt
+        self.dt_ns = dt_nanoseconds(self.dt)
+        self.algorithm = cfg.controller.algorithm
+        self.ctrl = make_controller(cfg, self.algorithm)
+        self.ctrl.reset()
+        self.uses_observer = self.ctrl.uses_observer
+        self.lockstep = self.run['mode'] == 'lockstep'
+        self.buf = TickBuffer(('q', 'F_e', 'ref') + (('phi_hat',) if self.uses_observer else ()))
+        self.last_k = -1
+        self.last_out = ()
+        self.held: dict = {}      # real time: the newest reference and estimate
+        self.waiting_for = '/joint_states from the plant'
+        q = self.qos
+        self.pub_cmd = self.create_publisher(JointState, TOPICS['effort_command'], q)
+        self.pub_state = self.create_publisher(Float64MultiArray, TOPICS['controller_state'],
+                                               QOS_STREAM)
+        self.create_subscription(JointState, TOPICS['joint_states'], self._on_joints, q)
+        self.create_subscription(WrenchStamped, TOPICS['contact_wrench'], self._on_wrench, q)
+        self.create_subscription(JointTrajectory, TOPICS['reference'], self._on_reference, q)
+        if self.uses_observer:
+            self.create_subscription(WrenchStamped, TOPICS['disturbance_estimate'],
+                                     self._on_estimate, q)
+        self.get_logger().info(f'{self.algorithm}'
+                               + (' (with /disturbance_estimate)' if self.uses_observer else ''))
+
+    # ------------------------------------------------------------------ inputs
+    def _tick(self, stamp, topic: str) -> int | None:
+        k = stamp_tick(stamp, self.dt_ns, topic)
+        return None if k <= self.last_k else k
+
+    def _on_joints(self, msg: JointState) -> None:
+        k = self._tick(msg.header.stamp, TOPICS['joint_states'])
+        if k is None:  # the plant re-sent a tick: answer again with the last command
+            for pub, out in self.last_out:
+                pub.publish(out)
+            return
+        v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), TOPICS['joint_states'])
+        self.buf.put(k, 'q', (v['position'], v['velocity'], msg.header.stamp))
+        self._arrived(k)
+
+    def _on_wrench(self, msg: WrenchStamped) -> None:
+        k = self._tick(msg.header.stamp, TOPICS['contact_wrench'])
+        if k is not None:
+            self.buf.put(k, 'F_e', wrench_xz(msg, TOPICS['contact_wrench']))
+            self._arrived(k)
+
+    def _on_reference(self, msg: JointTrajectory) -> None:
+        k = self._tick(msg.header.stamp, TOPICS['reference'])
+        if k is not None:
+            self.buf.put(k, 'ref', reference_arrays(msg, TOPICS['reference']))
+            self._arrived(k)
+
+    def _on_estimate(self, msg: WrenchStamped) -> None:
+        k = self._tick(msg.header.stamp, TOPICS['disturbance_estimate'])
+        if k is not None:
+            self.buf.put(k, 'phi_hat', wrench_xz(msg, TOPICS['disturbance_estimate']))
+            self._arrived(k)
+
+    # ------------------------------------------------------------------ one tick
+    def _arrived(self, k: int) -> None:
+        self.touch()
+        if self.exit_code is not None:
+            return
+        if not self.lockstep:
+            self._arrived_realtime()
+            return
+        while True:
+            k = self.last_k + 1 if self.last_k >= 0 else self.buf.lowest()
+            if k is None or not self.buf.ready(k):
+                return
+            if self.last_k < 0 and k > 0:
+                self.get_logger().warning(f'joined the run at tick {k}')
+            self._compute(k, self.buf.pop(k))
+            self.buf.drop_through(k)
+
+    def _arrived_realtime(self) -> None:
+        """Real time: the newest tick whose measurements (joint states and contact wrench)
+        are in is computed at once, with the newest reference and estimate received (held,
+        possibly of an earlier tick): a late planner or observer delays nothing."""
+        for name in ('ref', 'phi_hat'):
+            for j in sorted(self.buf.ticks):
+                if name in self.buf.ticks[j]:
+                    self.held[name] = self.buf.ticks[j].pop(name)
+        done = [j for j, v in self.buf.ticks.items() if 'q' in v and 'F_e' in v]
+        if not done or 'ref' not in self.held or (self.uses_observer and 'phi_hat' not in self.held):
+            return
+        k = max(done)
+        inputs = dict(self.buf.pop(k), **self.held)
+        self.buf.drop_through(k)
+        self._compute(k, inputs)
+
+    def _compute(self, k: int, inp: dict) -> None:
+        q, qd, stamp = inp['q']
+        r = inp['ref']
+        ref = Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
+        phi_in = inp.get('phi_hat')
+        tau = self.ctrl.step(q, qd, inp['F_e'], ref, phi_hat=phi_in)
+        info = self.ctrl.info
+        zeros = np.zeros(2)
+        # what simulate() records as phi_hat: the observer's estimate for FONTSM-DOB
+        phi_hat = phi_in if self.uses_observer else info.get('phi_hat', zeros)
+        state = labelled_msg(self.algorithm, CONTROLLER_STATE_FIELDS, {
+            'k': k, 't': k * self.dt, 'X_d': ref.X_d, 'X_r': info['X_r'], 'u': info['u'],
+            's': info.get('s', zeros), 'phi_hat': phi_hat, 'w_hat': info.get('w_hat', zeros),
+            'q_d': ref.q_d, 'tau': tau})
+        cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
+        self.last_k = k
+        self.last_out = ((self.pub_state, state), (self.pub_cmd, cmd))
+        self.pub_state.publish(state)
+        self.pub_cmd.publish(cmd)
+
+    def awaiting(self) -> str:
+        k = self.last_k + 1
+        missing = self.buf.missing(k)
+        what = ', '.join(_SOURCES[m] for m in missing) if missing else 'the inputs'
+        return f'{what} for tick {k}'
+
+
+def main(argv=None) -> int:
+    return run_main('controller', __doc__.splitlines()[0], lambda: [ControllerNode()], argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,94 @@
+"""Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.plan_case`).
+
+At start it computes the plan on the tick grid (``CartesianPlan.sample_grid``, bit-identical
+to ``sample(k dt)``) and latches it on ``/plan``. Each ``/clock`` t_k from the plant is
+answered with ``/reference`` stamped t_k (message-driven: under sim time a timer would fire
+once per clock jump, not once per period). Beyond the plan's duration it samples the plan
+(held at the goal).
+
+Publishes
+---------
+/reference (trajectory_msgs/JointTrajectory, STREAM, stamp t_k, frame body)
+    One point over joint_names joint_1, joint_2, joint_3, gripper_x, gripper_z:
+    positions [q_d (rad), X_d (m)], velocities [qd_d, Xd_d], accelerations [qdd_d, Xdd_d].
+    time_from_start = 0.
+/plan (trajectory_msgs/JointTrajectory, LATCHED, stamp 0)
+    The same layout, one point per tick k = 0..duration/dt, time_from_start = k dt.
+/run_status (std_msgs/String, STATUS): only ``failed planner: <reason>``.
+
+Subscribes
+----------
+/clock (rosgraph_msgs/Clock, STREAM), /run_status (std_msgs/String, STATUS).
+
+Parameters
+----------
+case, case1.*, case2.*, arm.*, simulation.* (Config sections; ``profile`` picks the
+shipped defaults). mode, lockstep_timeout, startup_timeout (see common.py).
+"""
+from __future__ import annotations
+
+import sys
+
+from rosgraph_msgs.msg import Clock as ClockMsg
+from trajectory_msgs.msg import JointTrajectory
+
+from uam_control.ros.common import (BODY_FRAME, NODE_SECTIONS, QOS_LATCHED,
+                                    REFERENCE_NAMES, TOPICS, RunNode, declare_config,
+                                    dt_nanoseconds, reference_msg, reference_point, run_main,
+                                    stamp_tick)
+from uam_control.trajectory import plan_case
+from uam_sim.arm import ArmModel
+
+
+class PlannerNode(RunNode):
+    def __init__(self, **kwargs):
+        super().__init__('planner', **kwargs)
+        cfg = declare_config(self, NODE_SECTIONS['planner'])
+        self.dt = cfg.simulation.dt
+        self.dt_ns = dt_nanoseconds(self.dt)
+        cp = cfg.case_params()
+        self.plan = plan_case(ArmModel(cfg.arm), cp)
+        self.grid = self.plan.sample_grid(self.dt)
+        self.n_grid = self.grid.t.shape[0]
+        self.last_k = -1
+        self.last_msg = None
+        self.waiting_for = '/clock from the plant'
+        self.pub_ref = self.create_publisher(JointTrajectory, TOPICS['reference'], self.qos)
+        self.pub_plan = self.create_publisher(JointTrajectory, TOPICS['plan'], QOS_LATCHED)
+        self.create_subscription(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
+        self.pub_plan.publish(self._plan_msg())
+        self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
+
+    def _row(self, k: int) -> dict:
+        if k < self.n_grid:
+            g = self.grid
+            return {f: getattr(g, f)[k] for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d')}
+        return self.plan.sample(k * self.dt).as_dict()
+
+    def _plan_msg(self) -> JointTrajectory:
+        msg = JointTrajectory()
+        msg.header.frame_id = BODY_FRAME
+        msg.joint_names = list(REFERENCE_NAMES)
+        msg.points = [reference_point(self._row(k), float(t)) for k, t in enumerate(self.grid.t)]
+        return msg
+
+    def _on_clock(self, msg: ClockMsg) -> None:
+        if self.exit_code is not None:
+            return
+        k = stamp_tick(msg.clock, self.dt_ns, TOPICS['clock'])
+        self.touch()
+        if k <= self.last_k:       # the plant re-sent a tick: answer again
+            if self.last_msg is not None:
+                self.pub_ref.publish(self.last_msg)
+            return
+        self.last_k = k
+        self.last_msg = reference_msg(msg.clock, self._row(k))
+        self.pub_ref.publish(self.last_msg)
+
+
+def main(argv=None) -> int:
+    return run_main('planner', __doc__.splitlines()[0], lambda: [PlannerNode()], argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

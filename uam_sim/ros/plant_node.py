@@ -1,0 +1,406 @@
+"""Plant node: the simulated cable-driven arm on the hovering quadrotor (:class:`uam_sim.plant.Plant`).
+
+The plant is the clock of a run. It publishes tick k (``/clock`` first, then every
+measurement of tick k, all stamped ``t_k = k dt``), then
+
+* ``mode: lockstep`` (default): waits for the ``/effort_command`` stamped k, applies it
+  over one period and publishes tick k+1. Deterministic: the same numbers as the
+  in-process :func:`uam_sim.simulate.simulate`. While it waits it re-publishes tick k every
+  ``resend_period`` s (start-up discovery race); after ``lockstep_timeout`` s it ends the
+  run with exit code 3 naming the missing command.
+* ``mode: realtime``: after the same handshake on tick 0, steps every dt of wall-clock
+  (monotonic) time with the newest command (zero-order hold). Over ticks 1..N-1 it counts
+  commands on time (stamped with the tick being stepped), missing (an older command held),
+  late (arrived after their tick was stepped) and overruns (a period that started more
+  than one period late; the schedule then restarts from now, no catch-up burst). The
+  periods are run by the spin loop (``RunNode.deadline``), not by an rclpy timer, whose
+  back-to-back firing after an overrun starves the subscriptions. No command at all for
+  ``lockstep_timeout`` s ends the run.
+
+After the last tick (``duration``) it writes the log ``log_npz`` (if set), publishes
+``done`` on ``/run_status`` and exits 0.
+
+The log (:func:`uam_control.ros.common.save_run_log`, read back by ``load_run_log`` as a
+SimResult): per tick k, the plant's own signals (X, Xdot, F_e, q, qdot, theta, disturbance,
+base_accel; tau = the command applied at tick k, tau_applied after the saturation) and the
+controller's /controller_state of tick k (Xd, Xr, u, s, phi_hat, q_ref, w_hat,
+tau_controller); extras cmd_tick (tick of the command applied), cmd_latency (s, state k
+sent -> command k received), wall (s), controller_state_received; ``meta`` (JSON): case,
+controller, dt, seed, torque_limit, mode, ticks, speed, wall_time, sim_time, the real-time
+counts, within_1ms, latency_p50/p99 and the plant's whole configuration. In real time a
+tick the controller skipped holds the previous controller state.
+
+Publishes
+---------
+/clock (rosgraph_msgs/Clock, STREAM)
+    t_k, before the measurements of tick k.
+/joint_states (sensor_msgs/JointState, STREAM)
+    joint_1..3: position q (rad), velocity qdot (rad/s), effort = motor torque applied
+    over the period that ended at t_k (N m, after the saturation).
+/motor_states (sensor_msgs/JointState, STREAM)
+    motor_1..3: position theta, velocity thetadot (motor side of the cables, rad, rad/s).
+/contact_wrench (geometry_msgs/WrenchStamped, STREAM, frame body)
+    force.x, force.z: F_e, the force of the gripper on the target (N; wrist sensor).
+/ee_accel (geometry_msgs/AccelStamped, STREAM, frame body)
+    linear.x, .z: gripper acceleration Xdd (m/s^2), for the paper-form observer.
+/disturbance (geometry_msgs/WrenchStamped, STREAM, frame body)
+    force.x, .z: the injected disturbance force at the gripper (N), ground truth.
+/base_accel (geometry_msgs/AccelStamped, STREAM, frame body)
+    linear.x, .z: the injected hover acceleration of the quadrotor (m/s^2), ground truth.
+/plant_status (std_msgs/Float64MultiArray, LATCHED)
+    every 100 ticks and at the end; columns k, t, duration, ticks, on_time, late, missing,
+    resent, wall, realtime (see common.PLANT_STATUS_FIELDS).
+/run_status (std_msgs/String, STATUS)
+    ``done`` at the end, ``failed plant: <reason>`` on a failure.
+
+Subscribes
+----------
+/effort_command (sensor_msgs/JointState, STREAM): joint_1..3 effort = motor torque command
+    (N m) for the period starting at its stamp.
+/controller_state (std_msgs/Float64MultiArray, STREAM): logged (X_d, X_r, u, s, phi_hat ...).
+/run_status (std_msgs/String, STATUS).
+
+Parameters
+----------
+case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulation.*
+    The Config sections of the plant (config/uam.yaml; ``profile`` picks the shipped
+    defaults, see :func:`uam_control.ros.common.declare_config`).
+duration (double, s, default 0 = the case's duration)
+mode (string, lockstep | realtime), lockstep_timeout (double, s, 5), startup_timeout (30)
+resend_period (double, s, 0.25): lockstep re-publication of a tick still unanswered.
+log_npz (string, default ''): where to write the run log (see common.save_run_log).
+status_every (int, ticks, 100): period of /plant_status.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import AccelStamped, WrenchStamped
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, String
+
+from uam_control.config import ConfigError, to_dict
+from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_NAMES, MOTOR_NAMES, NODE_SECTIONS, PLANT_STATUS_FIELDS,
+                                    QOS_LATCHED, QOS_STREAM, STATUS_DONE, TOPICS, MessageError, RunNode,
+                                    accel_msg, declare, declare_config, dt_nanoseconds,
+                                    joint_state_arrays, joint_state_msg, labelled_arrays,
+                                    labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
+                                    wrench_msg)
+from uam_control.trajectory import plan_case
+from uam_sim.arm import ArmModel
+from uam_sim.plant import Plant, saturate
+from uam_sim.simulate import n_ticks
+
+#: SimResult fields the plant fills from its own state and from /controller_state.
+_STATE_FIELDS = {'X': 2, 'Xdot': 2, 'F_e': 2, 'q': 3, 'qdot': 3, 'theta': 3, 'disturbance': 2,
+                 'base_accel': 2, 'tau': 3, 'tau_applied': 3}
+_CTRL_FIELDS = {'Xd': ('X_d', 2), 'Xr': ('X_r', 2), 'u': ('u', 2), 's': ('s', 2),
+                'phi_hat': ('phi_hat', 2), 'q_ref': ('q_d', 3), 'w_hat': ('w_hat', 2),
+                'tau_controller': ('tau', 3)}
+
+
+class PlantNode(RunNode):
+    def __init__(self, **kwargs):
+        super().__init__('plant', **kwargs)
+        cfg = declare_config(self, NODE_SECTIONS['plant'])
+        duration = declare(self, 'duration', 0.0, 'simulated time of the run (s); 0: the case duration')
+        self.log_npz = declare(self, 'log_npz', '', 'file for the run log (.npz); empty: none')
+        self.resend_period = float(declare(self, 'resend_period', 0.25,
+                                           'lockstep: re-publish an unanswered tick after this many s'))
+        self.status_every = int(declare(self, 'status_every', 100, 'ticks between /plant_status'))
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
+            raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
+        if self.status_every < 1 or self.resend_period <= 0:
+            raise ConfigError('status_every must be >= 1 and resend_period > 0')
+
+        self.cfg = cfg
+        self.case = cfg.case
+        self.dt = cfg.simulation.dt
+        self.dt_ns = dt_nanoseconds(self.dt)
+        self.N = n_ticks(cfg, self.case, float(duration) or None)
+        self.realtime = self.run['mode'] == 'realtime'
+        plan = plan_case(ArmModel(cfg.arm), cfg.case_params(self.case))
+        self.plant = Plant(cfg, plan.q_start)
+        # The torque that held the arm at rest before t = 0: the command until the first arrives.
+        self.hold = self.plant.arm.gravity(plan.q_start)
+
+        q = self.qos
+        self.pub_clock = self.create_publisher(ClockMsg, TOPICS['clock'], q)
+        self.pub_joints = self.create_publisher(JointState, TOPICS['joint_states'], q)
+        self.pub_motors = self.create_publisher(JointState, TOPICS['motor_states'], q)
+        self.pub_wrench = self.create_publisher(WrenchStamped, TOPICS['contact_wrench'], q)
+        self.pub_accel = self.create_publisher(AccelStamped, TOPICS['ee_accel'], q)
+        self.pub_dist = self.create_publisher(WrenchStamped, TOPICS['disturbance'], q)
+        self.pub_base = self.create_publisher(AccelStamped, TOPICS['base_accel'], q)
+        self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'], QOS_LATCHED)
+        self.create_subscription(JointState, TOPICS['effort_command'], self._on_command, q)
+        self.create_subscription(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
+                                 QOS_STREAM)
+
+        N = self.N
+        self.log = {name: np.full((N, n), np.nan) for name, n in _STATE_FIELDS.items()}
+        self.log.update({name: np.full((N, n), np.nan) for name, (_, n) in _CTRL_FIELDS.items()})
+        self.log['cmd_tick'] = np.full(N, -1, dtype=np.int64)      # tick of the command applied
+        self.log['cmd_latency'] = np.full(N, np.nan)               # s, state k sent -> command k in
+        self.log['wall'] = np.full(N, np.nan)                      # s since tick 0 was sent
+        self.t_pub = np.full(N, np.nan)
+        self.ctrl_rows = np.zeros(N, dtype=bool)   # /controller_state received for tick k
+        self.cmd_seen = np.zeros(N, dtype=bool)    # /effort_command received for tick k
+        self.algorithm = ''
+
+        self.k = 0
+        self.phase = 'starting'        # starting -> running -> draining -> ended
+        self.latest = (-1, self.hold)  # realtime: (tick, tau) of the newest command
+        self.counts = {'on_time': 0, 'late': 0, 'missing': 0, 'resent': 0, 'startup_resent': 0,
+                       'overruns': 0}
+        self.t0_wall = None
+        self.t_sent = 0.0
+        self.t_drain = 0.0
+        self.t_run = None              # wall clock when tick 0 was answered
+        self.t_end = None
+        self.t_next = None
+        self._m = self._stamp = None
+        self.get_logger().info(
+            f'{self.case}, {self.N} ticks of {self.dt * 1e3:g} ms ({(self.N - 1) * self.dt:g} s), '
+            f'mode {self.run["mode"]}, log {self.log_npz or "(none)"}')
+        self._publish_tick()
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_tick(self) -> None:
+        """Measure tick self.k, log it and publish it (clock first)."""
+        k = self.k
+        m = self.plant.measure()
+        stamp = tick_stamp(k, self.dt_ns)
+        row = self.log
+        row['X'][k], row['Xdot'][k], row['F_e'][k] = m['X'], m['Xd'], m['F_e']
+        row['q'][k], row['qdot'][k], row['theta'][k] = m['q'], m['qd'], m['theta']
+        row['disturbance'][k], row['base_accel'][k] = m['disturbance'][:2], m['disturbance'][2:]
+        self._m, self._stamp = m, stamp
+        now = time.perf_counter()
+        if self.t0_wall is None:
+            self.t0_wall = now
+        self.t_pub[k] = now
+        self.log['wall'][k] = now - self.t0_wall
+        self._send()
+        if k % self.status_every == 0:
+            self._publish_status()
+
+    def _send(self) -> None:
+        """Publish the current tick: /clock, /joint_states, /contact_wrench always; the other
+        measurements and the ground truth only while someone subscribes (a count costs 3 us,
+        a message 20-40 us)."""
+        m, stamp = self._m, self._stamp
+        clock = ClockMsg()
+        clock.clock = stamp
+        self.pub_clock.publish(clock)
+        self.pub_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'],
+                                                self.plant.tau_applied))
+        self.pub_wrench.publish(wrench_msg(stamp, m['F_e']))
+        if self.pub_accel.get_subscription_count():
+            self.pub_accel.publish(accel_msg(stamp, m['Xdd']))
+        if self.pub_motors.get_subscription_count():
+            self.pub_motors.publish(joint_state_msg(stamp, MOTOR_NAMES, m['theta'], m['thetad']))
+        if self.pub_dist.get_subscription_count():
+            self.pub_dist.publish(wrench_msg(stamp, m['disturbance'][:2]))
+        if self.pub_base.get_subscription_count():
+            self.pub_base.publish(accel_msg(stamp, m['disturbance'][2:]))
+        self.t_sent = time.monotonic()
+
+    def _publish_status(self) -> None:
+        c = self.counts
+        wall = 0.0 if self.t0_wall is None else time.perf_counter() - self.t0_wall
+        self.pub_status.publish(labelled_msg('plant_status', PLANT_STATUS_FIELDS, {
+            'k': self.k, 't': self.k * self.dt, 'duration': (self.N - 1) * self.dt,
+            'ticks': self.k, 'on_time': c['on_time'], 'late': c['late'], 'missing': c['missing'],
+            'resent': c['resent'], 'wall': wall, 'realtime': float(self.realtime)}))
+
+    # ------------------------------------------------------------------ inputs
+    def _on_command(self, msg: JointState) -> None:
+        if self.phase in ('draining', 'ended'):
+            return
+        kc = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['effort_command'])
+        tau = joint_state_arrays(msg, JOINT_NAMES, ('effort',), TOPICS['effort_command'])['effort']
+        if kc > self.k:
+            raise MessageError(f'{TOPICS["effort_command"]}: command stamped tick {kc} while the '
+                               f'plant is at tick {self.k} (a second plant or a stale run?)')
+        self.touch()
+        self.cmd_seen[kc] = True
+        if np.isnan(self.log['cmd_latency'][kc]):
+            self.log['cmd_latency'][kc] = time.perf_counter() - self.t_pub[kc]
+        if self.phase == 'starting':
+            if kc != 0:
+                return
+            self.phase = 'running'
+            self.t_run = time.perf_counter()
+            self.get_logger().info(f'peers answered tick 0 after {self.counts["startup_resent"]} '
+                                   're-sends; running')
+            if self.realtime:
+                self.latest = (kc, tau)
+                self.t_next = time.monotonic() + self.dt
+                return
+        if self.realtime:
+            if kc < self.k:
+                self.counts['late'] += 1
+            if kc > self.latest[0]:
+                self.latest = (kc, tau)
+            return
+        if kc < self.k:
+            return  # a re-sent command of a tick already applied
+        self._apply(tau, kc)
+        if self.k < self.N - 1:
+            self.k += 1
+            self._publish_tick()
+        else:
+            self._end()
+
+    def deadline(self) -> float | None:
+        return self.t_next if self.realtime and self.phase == 'running' else None
+
+    def on_deadline(self, now: float) -> None:
+        """Real time: one period elapsed; step with the newest command (zero-order hold).
+
+        The next period starts dt after this one was due; after an overrun of more than a
+        period the schedule restarts from now (counted in ``overruns``), without a burst.
+        """
+        self.t_next += self.dt
+        if self.t_next < now:
+            self.counts['overruns'] += 1
+            self.t_next = now + self.dt
+        kc, tau = self.latest
+        if self.k == 0:
+            pass                      # tick 0 is the handshake: its command is always in
+        elif kc == self.k:
+            self.counts['on_time'] += 1
+        else:
+            self.counts['missing'] += 1
+        self._apply(tau, kc)
+        if self.k < self.N - 1:
+            self.k += 1
+            self._publish_tick()
+        else:
+            self._end()
+
+    def _apply(self, tau, kc: int) -> None:
+        """Log the command used at tick k and, unless k is the last tick, step the plant."""
+        k = self.k
+        self.log['tau'][k] = tau
+        self.log['cmd_tick'][k] = kc
+        if k < self.N - 1:
+            self.plant.step(tau)
+            self.log['tau_applied'][k] = self.plant.tau_applied
+        else:  # as simulate(): the last command is logged, not applied
+            self.log['tau_applied'][k] = saturate(tau, self.plant.tau_max)
+
+    def _on_ctrl_state(self, msg: Float64MultiArray) -> None:
+        label, v = labelled_arrays(msg, CONTROLLER_STATE_FIELDS, TOPICS['controller_state'])
+        k = int(v['k'][0])
+        if not 0 <= k < self.N or self.ctrl_rows[k]:
+            return
+        self.algorithm = label
+        for name, (src, _) in _CTRL_FIELDS.items():
+            self.log[name][k] = v[src]
+        self.ctrl_rows[k] = True
+
+    # ------------------------------------------------------------------ time limits, end
+    def awaiting(self) -> str:
+        k = self.k
+        what = 'any /effort_command' if self.realtime and self.phase == 'running' else \
+            f'/effort_command stamped tick {k} (t = {k * self.dt:.3f} s)'
+        return f'{what} from the controller (are planner, observer and controller running?)'
+
+    def check(self, now: float) -> None:
+        if self.exit_code is not None:
+            return
+        if self.phase == 'draining':
+            # the controller sends its state before its command: wait for the state of every
+            # command that came (all ticks in lockstep), briefly
+            if self.ctrl_rows[self.cmd_seen].all() or \
+                    now - self.t_drain > min(1.0, self.run['lockstep_timeout']):
+                self._write_and_finish()
+            return
+        if self.phase == 'starting' or (self.phase == 'running' and not self.realtime):
+            if now - self.t_sent >= self.resend_period:
+                self._send()
+                self.counts['startup_resent' if self.phase == 'starting' else 'resent'] += 1
+        super().check(now)
+
+    def _end(self) -> None:
+        self.phase = 'draining'
+        self.t_end = time.perf_counter()
+        self.t_drain = time.monotonic()
+        self.k = self.N - 1
+        self._publish_status()
+        self.check(self.t_drain)
+
+    def _write_and_finish(self) -> None:
+        self.phase = 'ended'
+        missing = int((~self.ctrl_rows).sum())
+        if missing and not self.realtime:
+            self.get_logger().warning(f'{missing} ticks without /controller_state in the log '
+                                      '(filled with the previous state)')
+        self._fill_controller_state()
+        # wall time of ticks 1..N-1 (after the start-up handshake on tick 0)
+        wall = float(self.t_end - self.t_run) if self.t_run is not None else 0.0
+        lat = self.log['cmd_latency']
+        meta = self.meta(wall, lat)
+        if self.log_npz:
+            try:
+                save_run_log(self.log_npz, self.log, meta)
+            except OSError as exc:
+                self.fail(EXIT_ERROR, f'cannot write log_npz {self.log_npz!r}: {exc}')
+                return
+        self.get_logger().info(
+            f'{self.N} ticks, {meta["sim_time"]:.3f} s simulated in {wall:.2f} s wall '
+            f'({meta["speed"]:.3f} x real time)'
+            + (f'; on time {self.counts["on_time"]}, missing {self.counts["missing"]}, late '
+               f'{self.counts["late"]}, command within 1 ms {100 * meta["within_1ms"]:.1f} %'
+               if self.realtime else '')
+            + (f'; wrote {self.log_npz}' if self.log_npz else ''))
+        self.status_pub.publish(String(data=STATUS_DONE))
+        self.flush_status(2.0)
+        self.finish()
+
+    def _fill_controller_state(self) -> None:
+        """Rows of ticks the controller did not compute (real time skips ticks) hold the
+        previous state (what was in effect), the first rows the first state; the mask of
+        received rows is logged as ``controller_state_received``."""
+        got = self.ctrl_rows
+        self.log['controller_state_received'] = got.copy()
+        if got.all() or not got.any():
+            return
+        idx = np.where(got, np.arange(self.N), -1)
+        idx = np.maximum.accumulate(idx)
+        idx[idx < 0] = np.argmax(got)
+        for name in _CTRL_FIELDS:
+            self.log[name] = self.log[name][idx]
+
+    def meta(self, wall: float, lat: np.ndarray) -> dict:
+        sim = (self.N - 1) * self.dt   # simulated in ``wall`` (tick 0 is the handshake)
+        got = lat[np.isfinite(lat)]
+        return {
+            'case': self.case, 'controller': self.algorithm, 'dt': self.dt,
+            'seed': self.cfg.disturbance.seed, 'torque_limit': list(self.cfg.transmission.torque_limit),
+            'wall_time': wall, 'sim_time': sim, 'speed': sim / wall if wall > 0 else float('inf'),
+            'mode': self.run['mode'], 'ticks': self.N, **self.counts,
+            'controller_state_missing': int((~self.ctrl_rows).sum()),
+            'commands_received': int(got.size),
+            'within_1ms': float(np.mean(np.isfinite(lat[1:]) & (lat[1:] <= 1e-3))) if self.N > 1 else 1.0,
+            'latency_p50': float(np.median(got)) if got.size else float('nan'),
+            'latency_p99': float(np.percentile(got, 99)) if got.size else float('nan'),
+            'config': to_dict(self.cfg),
+        }
+
+    def interrupted(self) -> None:
+        if self.exit_code is None and self.phase != 'ended':
+            self.get_logger().warning(f'interrupted at tick {self.k} of {self.N}; no log written')
+
+
+def main(argv=None) -> int:
+    return run_main('plant', __doc__.splitlines()[0], lambda: [PlantNode()], argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
