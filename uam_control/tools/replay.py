@@ -16,7 +16,8 @@ recorded log times (at most once per ``--clock-period`` s of recorded time); ``-
 publishes no /clock at all (and drops a recorded one).
 
 A file whose recorder was killed (no summary) is replayed up to its last complete chunk,
-with a note on stderr. ``--loop`` starts over at the end until SIGINT. ROS arguments may
+with a note on stderr. ``--loop`` starts over at the end until SIGINT (a replayed /clock then jumps back: nodes with
+``use_sim_time`` see time reset each round). ROS arguments may
 follow ``--ros-args`` (e.g. remappings).
 
 Exit status: 0 when everything was published (or SIGINT/SIGTERM stopped a run), 1 on an
@@ -57,9 +58,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help='with --clock and no recorded /clock: at most one /clock per S s of '
                         'recorded time (default 0.001)')
     p.add_argument('--delay', type=float, default=0.0, metavar='S',
-                   help='wait S s after creating the publishers (discovery) before the first message')
+                   help='wait S s before the first message (after --wait-for-subscribers)')
     p.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
-                   help='wait up to S s until every replayed topic has a subscriber')
+                   help='wait up to S s until every replayed topic has --min-subscribers; '
+                        'add --delay 1: a subscriber may not have matched us yet when we '
+                        'see it, and what it misses meanwhile comes late (DDS repair)')
+    p.add_argument('--min-subscribers', type=int, default=1, metavar='N',
+                   help='with --wait-for-subscribers: how many subscribers (default 1)')
     p.add_argument('--qos-depth', type=int, default=1000, metavar='N',
                    help='keep_last depth of the publishers (default 1000)')
     p.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
@@ -93,7 +98,8 @@ def replay_qos(profiles: Sequence[dict], depth: int):
     reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
     rel = {str(p.get('reliability')).lower() for p in profiles}
     dur = {str(p.get('durability')).lower() for p in profiles}
-    # rosbag2 < 9 wrote the rmw enum values: 1 reliable / 2 best effort, 1 transient_local / 2 volatile
+    # rosbag2 < 9 wrote rmw's enum values: reliability 1 reliable, 2 best effort;
+    # durability 1 transient_local, 2 volatile
     if len(rel) == 1 and len(dur) == 1:
         r, d = rel.pop(), dur.pop()
         if r in ('best_effort', '2'):
@@ -140,8 +146,8 @@ def replay(node, args, info: mcap_io.RecordingInfo, stop: StopRequest) -> dict[s
     outs: dict[str, _Out] = {}
     for t in chosen:
         typ = topics[t]
-        outs[t] = _Out(t, typ, node.create_publisher(msg_class(typ), t,
-                                                     replay_qos(profiles.get(t, []), args.qos_depth)))
+        qos = replay_qos(profiles.get(t, []), args.qos_depth)
+        outs[t] = _Out(t, typ, node.create_publisher(msg_class(typ), t, qos))
     synth_clock = None
     if args.clock == 'on' and CLOCK_TOPIC not in topics:
         synth_clock = node.create_publisher(msg_class(CLOCK_TYPE), CLOCK_TOPIC,
@@ -151,13 +157,15 @@ def replay(node, args, info: mcap_io.RecordingInfo, stop: StopRequest) -> dict[s
     if args.wait_for_subscribers > 0:
         deadline = time.monotonic() + args.wait_for_subscribers
         while stop.signal is None and time.monotonic() < deadline:
-            if all(p.get_subscription_count() > 0 for p in all_pubs):
+            if all(p.get_subscription_count() >= args.min_subscribers for p in all_pubs):
                 break
             time.sleep(0.02)
-        lacking = [o.topic for o in outs.values() if o.pub.get_subscription_count() == 0]
+        lacking = [p.topic_name for p in all_pubs
+                   if p.get_subscription_count() < args.min_subscribers]
         if lacking:
-            print(f'uam-replay: no subscriber after {args.wait_for_subscribers} s on: '
-                  f'{", ".join(lacking)} (publishing anyway)', file=sys.stderr)
+            print(f'uam-replay: fewer than {args.min_subscribers} subscriber(s) after '
+                  f'{args.wait_for_subscribers} s on: {", ".join(lacking)} (publishing anyway)',
+                  file=sys.stderr)
     if args.delay > 0:
         _sleep_until(time.monotonic() + args.delay, stop)
 

@@ -1,0 +1,792 @@
+"""Session recordings: MCAP files in the layout rosbag2 (Jazzy) and Foxglove read.
+
+ROS-free: this module writes and reads the files with the ``mcap`` package only, so
+analysis tools and tests can read a session without rclpy. The recorder node
+(:mod:`uam_control.ros.recorder`) and ``uam-replay`` are the ROS sides.
+
+Layout of one session file (what rosbag2's MCAP storage plugin writes, checked against
+rosbag2 jazzy ``rosbag2_storage_mcap/src/mcap_storage.cpp``, ``rosbag2_storage/yaml.hpp``,
+``qos.cpp`` and ``rosbag2_cpp/.../local_message_definition_source.cpp``):
+
+* Header: profile ``ros2``, library ``uam_impedance <version> (mcap <version>)``.
+* Metadata ``uam_session`` first, right after the header (so a killed recorder leaves it
+  too): the session description (case, controller, parameters, seed, package version, git
+  commit ...), one key per top-level entry, each value JSON-encoded, plus the recorder's own
+  keys (``recorder_*``, ``time_source``); see :func:`read_session`.
+* One Schema per message type: name ``pkg/msg/Type``, encoding ``ros2msg``, data = the
+  type's ``.msg`` text and, for each dependency once (depth first, sorted as rosbag2 does),
+  a line of 80 ``=``, a line ``MSG: pkg/Type`` and that type's text
+  (:func:`message_definition`).
+* One Channel per topic: message encoding ``cdr``; metadata ``offered_qos_profiles`` (the
+  publishers' QoS as a YAML sequence, rosbag2 version 9 spelling: ``history: keep_last``,
+  ``reliability: reliable``, durations as ``{sec, nsec}``; :func:`qos_profile`) and
+  ``topic_type_hash`` (``RIHS01_...``).
+* Messages in zstd-compressed chunks (lz4 or none on request), each chunk written and
+  flushed to the OS when it is full or when :meth:`SessionWriter.flush` is called (the
+  recorder does every ``flush_period``): a process killed with SIGKILL loses only the chunk
+  it had open. log_time = receive time, publish_time = send time (ns; see the recorder for
+  which clock), sequence = the publisher's sequence number (low 32 bits) when known.
+* At a clean close: Metadata ``uam_recording`` (``cut_short``, end reason, counts),
+  Metadata ``rosbag2`` with key ``serialized_metadata`` (the BagMetadata YAML, version 9,
+  that ``ros2 bag info`` shows), then the summary: schemas, channels, Statistics, chunk and
+  metadata indexes, summary offsets, footer.
+
+A file without footer (the recorder was killed) is readable up to its last complete chunk
+by a streaming reader (:class:`RecordingReader`, ``mcap.reader.NonSeekingReader``);
+:func:`recover` rewrites it into a complete file whose ``uam_recording`` record says
+``cut_short: true``. What the readers do with such a file is in the docstring of
+:func:`recover`.
+"""
+from __future__ import annotations
+
+import heapq
+import json
+import os
+import re
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO, Iterable, Iterator, Mapping, Sequence
+
+import yaml
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Message, Metadata, Schema, Statistics
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+PROFILE = 'ros2'
+MESSAGE_ENCODING = 'cdr'
+SCHEMA_ENCODING = 'ros2msg'
+SESSION_RECORD = 'uam_session'
+END_RECORD = 'uam_recording'
+ROSBAG2_RECORD = 'rosbag2'
+ROSBAG2_METADATA_VERSION = 9
+ROS_DISTRO = 'jazzy'
+DELIMITER = '=' * 80
+COMPRESSIONS = {'zstd': CompressionType.ZSTD, 'lz4': CompressionType.LZ4,
+                'none': CompressionType.NONE}
+
+# rmw's RMW_DURATION_INFINITE ({sec, nsec} of INT64_MAX ns), what a QoS without a deadline,
+# lifespan or lease duration reports.
+INFINITE_NS = 2**63 - 1
+
+
+def package_version() -> str:
+    try:
+        from importlib.metadata import PackageNotFoundError, version
+        return version('uam_impedance')
+    except (ImportError, PackageNotFoundError):
+        return '0+unknown'
+
+
+def library_string() -> str:
+    import mcap
+    return f'uam_impedance {package_version()} (mcap {getattr(mcap, "__version__", "?")})'
+
+
+# ----------------------------------------------------------------------------- definitions
+
+_PRIMITIVES = frozenset((
+    'bool', 'byte', 'char', 'float32', 'float64', 'int8', 'uint8', 'int16', 'uint16',
+    'int32', 'uint32', 'int64', 'uint64', 'string', 'wstring'))
+# A field line: optional indentation, a type (pkg/Type, pkg/msg/Type or Type, possibly a
+# bounded string "string<=10"), an optional array suffix, then the field name.
+_FIELD_TYPE = re.compile(r'^\s*([A-Za-z][A-Za-z0-9_/]*)(?:<=\d+)?(?:\[[^\]]*\])?\s+\S')
+_TYPE_NAME = re.compile(r'^([A-Za-z][A-Za-z0-9_]*)/(?:msg/)?([A-Za-z][A-Za-z0-9_]*)$')
+
+
+class DefinitionNotFound(LookupError):
+    """No ``.msg`` file for a type under any prefix of AMENT_PREFIX_PATH or this Python."""
+
+
+def split_type(type_name: str) -> tuple[str, str]:
+    """``'sensor_msgs/msg/JointState'`` or ``'sensor_msgs/JointState'`` -> (package, name)."""
+    m = _TYPE_NAME.match(type_name)
+    if not m:
+        raise ValueError(f'{type_name!r} is not a message type name (pkg/msg/Type)')
+    return m.group(1), m.group(2)
+
+
+def full_type(type_name: str) -> str:
+    """The ``pkg/msg/Type`` spelling of a type name."""
+    pkg, name = split_type(type_name)
+    return f'{pkg}/msg/{name}'
+
+
+def interface_prefixes() -> list[Path]:
+    """Install prefixes searched for ``share/<pkg>/msg`` files, in order.
+
+    AMENT_PREFIX_PATH (as the ament index resolves packages), then the active venv and
+    this interpreter's prefix (where the ROS wheels put the interfaces).
+    """
+    out: list[Path] = []
+    entries = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    entries += [os.environ.get('VIRTUAL_ENV', ''), sys.prefix]
+    for entry in entries:
+        if entry and Path(entry) not in out:
+            out.append(Path(entry))
+    return out
+
+
+def find_interface_file(type_name: str, ext: str) -> Path | None:
+    """``<prefix>/share/<pkg>/msg/<Type>.<ext>`` of the first prefix that has it."""
+    pkg, name = split_type(type_name)
+    for prefix in interface_prefixes():
+        path = prefix / 'share' / pkg / 'msg' / f'{name}.{ext}'
+        if path.is_file():
+            return path
+    return None
+
+
+def msg_dependencies(text: str, package: str) -> list[str]:
+    """Non-primitive field types of a ``.msg`` text as ``pkg/Type``, sorted, once each.
+
+    An unqualified name is a type of the same package (rosbag2's rule); comments and
+    constants are skipped.
+    """
+    deps = set()
+    for line in text.splitlines():
+        m = _FIELD_TYPE.match(line.split('#', 1)[0])
+        if not m or m.group(1) in _PRIMITIVES:
+            continue  # no field, or a primitive (constants are always primitive)
+        t = m.group(1) if '/' in m.group(1) else f'{package}/{m.group(1)}'
+        pkg, name = split_type(t)
+        deps.add(f'{pkg}/{name}')
+    return sorted(deps)
+
+
+_definition_cache: dict[str, str] = {}
+
+
+def message_definition(type_name: str) -> str:
+    """The ``ros2msg`` schema text of a type, as rosbag2 writes it.
+
+    The type's ``.msg`` text; then for each dependency not yet written (depth first, in
+    sorted order at each level): a newline, 80 ``=``, ``MSG: pkg/Type`` and its text.
+    Raises DefinitionNotFound if a ``.msg`` file is missing.
+    """
+    root = full_type(type_name)
+    if root in _definition_cache:
+        return _definition_cache[root]
+    seen: set[str] = set()
+
+    def load(t: str) -> str:
+        path = find_interface_file(t, 'msg')
+        if path is None:
+            raise DefinitionNotFound(
+                f'no share/{split_type(t)[0]}/msg/{split_type(t)[1]}.msg under '
+                f'{", ".join(map(str, interface_prefixes()))}')
+        return path.read_text()
+
+    def append(t: str, depth: int) -> str:
+        if depth > 50:
+            raise RecursionError(f'definition of {root} nests too deeply')
+        text = load(t)
+        out = text
+        for dep in msg_dependencies(text, split_type(t)[0]):
+            if dep not in seen:
+                seen.add(dep)
+                out += f'\n{DELIMITER}\nMSG: {dep}\n' + append(dep, depth + 1)
+        return out
+
+    result = append(root, 0)
+    _definition_cache[root] = result
+    return result
+
+
+def type_description_hash(type_name: str) -> str:
+    """The RIHS01 type hash from the installed ``<Type>.json`` (``''`` when not found)."""
+    path = find_interface_file(type_name, 'json')
+    if path is None:
+        return ''
+    try:
+        doc = json.loads(path.read_text())
+        want = full_type(type_name)
+        for entry in doc.get('type_hashes', []):
+            if entry.get('type_name') == want:
+                return str(entry.get('hash_string', ''))
+    except (OSError, ValueError):
+        pass
+    return ''
+
+
+# ----------------------------------------------------------------------------- QoS
+
+def _duration(ns: int) -> dict[str, int]:
+    ns = int(ns)
+    return {'sec': ns // 1_000_000_000, 'nsec': ns % 1_000_000_000}
+
+
+def qos_profile(*, history: str = 'keep_last', depth: int = 10, reliability: str = 'reliable',
+                durability: str = 'volatile', deadline_ns: int = INFINITE_NS,
+                lifespan_ns: int = INFINITE_NS, liveliness: str = 'automatic',
+                liveliness_lease_duration_ns: int = INFINITE_NS,
+                avoid_ros_namespace_conventions: bool = False) -> dict[str, Any]:
+    """One offered QoS profile as rosbag2 (metadata version 9) serializes it.
+
+    Policies are rmw's lower-case names (``keep_last``, ``keep_all``, ``reliable``,
+    ``best_effort``, ``volatile``, ``transient_local``, ``automatic``, ``manual_by_topic``,
+    ``system_default``, ``unknown``); durations are ``{sec, nsec}``.
+    """
+    return {
+        'history': history, 'depth': int(depth), 'reliability': reliability,
+        'durability': durability, 'deadline': _duration(deadline_ns),
+        'lifespan': _duration(lifespan_ns), 'liveliness': liveliness,
+        'liveliness_lease_duration': _duration(liveliness_lease_duration_ns),
+        'avoid_ros_namespace_conventions': bool(avoid_ros_namespace_conventions),
+    }
+
+
+def qos_profiles_yaml(profiles: Sequence[Mapping[str, Any]]) -> str:
+    """The channel metadata value ``offered_qos_profiles``: a YAML sequence ('' if none)."""
+    if not profiles:
+        return ''
+    return yaml.safe_dump([dict(p) for p in profiles], default_flow_style=False,
+                          sort_keys=False)
+
+
+def parse_qos_profiles(text: str | None) -> list[dict[str, Any]]:
+    """Inverse of :func:`qos_profiles_yaml` (also reads rosbag2's older integer enums)."""
+    if not text:
+        return []
+    data = yaml.safe_load(text)
+    return list(data) if isinstance(data, list) else []
+
+
+# ----------------------------------------------------------------------------- writing
+
+@dataclass
+class TopicStats:
+    """What the writer knows of one topic (channel)."""
+    name: str
+    type: str
+    channel_id: int
+    qos_profiles: list[dict[str, Any]]
+    type_hash: str
+    message_count: int = 0
+    first_log_time: int | None = None
+    last_log_time: int | None = None
+
+
+def _session_values(session: Mapping[str, Any]) -> dict[str, str]:
+    return {str(k): json.dumps(v, sort_keys=True, default=str) for k, v in session.items()}
+
+
+class SessionWriter:
+    """Write one session file (see the module docstring for the layout).
+
+    Parameters
+    ----------
+    path : path
+        The ``.mcap`` file (created or truncated).
+    session : mapping, optional
+        Written at once as the ``uam_session`` metadata record (values JSON-encoded).
+    compression : 'zstd' | 'lz4' | 'none'
+    chunk_size : int, bytes
+        A chunk is written when it holds this much (or at :meth:`flush`).
+
+    Not thread-safe: one thread writes.
+    """
+
+    def __init__(self, path: str | os.PathLike, *, session: Mapping[str, Any] | None = None,
+                 compression: str = 'zstd', chunk_size: int = 1 << 20,
+                 library: str | None = None):
+        if compression not in COMPRESSIONS:
+            raise ValueError(f'compression {compression!r}: must be one of {sorted(COMPRESSIONS)}')
+        self.path = Path(path)
+        self.compression = compression
+        self._file: BinaryIO = open(self.path, 'wb')
+        try:
+            self._writer = Writer(self._file, chunk_size=int(chunk_size),
+                                  compression=COMPRESSIONS[compression])
+            # Writer.flush() closes the open chunk on demand (mcap 1.6); older releases had
+            # only the private method.
+            self._flush_chunk = getattr(self._writer, 'flush', None) or getattr(
+                self._writer, '_Writer__finalize_chunk')
+            self._writer.start(profile=PROFILE, library=library or library_string())
+            self._file.flush()
+        except BaseException:
+            self._file.close()
+            raise
+        self._schemas: dict[str, int] = {}
+        self.topics: dict[str, TopicStats] = {}
+        self._by_channel: dict[int, TopicStats] = {}
+        self.message_count = 0
+        self.closed = False
+        if session is not None:
+            self.add_metadata(SESSION_RECORD, _session_values(session))
+
+    # -- records -------------------------------------------------------------
+
+    def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """A Metadata record (written at once, outside any chunk)."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        self._file.flush()
+
+    def add_schema(self, type_name: str, definition: str | None = None,
+                   encoding: str = SCHEMA_ENCODING) -> int:
+        """The schema id of a type, registering it on first use.
+
+        ``definition`` defaults to :func:`message_definition` (DefinitionNotFound if the
+        ``.msg`` files are missing: pass ``definition=''`` and ``encoding=''`` to record
+        the topic without a schema text).
+        """
+        t = full_type(type_name)
+        if t not in self._schemas:
+            text = message_definition(t) if definition is None else definition
+            self._schemas[t] = self._writer.register_schema(
+                name=t, encoding=encoding, data=text.encode())
+        return self._schemas[t]
+
+    def add_topic(self, name: str, type_name: str, *,
+                  qos_profiles: Sequence[Mapping[str, Any]] = (),
+                  type_hash: str | None = None, definition: str | None = None,
+                  schema_encoding: str = SCHEMA_ENCODING) -> int:
+        """Register a topic (channel); returns its channel id. Once per topic name."""
+        if name in self.topics:
+            raise ValueError(f'topic {name} is already registered')
+        t = full_type(type_name)
+        schema_id = self.add_schema(t, definition, schema_encoding)
+        h = type_description_hash(t) if type_hash is None else type_hash
+        profiles = [dict(p) for p in qos_profiles]
+        cid = self._writer.register_channel(
+            topic=name, message_encoding=MESSAGE_ENCODING, schema_id=schema_id,
+            metadata={'offered_qos_profiles': qos_profiles_yaml(profiles),
+                      'topic_type_hash': h})
+        stats = TopicStats(name, t, cid, profiles, h)
+        self.topics[name] = stats
+        self._by_channel[cid] = stats
+        return cid
+
+    def write(self, channel_id: int, log_time: int, data: bytes, publish_time: int | None = None,
+              sequence: int = 0) -> None:
+        """One message (CDR bytes) on a registered channel; times in ns."""
+        st = self._by_channel[channel_id]
+        log_time = int(log_time)
+        pub_time = log_time if publish_time is None else int(publish_time)
+        self._writer.add_message(channel_id=channel_id, log_time=log_time, data=data,
+                                 publish_time=pub_time, sequence=int(sequence) & 0xFFFFFFFF)
+        st.message_count += 1
+        if st.first_log_time is None or log_time < st.first_log_time:
+            st.first_log_time = log_time
+        if st.last_log_time is None or log_time > st.last_log_time:
+            st.last_log_time = log_time
+        self.message_count += 1
+
+    def flush(self) -> None:
+        """Write the open chunk (if any) and hand everything to the OS.
+
+        After this returns, a SIGKILL of this process loses nothing written so far.
+        """
+        self._flush_chunk()
+        self._file.flush()
+
+    # -- closing -------------------------------------------------------------
+
+    def time_range(self) -> tuple[int, int]:
+        firsts = [t.first_log_time for t in self.topics.values() if t.first_log_time is not None]
+        lasts = [t.last_log_time for t in self.topics.values() if t.last_log_time is not None]
+        return (min(firsts), max(lasts)) if firsts else (0, 0)
+
+    def bag_metadata(self, custom_data: Mapping[str, str] | None = None) -> dict[str, Any]:
+        """rosbag2's BagMetadata (version 9) of what was written, as a dict."""
+        start, end = self.time_range()
+        duration = end - start
+        return {
+            'version': ROSBAG2_METADATA_VERSION,
+            'storage_identifier': 'mcap',
+            'duration': {'nanoseconds': duration},
+            'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': self.message_count,
+            'topics_with_message_count': [
+                {'topic_metadata': {'name': t.name, 'type': t.type,
+                                    'serialization_format': MESSAGE_ENCODING,
+                                    'offered_qos_profiles': t.qos_profiles,
+                                    'type_description_hash': t.type_hash},
+                 'message_count': t.message_count}
+                for t in self.topics.values()],
+            'compression_format': '',
+            'compression_mode': '',
+            'relative_file_paths': [self.path.name],
+            'files': [{'path': self.path.name,
+                       'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration},
+                       'message_count': self.message_count}],
+            'custom_data': dict(custom_data or {}),
+            'ros_distro': ROS_DISTRO,
+        }
+
+    def close(self, *, cut_short: bool = False, end_info: Mapping[str, Any] | None = None) -> None:
+        """Finish the file: ``uam_recording``, ``rosbag2`` metadata, summary, footer."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            self._flush_chunk()
+            info = {'cut_short': cut_short, 'message_count': self.message_count,
+                    'topic_count': len(self.topics), **dict(end_info or {})}
+            self.add_metadata(END_RECORD, _session_values(info))
+            meta = self.bag_metadata({'uam.cut_short': 'true' if cut_short else 'false'})
+            self.add_metadata(ROSBAG2_RECORD, {
+                'serialized_metadata': yaml.safe_dump(meta, sort_keys=False)})
+            self._writer.finish()
+            self._file.flush()
+            try:
+                os.fsync(self._file.fileno())
+            except OSError:
+                pass
+        finally:
+            self._file.close()
+
+    def abort(self) -> None:
+        """Close the file as it is (no summary): what a crash leaves, for tests."""
+        if not self.closed:
+            self.closed = True
+            self._file.close()
+
+    def __enter__(self) -> 'SessionWriter':
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.close(cut_short=exc_type is not None,
+                   end_info={'end_reason': 'exception' if exc_type else 'closed'})
+
+
+# ----------------------------------------------------------------------------- reading
+
+@dataclass
+class RecordedMessage:
+    topic: str
+    type: str
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: bytes
+    channel_id: int
+
+
+@dataclass
+class RecordingInfo:
+    """What a (possibly truncated) recording holds; from :func:`scan`."""
+    path: Path
+    complete: bool                          # footer present: the writer finished
+    truncated_at: int | None                # byte offset where reading stopped early
+    error: str | None                       # why reading stopped early
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    statistics: Statistics | None = None
+    message_counts: dict[str, int] = field(default_factory=dict)
+    start_time: int | None = None
+    end_time: int | None = None
+    header_library: str = ''
+    header_profile: str = ''
+
+    @property
+    def cut_short(self) -> bool:
+        """True unless the file is complete and its writer said it ended normally."""
+        end = self.metadata.get(END_RECORD)
+        if not self.complete or end is None:
+            return True
+        return json.loads(end.get('cut_short', 'true')) is True
+
+    @property
+    def topics(self) -> dict[str, str]:
+        """topic -> type of every channel."""
+        return {c.topic: (self.schemas[c.schema_id].name if c.schema_id in self.schemas else '')
+                for c in self.channels.values()}
+
+    @property
+    def session(self) -> dict[str, Any]:
+        return decode_values(self.metadata.get(SESSION_RECORD, {}))
+
+
+def decode_values(values: Mapping[str, str]) -> dict[str, Any]:
+    """A metadata record written by this module: each value JSON-decoded."""
+    out = {}
+    for k, v in values.items():
+        try:
+            out[k] = json.loads(v)
+        except ValueError:
+            out[k] = v
+    return out
+
+
+class RecordingReader:
+    """Read a recording front to back, complete or cut short.
+
+    Iterating :meth:`records` yields the file's records in order (chunks opened); when the
+    file ends before its footer (a killed writer), iteration stops at the last record read
+    whole and :attr:`truncated_at` / :attr:`error` say where and why. Nothing of a partly
+    written chunk is returned (a chunk is decompressed only when read whole).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.complete = False
+        self.truncated_at: int | None = None
+        self.error: str | None = None
+
+    def records(self) -> Iterator[Any]:
+        self.complete = False
+        self.truncated_at = None
+        self.error = None
+        with open(self.path, 'rb') as f:
+            size = os.fstat(f.fileno()).st_size
+            reader = StreamReader(f, record_size_limit=max(size, 1))
+            it = iter(reader.records)
+            good = 0
+            footer = False
+            while True:
+                try:
+                    rec = next(it)
+                except StopIteration:
+                    break
+                except Exception as exc:
+                    # EndOfFile (a partial record), a bad length, a chunk that fails to
+                    # decompress (zstd/lz4 raise their own classes), the closing magic
+                    # missing after the footer: the file was cut here.
+                    self.truncated_at = good
+                    self.error = f'{type(exc).__name__}: {exc}'.rstrip(': ')
+                    return
+                good = f.tell()
+                footer = footer or isinstance(rec, Footer)
+                yield rec
+        self.complete = footer
+        if not footer:
+            self.error = 'no footer'
+            self.truncated_at = good
+
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
+        """Messages in file order (the order they were written)."""
+        want = None if topics is None else set(topics)
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        in_summary = False
+        for rec in self.records():
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message) and not in_summary:
+                ch = channels.get(rec.channel_id)
+                if ch is None or (want is not None and ch.topic not in want):
+                    continue
+                sc = schemas.get(ch.schema_id)
+                yield RecordedMessage(ch.topic, sc.name if sc else '', rec.log_time,
+                                      rec.publish_time, rec.sequence, rec.data, ch.id)
+            elif type(rec).__name__ == 'DataEnd':
+                in_summary = True
+
+
+def scan(path: str | os.PathLike) -> RecordingInfo:
+    """Read a whole recording (complete or cut short) and describe it."""
+    reader = RecordingReader(path)
+    info = RecordingInfo(Path(path), False, None, None)
+    in_summary = False
+    for rec in reader.records():
+        name = type(rec).__name__
+        if name == 'Header':
+            info.header_profile, info.header_library = rec.profile, rec.library
+        elif isinstance(rec, Schema):
+            info.schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            info.channels[rec.id] = rec
+        elif isinstance(rec, Metadata):
+            info.metadata[rec.name] = dict(rec.metadata)
+        elif isinstance(rec, Statistics):
+            info.statistics = rec
+        elif name == 'DataEnd':
+            in_summary = True
+        elif isinstance(rec, Message) and not in_summary:
+            ch = info.channels.get(rec.channel_id)
+            topic = ch.topic if ch else f'<channel {rec.channel_id}>'
+            info.message_counts[topic] = info.message_counts.get(topic, 0) + 1
+            if info.start_time is None or rec.log_time < info.start_time:
+                info.start_time = rec.log_time
+            if info.end_time is None or rec.log_time > info.end_time:
+                info.end_time = rec.log_time
+    info.complete = reader.complete
+    info.truncated_at = reader.truncated_at
+    info.error = reader.error
+    return info
+
+
+def read_session(path: str | os.PathLike) -> dict[str, Any]:
+    """The session description of a recording plus ``cut_short`` (bool)."""
+    info = scan(path)
+    out = info.session
+    out['cut_short'] = info.cut_short
+    return out
+
+
+def time_ordered(messages: Iterable[RecordedMessage], window: int = 5000
+                 ) -> Iterator[RecordedMessage]:
+    """Messages by log_time (ties in file order), with a reorder window of ``window``.
+
+    The recorder writes in arrival order, which is log_time order except across the topics
+    drained in one batch; a window much larger than one batch sorts them completely.
+    """
+    heap: list[tuple[int, int, RecordedMessage]] = []
+    for i, m in enumerate(messages):
+        heapq.heappush(heap, (m.log_time, i, m))
+        if len(heap) > window:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
+def decoded_messages(path: str | os.PathLike, topics: Iterable[str] | None = None
+                     ) -> Iterator[tuple[RecordedMessage, Any]]:
+    """(message, decoded object) pairs in file order, decoded without ROS (mcap_ros2).
+
+    The decoded objects have the message's fields as attributes (``msg.position``,
+    ``msg.header.stamp.sec`` ...), built from the schema text stored in the file.
+    """
+    from mcap_ros2.decoder import DecoderFactory
+    factory = DecoderFactory()
+    want = None if topics is None else set(topics)
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    in_summary = False
+    for rec in RecordingReader(path).records():
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+        elif type(rec).__name__ == 'DataEnd':
+            in_summary = True
+        elif isinstance(rec, Message) and not in_summary:
+            ch = channels.get(rec.channel_id)
+            if ch is None or (want is not None and ch.topic not in want):
+                continue
+            sc = schemas.get(ch.schema_id)
+            if sc is None:
+                continue
+            decode = factory.decoder_for(ch.message_encoding, sc)   # cached per schema
+            yield (RecordedMessage(ch.topic, sc.name, rec.log_time, rec.publish_time,
+                                   rec.sequence, rec.data, ch.id), decode(rec.data))
+
+
+# ----------------------------------------------------------------------------- recovery
+
+@dataclass
+class RecoveryReport:
+    path_in: Path
+    path_out: Path
+    was_complete: bool
+    messages: int
+    topics: dict[str, int]
+    truncated_at: int | None
+    error: str | None
+
+
+def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
+            compression: str = 'zstd') -> RecoveryReport:
+    """Rewrite a recording that lacks its summary (a killed recorder) into a complete one.
+
+    Everything read whole is kept: the session record, schemas, channels (with their QoS
+    and type hash metadata) and every message of the complete chunks, with their times and
+    sequence numbers. The output gets a fresh ``rosbag2`` metadata record, statistics and
+    summary, and a ``uam_recording`` record with ``cut_short: true``,
+    ``end_reason: "recovered"``, ``recovered_from`` and ``truncated_at`` (bytes). A complete
+    input is copied the same way and keeps its own ``uam_recording`` verdict.
+    ``path_out`` may equal ``path_in`` (written to a temporary file, then renamed).
+
+    What readers make of a cut-short file (mcap 1.6, mcap-ros2-support 0.6, rosbags 0.11):
+
+    * This module's :class:`RecordingReader` (and :func:`scan`, :func:`decoded_messages`):
+      every message of the complete chunks, then it stops and says where and why.
+    * ``mcap.reader.NonSeekingReader(f).iter_messages(log_time_order=False)`` and
+      ``mcap.stream_reader.StreamReader``: the same messages, then they raise
+      (``mcap.exceptions.EndOfFile`` for a cut in the data, ``struct.error`` and others for
+      a cut in the summary): catch it. With the default ``log_time_order=True`` it sorts
+      everything first and so raises before yielding anything.
+    * ``mcap.reader.make_reader`` on a seekable file (a SeekingReader, also what
+      ``mcap_ros2.reader.read_ros2_messages`` uses): reads garbage where the footer should
+      be and raises (RecordLengthLimitExceeded, UnicodeDecodeError, OSError ...) before
+      yielding anything.
+    * rosbags (``rosbags.rosbag2.Reader``, ``rosbags.highlevel.AnyReader``): refuses to
+      open it (ReaderError "File end magic is invalid."): it needs the footer.
+
+    After recover() all of them read the file.
+    """
+    path_in, path_out = Path(path_in), Path(path_out)
+    same = path_in.resolve() == path_out.resolve() if path_out.exists() else False
+    target = path_out
+    if same:
+        fd, tmp = tempfile.mkstemp(suffix='.mcap', dir=path_out.parent)
+        os.close(fd)
+        target = Path(tmp)
+    reader = RecordingReader(path_in)
+    header_library = None
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    metadata: dict[str, dict[str, str]] = {}
+    pending_meta: list[Metadata] = []
+    writer: SessionWriter | None = None
+    chan_map: dict[int, int] = {}
+    in_summary = False
+    counts: dict[str, int] = {}
+    try:
+        for rec in reader.records():
+            name = type(rec).__name__
+            if name == 'Header':
+                header_library = rec.library
+                writer = SessionWriter(target, compression=compression,
+                                       library=header_library or None)
+            elif name == 'DataEnd':
+                in_summary = True
+            elif in_summary:
+                continue
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                metadata[rec.name] = dict(rec.metadata)
+                if rec.name not in (END_RECORD, ROSBAG2_RECORD):
+                    assert writer is not None
+                    writer.add_metadata(rec.name, rec.metadata)
+            elif isinstance(rec, Message):
+                assert writer is not None
+                cid = chan_map.get(rec.channel_id)
+                if cid is None:
+                    ch = channels.get(rec.channel_id)
+                    if ch is None:
+                        continue  # a message whose channel record was lost: undecodable
+                    sc = schemas.get(ch.schema_id)
+                    cid = writer.add_topic(
+                        ch.topic, sc.name if sc else 'unknown/msg/Unknown',
+                        qos_profiles=parse_qos_profiles(ch.metadata.get('offered_qos_profiles')),
+                        type_hash=ch.metadata.get('topic_type_hash', ''),
+                        definition=sc.data.decode() if sc else '',
+                        schema_encoding=sc.encoding if sc else '')
+                    chan_map[rec.channel_id] = cid
+                writer.write(cid, rec.log_time, rec.data, rec.publish_time, rec.sequence)
+                topic = channels[rec.channel_id].topic
+                counts[topic] = counts.get(topic, 0) + 1
+        if writer is None:
+            raise McapError(f'{path_in}: no MCAP header (not a recording, or empty)')
+        if reader.complete:
+            end = decode_values(metadata.get(END_RECORD, {}))
+            cut = bool(end.get('cut_short', True))
+            end.update({'cut_short': cut})
+            end.pop('message_count', None)
+            end.pop('topic_count', None)
+            writer.close(cut_short=cut, end_info=end)
+        else:
+            writer.close(cut_short=True, end_info={
+                'end_reason': 'recovered', 'recovered_from': str(path_in),
+                'truncated_at': reader.truncated_at, 'read_error': reader.error})
+        if same:
+            os.replace(target, path_out)
+    except BaseException:
+        if writer is not None and not writer.closed:
+            writer.abort()
+        if same and target.exists():
+            target.unlink()
+        raise
+    return RecoveryReport(path_in, path_out, reader.complete, sum(counts.values()), counts,
+                          reader.truncated_at, reader.error)
