@@ -42,6 +42,16 @@ class Reference:
     q_d: np.ndarray      # (3,) rad, the null-space posture reference
 
 
+def _finite(name: str, v, n: int) -> np.ndarray:
+    """``v`` as a float array of length n, or ValueError naming the input."""
+    a = np.asarray(v, dtype=float)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must have {n} elements, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    return a
+
+
 def _sig(x, beta):
     return np.sign(x) * np.abs(x) ** beta
 
@@ -88,10 +98,19 @@ class ImpedanceController:
         pass
 
     def step(self, q, qd, F_e, ref: Reference, phi_hat=None) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
-        qd = np.asarray(qd, dtype=float)
-        F_e = np.asarray(F_e, dtype=float)
+        """One control period. Every input is checked before any state changes: a bad input
+        (NaN, Inf, wrong length) raises ValueError and leaves the controller exactly as it was,
+        so the caller can hold its last command and go on with the next good sample."""
+        q = _finite("q", q, 3)
+        qd = _finite("qd", qd, 3)
+        F_e = _finite("F_e", F_e, 2)
+        ref = Reference(_finite("X_d", ref.X_d, 2), _finite("Xd_d", ref.Xd_d, 2),
+                        _finite("Xdd_d", ref.Xdd_d, 2), _finite("q_d", ref.q_d, 3))
+        if phi_hat is not None:
+            phi_hat = _finite("phi_hat", phi_hat, 2)
         ev = self.model.evaluate(q, qd)
+        if not np.all(np.isfinite(ev["Lam"])):
+            raise ValueError(f"singular arm configuration q = {q.tolist()}: M_x is not finite")
         J, Lam = ev["J"], ev["Lam"]
         X, Xd = ev["X"], ev["Xd"]
         dX, dXd, dXdd = self.impedance.step(F_e)

@@ -107,6 +107,13 @@ class DisturbanceObserver:
         Call :meth:`command` after each control step with the torque commanded for the next
         period (the observer applies the saturation model itself).
         """
+        q = np.asarray(q, dtype=float)
+        qd = np.asarray(qd, dtype=float)
+        if q.shape != (3,) or qd.shape != (3,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+            raise ValueError(f"observer: q and qd must be 3 finite numbers, got {q.tolist()}, {qd.tolist()}")
+        if self.form == "paper" and self._a_prev is not None:
+            if Xdd is None or np.shape(Xdd) != (2,) or not np.all(np.isfinite(Xdd)):
+                raise ValueError(f"observer: the paper form needs a finite acceleration Xdd (2,), got {Xdd!r}")
         ev = self.model.evaluate(q, qd)
         x2 = ev["Xd"]
         if self._a_prev is not None:
@@ -125,6 +132,9 @@ class DisturbanceObserver:
 
     def command(self, tau_cmd) -> None:
         """Record the torque commanded for the period that starts now (at the last state)."""
+        tau_cmd = np.asarray(tau_cmd, dtype=float)
+        if tau_cmd.shape != (3,) or not np.all(np.isfinite(tau_cmd)):
+            raise ValueError(f"observer: tau must be 3 finite numbers, got {tau_cmd.tolist()}")
         ev = self._ev
         self._a_prev = ev["JMinv"] @ self.saturate(tau_cmd)
 
