@@ -42,14 +42,21 @@ class Reference:
     q_d: np.ndarray      # (3,) rad, the null-space posture reference
 
 
-def _finite(name: str, v, n: int) -> np.ndarray:
-    """``v`` as a float array of length n, or ValueError naming the input."""
-    a = np.asarray(v, dtype=float)
-    if a.shape != (n,):
-        raise ValueError(f"{name} must have {n} elements, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
-    return a
+def _checked(items) -> list[np.ndarray]:
+    """``items`` = [(name, value, length)]: the values as float arrays, or ValueError naming the
+    first one with a wrong length or a non-finite entry (one combined finiteness test: this
+    runs at 1 kHz)."""
+    arrs = []
+    for name, v, n in items:
+        a = np.asarray(v, dtype=float)
+        if a.shape != (n,):
+            raise ValueError(f"{name} must have {n} elements, got shape {a.shape}")
+        arrs.append(a)
+    if not np.isfinite(np.concatenate(arrs)).all():
+        for (name, _, _), a in zip(items, arrs):
+            if not np.isfinite(a).all():
+                raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    return arrs
 
 
 def _sig(x, beta):
@@ -101,13 +108,15 @@ class ImpedanceController:
         """One control period. Every input is checked before any state changes: a bad input
         (NaN, Inf, wrong length) raises ValueError and leaves the controller exactly as it was,
         so the caller can hold its last command and go on with the next good sample."""
-        q = _finite("q", q, 3)
-        qd = _finite("qd", qd, 3)
-        F_e = _finite("F_e", F_e, 2)
-        ref = Reference(_finite("X_d", ref.X_d, 2), _finite("Xd_d", ref.Xd_d, 2),
-                        _finite("Xdd_d", ref.Xdd_d, 2), _finite("q_d", ref.q_d, 3))
+        items = [("q", q, 3), ("qd", qd, 3), ("F_e", F_e, 2), ("X_d", ref.X_d, 2),
+                 ("Xd_d", ref.Xd_d, 2), ("Xdd_d", ref.Xdd_d, 2), ("q_d", ref.q_d, 3)]
         if phi_hat is not None:
-            phi_hat = _finite("phi_hat", phi_hat, 2)
+            items.append(("phi_hat", phi_hat, 2))
+        arrs = _checked(items)
+        q, qd, F_e = arrs[:3]
+        ref = Reference(*arrs[3:7])
+        if phi_hat is not None:
+            phi_hat = arrs[7]
         ev = self.model.evaluate(q, qd)
         if not np.all(np.isfinite(ev["Lam"])):
             raise ValueError(f"singular arm configuration q = {q.tolist()}: M_x is not finite")

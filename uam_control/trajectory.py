@@ -15,6 +15,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from uam_sim.arm import FastArm
+
 from uam_control.kinematics import solve_ik
 
 __all__ = ["QuinticTrajectory", "PlanSample", "CartesianPlan", "plan_case"]
@@ -198,6 +200,7 @@ class CartesianPlan:
                 and duration > 0):
             raise ValueError(f"duration = {duration!r}: must be a finite number > 0")
         self.model = model
+        self._fast = FastArm(model)
         self.kind = kind
         self.duration = float(duration)
         self.q_start = _vec("q_start", q_start, 3)
@@ -226,12 +229,15 @@ class CartesianPlan:
         X = np.empty((K, 2))
         Xd = np.empty((K, 2))
         Xdd = np.empty((K, 2))
-        m = self.model
+        fast = self._fast
         for k in range(K):
-            J = m.jacobian(q[k])
-            X[k] = m.fk(q[k])
-            Xd[k] = J @ qd[k]
-            Xdd[k] = J @ qdd[k] + m.jacobian_dot(q[k], qd[k]) @ qd[k]
+            # the gripper point's X, J and Jdot qd in one pure-float pass (uam_sim.arm.FastArm)
+            _, _, Xk, Xdk, Jv, Jdqd = fast.terms(*q[k].tolist(), *qd[k].tolist(), 0.0, 0.0)
+            a0, a1, a2 = qdd[k].tolist()
+            X[k] = Xk
+            Xd[k] = Xdk
+            Xdd[k] = (Jv[0] * a0 + Jv[1] * a1 + Jv[2] * a2 + Jdqd[0],
+                      Jv[3] * a0 + Jv[4] * a1 + Jv[5] * a2 + Jdqd[1])
         return PlanSample(t=t.copy(), X_d=X, Xd_d=Xd, Xdd_d=Xdd, q_d=q, qd_d=qd, qdd_d=qdd)
 
     def sample(self, t) -> PlanSample:

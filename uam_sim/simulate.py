@@ -78,11 +78,11 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
         ("F_e", 2), ("q", 3), ("qdot", 3), ("theta", 3), ("q_ref", 3), ("disturbance", 2),
         ("base_accel", 2), ("phi_hat", 2), ("s", 2))}
     t_wall = time.perf_counter()
+    grid = plan.sample_grid(dt, (N - 1) * dt)   # the planner node publishes this same grid
     for k in range(N):
         m = plant.measure()
         _, phi_hat = obs.step(m["q"], m["qd"], m["Xdd"])
-        ref_k = plan.sample(k * dt)
-        ref = Reference(ref_k["X_d"], ref_k["Xd_d"], ref_k["Xdd_d"], ref_k["q_d"])
+        ref = Reference(grid.X_d[k], grid.Xd_d[k], grid.Xdd_d[k], grid.q_d[k])
         tau = ctrl.step(m["q"], m["qd"], m["F_e"], ref, phi_hat=phi_hat)
         obs.command(tau)
         info = ctrl.info
