@@ -152,8 +152,11 @@ class ProcessGroup:
         """Start ``argv`` as child ``name`` and return its Popen.
 
         ``env`` replaces the group's default environment (it is not merged);
-        the tag variable is always added. The Popen gets the attributes
-        ``name``, ``stdout_path`` and ``stderr_path``.
+        the tag variable is always added. ``cwd`` defaults to the group's log
+        folder, not pytest's: ``python -m pkg.module`` puts its working
+        directory first on sys.path, and from the repo root a child would
+        import the source tree instead of the installed copy under test. The
+        Popen gets the attributes ``name``, ``stdout_path`` and ``stderr_path``.
         """
         if self._closed:
             raise RuntimeError('ProcessGroup is closed')
@@ -165,7 +168,8 @@ class ProcessGroup:
         err_path = self.log_dir / f'{name}.err'
         with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
             proc = subprocess.Popen(
-                [str(a) for a in argv], env=child_env, cwd=cwd,
+                [str(a) for a in argv], env=child_env,
+                cwd=self.log_dir if cwd is None else cwd,
                 stdin=subprocess.DEVNULL, stdout=out, stderr=err,
                 start_new_session=True,
                 preexec_fn=_pdeathsig_preexec(os.getpid()) if self.pdeathsig else None,

@@ -1,5 +1,9 @@
 """uam-case, the launcher: a real short run, bad arguments, and a node killed mid-run.
 
+Its results come from the session it records (session.mcap, analysed by uam-analyze's
+load_session); test_analyze.py checks that recording message by message and the crashes
+of the recorder and of the launcher itself.
+
 The launcher runs as a subprocess (``python -m uam_control.tools.launcher``, what the
 ``uam-case`` console script calls) with this session's ROS isolation; every node it starts
 inherits the test's process tag, so teardown finds and ends anything left behind.
@@ -30,7 +34,7 @@ def _pid_of(text: str, node: str) -> int | None:
 @pytest.mark.slow
 def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
     from uam_control.config import load_config
-    from uam_control.ros.common import load_run_log
+    from uam_control.tools.analyze import load_session
     from uam_sim.simulate import simulate
 
     out = tmp_path / 'out'
@@ -38,8 +42,8 @@ def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
                                         '--duration', '0.2', '--out', str(out)])
     assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
     run = out / 'case2_fontsm_dob'
-    for f in ('run.npz', 'metrics.json', 'commands.txt', 'logs/plant.err', 'logs/controller.err',
-              'logs/observer.err', 'logs/planner.err'):
+    for f in ('session.mcap', 'metrics.json', 'commands.txt', 'logs/plant.err',
+              'logs/controller.err', 'logs/observer.err', 'logs/planner.err', 'logs/recorder.err'):
         assert (run / f).is_file(), f
     for f in ('metrics.md', 'metrics.csv', 'metrics.json'):
         assert (out / f).is_file(), f
@@ -52,11 +56,17 @@ def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
     rows = json.loads((out / 'metrics.json').read_text())
     assert [(r['case'], r['controller']) for r in rows] == [('case2', 'fontsm_dob')]
     assert rows[0]['speed'] > 0 and np.isfinite(rows[0]['rmse_x'])
-    # the launcher's run is a lockstep run too: simulate()'s numbers (auxiliary-form DOB)
-    got, _, meta = load_run_log(run / 'run.npz')
+    assert rows[0]['recording'] == str(run / 'session.mcap') and rows[0]['cut_short'] is False
+    # the launcher's run is a lockstep run too: simulate()'s numbers (auxiliary-form DOB),
+    # here as recorded
+    session = load_session(run / 'session.mcap')
+    assert not session.cut_short and session.ticks == 201
+    got = session.result
     ref = simulate(load_config(), case='case2', controller='fontsm_dob', duration=0.2)
     for f in ref.ARRAY_FIELDS:
         assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= 1e-9, f
+    run_row = json.loads((run / 'metrics.json').read_text())
+    assert run_row['published']['/clock'] == run_row['recorded']['/clock'] == 201
     assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in (run / 'commands.txt').read_text()
 
 
@@ -113,7 +123,13 @@ def test_killed_node_fails_the_run_naming_it(procs, tmp_path):
     err = procs.stderr('uam-case')
     assert "node 'controller' was killed by SIGKILL" in err, err
     assert str(out / 'case1_fontsm' / 'logs') in err
-    assert not (out / 'case1_fontsm' / 'run.npz').exists()
+    # the recorder was ended after the nodes: its file is finished, and cut short
+    from uam_control import mcap_io
+    recording = out / 'case1_fontsm' / 'session.mcap'
+    assert str(recording) in err
+    info = mcap_io.scan(recording)
+    assert info.complete and info.cut_short
+    assert not (out / 'case1_fontsm' / 'metrics.json').exists()
 
 
 @pytest.mark.unit

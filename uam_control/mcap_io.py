@@ -580,8 +580,13 @@ class RecordingReader:
                 in_summary = True
 
 
-def scan(path: str | os.PathLike) -> RecordingInfo:
-    """Read a whole recording (complete or cut short) and describe it."""
+def scan(path: str | os.PathLike, on_message=None) -> RecordingInfo:
+    """Read a whole recording (complete or cut short) and describe it.
+
+    ``on_message(channel, schema, message)``, if given, is called for every message record
+    (with its Channel and Schema records; schema None if it was not read) as it is read:
+    one pass over the file for tools that also want the messages (``uam-analyze``).
+    """
     reader = RecordingReader(path)
     info = RecordingInfo(Path(path), False, None, None)
     in_summary = False
@@ -607,6 +612,8 @@ def scan(path: str | os.PathLike) -> RecordingInfo:
                 info.start_time = rec.log_time
             if info.end_time is None or rec.log_time > info.end_time:
                 info.end_time = rec.log_time
+            if on_message is not None and ch is not None:
+                on_message(ch, info.schemas.get(ch.schema_id), rec)
     info.complete = reader.complete
     info.truncated_at = reader.truncated_at
     info.error = reader.error
@@ -683,7 +690,7 @@ class RecoveryReport:
 
 
 def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
-            compression: str = 'zstd') -> RecoveryReport:
+            compression: str = 'zstd', chunk_size: int = 1 << 20) -> RecoveryReport:
     """Rewrite a recording that lacks its summary (a killed recorder) into a complete one.
 
     Everything read whole is kept: the session record, schemas, channels (with their QoS
@@ -693,6 +700,7 @@ def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
     ``end_reason: "recovered"``, ``recovered_from`` and ``truncated_at`` (bytes). A complete
     input is copied the same way and keeps its own ``uam_recording`` verdict.
     ``path_out`` may equal ``path_in`` (written to a temporary file, then renamed).
+    ``compression`` and ``chunk_size`` (bytes) are those of the output.
 
     What readers make of a cut-short file (mcap 1.6, mcap-ros2-support 0.6, rosbags 0.11):
 
@@ -734,7 +742,7 @@ def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
             name = type(rec).__name__
             if name == 'Header':
                 header_library = rec.library
-                writer = SessionWriter(target, compression=compression,
+                writer = SessionWriter(target, compression=compression, chunk_size=chunk_size,
                                        library=header_library or None)
             elif name == 'DataEnd':
                 in_summary = True

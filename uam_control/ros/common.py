@@ -28,6 +28,42 @@ ticks are in flight); in real time the loop topics (all STREAM topics but
 only, no backlog). LATCHED = reliable, keep_last 1,
 transient_local (a late subscriber still gets the plan, or the latest plant status). STATUS = reliable, keep_last 5,
 transient_local (a node that starts or joins late still learns that the run ended).
+Those depths are the subscriptions'. Every volatile publisher of a RunNode keeps the last
+``PUBLISHER_DEPTH`` (1000) samples instead (:meth:`RunNode.create_publisher`): a reader
+that fell behind (the recorder, under load) is repaired by the reliable protocol from
+that history instead of losing samples (keep_last 10 lost one or two here under heavy
+load). The readers' own depth, and so the lockstep and real-time semantics, is unchanged.
+/plant_status is published with keep_last 10 (two statuses go out back to back at the end).
+
+Recording (``wait_for_recorder``)
+---------------------------------
+A recorder only gets what is published after DDS has matched its subscription with the
+publisher (seconds after start-up here). With ``wait_for_recorder: true`` (``uam-case``
+sets it) nothing of a run is lost or doubled:
+
+* every node is *ready* when, for each of its publishers on the stack's topics, the
+  recorder (node ``recorder_node``) subscribes (:func:`uam_control.ros.recorder.missing_recorder`)
+  and the publisher has matched every subscription the graph shows on its topic; and
+  each of its subscriptions (but /run_status) has matched a publisher; all of it for
+  ``ready_settle`` s (0.5: the other side of a match can come a little later; DDS repairs
+  what it drops meanwhile from the history above). It then says ``ready <node>`` on
+  /run_status (every node does, with or without a recorder; the wait for the recorder
+  only with ``wait_for_recorder``);
+* the plant, the clock of the run, publishes tick 0 only when it is ready itself and has
+  heard ``ready`` from every node of ``wait_for_nodes`` (``planner,observer,controller``;
+  the launcher sets it). In lockstep nothing is published before tick 0 but the latched
+  /plan and /run_status, which a late subscriber still gets; so each node's wait for the
+  recorder on its own publishers, before the plant's tick 0, is what makes the recording
+  complete from tick 0 on, and the peers' matched subscriptions make tick 0 arrive at
+  the first sending (no re-sends: every tick's message is recorded once).
+
+Not ready within ``startup_timeout`` ends the node with exit code 3 and a message naming
+what is missing (``the recorder does not record /clock, ... yet``, ``no 'ready' from
+observer``). At the end every node waits until its publishers' last samples are
+acknowledged by every subscriber (``wait_for_all_acked``, up to 1 s: Fast DDS acknowledges
+at its next heartbeat, up to 3 s later, while the samples themselves arrived at once), and
+logs ``published {topic: count, ...}`` (its stack publications), which ``uam-case``
+compares with what the recorder recorded.
 
 Stamps and ticks
 ----------------
@@ -109,6 +145,11 @@ QOS_LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 QOS_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+QOS_PLANT_STATUS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: History depth of every volatile publisher of a RunNode (see the module docstring).
+PUBLISHER_DEPTH = 1000
 
 JOINT_NAMES = ('joint_1', 'joint_2', 'joint_3')
 MOTOR_NAMES = ('motor_1', 'motor_2', 'motor_3')
@@ -122,7 +163,8 @@ CONTROLLER_STATE_FIELDS = (('k', 1), ('t', 1), ('X_d', 2), ('X_r', 2), ('u', 2),
                            ('phi_hat', 2), ('w_hat', 2), ('q_d', 3), ('tau', 3))
 #: /plant_status entries, in order.
 PLANT_STATUS_FIELDS = (('k', 1), ('t', 1), ('duration', 1), ('ticks', 1), ('on_time', 1),
-                       ('late', 1), ('missing', 1), ('resent', 1), ('wall', 1), ('realtime', 1))
+                       ('late', 1), ('missing', 1), ('resent', 1), ('wall', 1), ('realtime', 1),
+                       ('startup_resent', 1), ('overruns', 1))
 
 MODES = ('lockstep', 'realtime')
 
@@ -134,6 +176,10 @@ EXIT_ABORTED = 4      # another node reported a failure on /run_status
 
 STATUS_DONE = 'done'
 STATUS_FAILED = 'failed'
+STATUS_READY = 'ready'
+
+#: Every topic name of the stack.
+STACK_TOPIC_NAMES = frozenset(TOPICS.values())
 
 
 class MessageError(ValueError):
@@ -402,9 +448,24 @@ def declare_run_parameters(node: Node) -> dict[str, Any]:
                                     'ends the run (exit code 3)'),
         'startup_timeout': declare(node, 'startup_timeout', 30.0,
                                    'wall-clock seconds to wait for the first tick (peers starting)'),
+        'wait_for_recorder': declare(node, 'wait_for_recorder', False,
+                                     'not ready until the recorder subscribes to every topic this '
+                                     'node publishes (the plant: no tick 0 before)'),
+        'recorder_node': declare(node, 'recorder_node', 'recorder',
+                                 'node name of the recorder that wait_for_recorder waits for'),
+        'ready_settle': declare(node, 'ready_settle', 0.5,
+                                'seconds the ready conditions must hold before the node is ready'),
     }
     if p['mode'] not in MODES:
         raise ConfigError(f"mode = {p['mode']!r}: must be one of {', '.join(MODES)}")
+    if not isinstance(p['wait_for_recorder'], bool):
+        raise ConfigError(f"wait_for_recorder = {p['wait_for_recorder']!r}: must be true or false")
+    if not isinstance(p['recorder_node'], str) or not p['recorder_node']:
+        raise ConfigError(f"recorder_node = {p['recorder_node']!r}: must be a node name")
+    rs = p['ready_settle']
+    if isinstance(rs, bool) or not (isinstance(rs, (int, float)) and math.isfinite(rs) and rs >= 0):
+        raise ConfigError(f'ready_settle = {rs!r}: must be a number >= 0 (s)')
+    p['ready_settle'] = float(rs)
     for k in ('lockstep_timeout', 'startup_timeout'):
         if isinstance(p[k], bool) or not (isinstance(p[k], (int, float)) and math.isfinite(p[k])
                                          and p[k] > 0):
@@ -424,6 +485,8 @@ class RunNode(Node):
     """
 
     def __init__(self, name: str, **kwargs):
+        #: stack topic -> messages published (every publisher of the stack's topics counts)
+        self.publish_counts: dict[str, int] = {}
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.reason = ''
@@ -434,14 +497,106 @@ class RunNode(Node):
         self.t_created = time.monotonic()
         self.t_last = self.t_created   # last awaited input
         self.waiting_for = 'the first tick from the plant (/clock, /joint_states)'
+        self.ready = False             # see the module docstring, "Recording"
+        self.ready_peers: set[str] = set()
+        self._ready_since: float | None = None
+        self._not_ready: list[str] = ['not checked yet']
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
 
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        """Node.create_publisher, with a history of PUBLISHER_DEPTH for volatile keep_last
+        publishers (see the module docstring) and a count of the messages published on the
+        stack's topics (:attr:`publish_counts`)."""
+        if isinstance(qos_profile, QoSProfile) and \
+                qos_profile.history == HistoryPolicy.KEEP_LAST and \
+                qos_profile.durability == DurabilityPolicy.VOLATILE and \
+                qos_profile.depth < PUBLISHER_DEPTH:
+            qos_profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                                     reliability=qos_profile.reliability,
+                                     durability=qos_profile.durability)
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        name = pub.topic_name
+        if name in STACK_TOPIC_NAMES:
+            counts = self.publish_counts
+            counts.setdefault(name, 0)
+            publish = pub.publish
+
+            def counted(msg, _publish=publish, _counts=counts, _name=name):
+                _publish(msg)
+                _counts[_name] += 1
+            pub.publish = counted
+        return pub
+
+    # -- readiness -----------------------------------------------------------------------
+    def stack_publishers(self) -> list:
+        return [p for p in self.publishers if p.topic_name in STACK_TOPIC_NAMES]
+
+    def readiness_problems(self) -> list[str]:
+        """What keeps this node from being ready ([] when nothing); see the module docstring."""
+        problems = []
+        pubs = self.stack_publishers()
+        if self.run['wait_for_recorder']:
+            from uam_control.ros.recorder import missing_recorder
+            miss = missing_recorder(self, pubs, self.run['recorder_node'])
+            if miss:
+                problems.append(f"the recorder ({self.run['recorder_node']}) does not record "
+                                f"{', '.join(miss)} yet")
+        for p in pubs:
+            known = len(self.get_subscriptions_info_by_topic(p.topic_name))
+            matched = p.get_subscription_count()
+            if matched < known:
+                problems.append(f'{p.topic_name}: {matched} of {known} subscriptions matched')
+        for sub in self.subscriptions:
+            if sub.topic_name in STACK_TOPIC_NAMES and sub.topic_name != TOPICS['run_status'] \
+                    and sub.get_publisher_count() == 0:
+                problems.append(f'no publisher of {sub.topic_name} matched')
+        return problems
+
+    def peers_missing(self) -> list[str]:
+        """Nodes whose ``ready`` this node waits for and has not had (the plant's)."""
+        return []
+
+    def poll_ready(self, now: float) -> bool:
+        """Check the ready conditions (the spin loop calls it until ready); True once ready."""
+        if self.ready:
+            return True
+        problems = self.readiness_problems()
+        if problems:
+            self._ready_since = None
+            self._not_ready = problems
+            return False
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since < self.run['ready_settle']:
+            self._not_ready = [f'settling ({self.run["ready_settle"]:g} s)']
+            return False
+        peers = self.peers_missing()
+        if peers:
+            self._not_ready = [f"no 'ready' from {', '.join(peers)}"]
+            return False
+        self.ready = True
+        self._not_ready = []
+        self.status_pub.publish(String(data=f'{STATUS_READY} {self.get_name()}'))
+        self.get_logger().info('ready' + (' (the recorder subscribes to every topic of this '
+                                          'node)' if self.run['wait_for_recorder'] else ''))
+        self.on_ready()
+        return True
+
+    def on_ready(self) -> None:
+        """Called once when the node became ready."""
+
+    def not_ready(self) -> str:
+        return '; '.join(self._not_ready)
+
     # -- status ------------------------------------------------------------------------
     def _on_status(self, msg: String) -> None:
+        text = msg.data
+        if text.startswith(STATUS_READY + ' '):
+            self.ready_peers.add(text[len(STATUS_READY) + 1:].strip())
+            return
         if self.exit_code is not None:
             return
-        text = msg.data
         if text == STATUS_DONE:
             self.finish()
         elif text.startswith(STATUS_FAILED):
@@ -469,13 +624,20 @@ class RunNode(Node):
         self.status_pub.publish(String(data=f'{STATUS_FAILED} {self.get_name()}: {message}'))
 
     def check(self, now: float) -> None:
-        """Time limits (wall clock); called by the spin loop."""
+        """Readiness and time limits (wall clock); called by the spin loop."""
         if self.exit_code is not None:
             return
+        if not self.ready and not self.started:   # (once the run is on, it no longer matters)
+            self.poll_ready(now)
         if not self.started:
             limit = self.run['startup_timeout']
             if now - self.t_created > limit:
-                self.fail(EXIT_TIMEOUT, f'startup timeout: no {self.awaiting()} within {limit:g} s')
+                if self.ready:
+                    self.fail(EXIT_TIMEOUT, f'startup timeout: no {self.awaiting()} within '
+                                            f'{limit:g} s')
+                else:
+                    self.fail(EXIT_TIMEOUT, f'startup timeout: not ready within {limit:g} s: '
+                                            f'{self.not_ready()} (waiting for {self.awaiting()})')
             return
         limit = self.run['lockstep_timeout']
         if now - self.t_last > limit:
@@ -496,6 +658,22 @@ class RunNode(Node):
         """Called once when the process is interrupted (SIGINT) before the run ended."""
         if self.exit_code is None:
             self.get_logger().info('interrupted')
+
+    def flush_publishers(self, timeout: float = 2.0) -> bool:
+        """Wait until every subscriber acknowledged this node's stack publications (so the
+        recorder has the last ones); True when all were, within ``timeout`` s in all."""
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout
+        ok = True
+        for p in self.stack_publishers():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            try:
+                ok = bool(p.wait_for_all_acked(Duration(seconds=left))) and ok
+            except Exception:  # noqa: BLE001 - best effort at shutdown (context gone ...)
+                return False
+        return ok
 
     def flush_status(self, timeout: float = 2.0) -> None:
         """Give /run_status time to reach the others before the process exits."""
@@ -673,6 +851,20 @@ def _culprit(nodes: Sequence[RunNode], exc: BaseException) -> RunNode:
     return found or nodes[0]
 
 
+def _end_publications(nodes: Sequence[RunNode], timeout: float) -> None:
+    """Before the nodes go: their last samples acknowledged (the recorder has them), and
+    a ``published {...}`` line per node (its stack publications, for the launcher)."""
+    import json
+    deadline = time.monotonic() + timeout
+    for n in nodes:
+        acked = n.flush_publishers(max(0.0, deadline - time.monotonic()))
+        try:
+            n.get_logger().info(f'published {json.dumps(n.publish_counts, sort_keys=True)}'
+                                + ('' if acked else ' (not all acknowledged)'))
+        except Exception:  # noqa: BLE001 - logging after shutdown
+            pass
+
+
 def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
     """The shared ``main()``: -h/--help before rclpy.init, spin, clean shutdown.
 
@@ -699,6 +891,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
     try:
         nodes = make_nodes()
         code = spin_nodes(nodes)
+        _end_publications(nodes, 1.0)
         # nodes that only relayed another's failure first: the last line names the culprit
         failed = sorted((n for n in nodes if n.exit_code not in (None, EXIT_OK)),
                         key=lambda n: n.exit_code != EXIT_ABORTED)
@@ -710,6 +903,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
         code = EXIT_OK
         for n in nodes:
             n.interrupted()
+        _end_publications(nodes, 0.5)
     except (ConfigError, MessageError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         code = EXIT_ERROR

@@ -49,10 +49,13 @@ most that tail (the file then has no summary: ``uam_control.mcap_io.recover`` co
 it). Parameters are read once at start; the node answers no parameter services.
 
 SIGINT, SIGTERM and SIGHUP end the recording cleanly: the last chunk, a ``uam_recording``
-metadata record (``cut_short: false``, end reason, counts), the ``rosbag2`` metadata,
-statistics, summary and footer. Exit 0 then; 1 when it could not start (bad parameter,
-output exists without ``overwrite``) or failed while recording (the file is still
-finished, with ``cut_short: true``).
+metadata record (``cut_short``, end reason, counts, ``run_status``: the last /run_status
+``done`` or ``failed ...`` seen, or null), the ``rosbag2`` metadata, statistics, summary
+and footer. ``cut_short`` is false unless the recorder failed or, with ``expect_done``
+(``uam-case`` sets it), the session ended without the plant's ``done`` on /run_status
+(a run interrupted or failed before the end of its case). Exit 0 then; 1 when it could
+not start (bad parameter, output exists without ``overwrite``) or failed while recording
+(the file is still finished, with ``cut_short: true``).
 
 Parameters
 ----------
@@ -67,6 +70,7 @@ the recorder adds ``package_version`` and ``git_commit`` when absent and its own
 :func:`recorder_arguments` does.
 queue_depth (int, 1000), discovery_period (s, 0.5), flush_period (s, 0.5),
 chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
+expect_done (bool, false): a session without ``done`` on /run_status is cut short.
 """
 from __future__ import annotations
 
@@ -102,6 +106,7 @@ STACK_TYPES = {
     'run_status': 'std_msgs/msg/String',
 }
 CLOCK_TOPIC = '/clock'
+RUN_STATUS_TOPIC = '/run_status'
 EXIT_OK, EXIT_ERROR = 0, 1
 BATCH_WAIT = 0.005  # s
 _MAX_TAKE = 100_000  # per subscription per wake-up: a bound, never reached in practice
@@ -197,6 +202,17 @@ def git_commit(path: str | os.PathLike | None = None) -> str | None:
         return None
 
 
+def string_data(cdr: bytes) -> str | None:
+    """The text of a serialized std_msgs/String, or None if it is not one."""
+    if len(cdr) < 8:
+        return None
+    endian = '<' if cdr[1] & 1 else '>'
+    (n,) = struct.unpack_from(endian + 'I', cdr, 4)
+    if n < 1 or 8 + n > len(cdr):
+        return None
+    return cdr[8:8 + n - 1].decode('utf-8', errors='replace')
+
+
 def clock_ns(cdr: bytes) -> int | None:
     """The time in a serialized rosgraph_msgs/Clock (ns), or None if it is not one."""
     if len(cdr) < 12:
@@ -267,6 +283,8 @@ class Recorder:
         self.flush_period = float(p('flush_period', 0.5))
         chunk_size = int(p('chunk_size', 1 << 20))
         compression = p('compression', 'zstd')
+        self.expect_done = bool(p('expect_done', False))
+        self.run_status: str | None = None   # the last 'done' / 'failed ...' seen
         meta_text = p('session_metadata', '{}') or '{}'
         self.sim_time = bool(node.get_parameter('use_sim_time').value)
         try:
@@ -487,6 +505,11 @@ class Recorder:
         batch.sort(key=received)
         now = time.time_ns()
         for t, data, info in batch:
+            if t.name == RUN_STATUS_TOPIC:
+                text = string_data(data)
+                if text is not None and (text == 'done' or text.startswith('failed')):
+                    if self.run_status != 'done':   # a failure after done does not undo it
+                        self.run_status = text
             if self.sim_time:
                 if t.name == CLOCK_TOPIC:
                     ns = clock_ns(data)
@@ -555,9 +578,15 @@ class Recorder:
                     self._write(batch)
         finally:
             counts = {t.name: t.received for t in self.topics.values() if t.received}
-            self.writer.close(cut_short=failed, end_info={
+            not_done = self.expect_done and self.run_status != 'done'
+            self.writer.close(cut_short=failed or not_done, end_info={
                 'end_reason': reason, 'wall_duration_s': round(time.monotonic() - self.started, 3),
-                'unrecordable_messages': self.unrecordable, 'topic_message_counts': counts})
+                'unrecordable_messages': self.unrecordable, 'topic_message_counts': counts,
+                'run_status': self.run_status, 'expect_done': self.expect_done,
+                'last_clock_ns': self.sim_ns if self.sim_time else None})
+            if not_done:
+                reason += f', cut short: no done on {RUN_STATUS_TOPIC}' + (
+                    f' ({self.run_status})' if self.run_status else '')
             print(f'recorder: {self.writer.message_count} messages on {len(counts)} topics '
                   f'-> {self.output} ({reason})', file=sys.stderr)
 

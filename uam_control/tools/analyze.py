@@ -1,17 +1,640 @@
-"""Analyse recorded sessions (placeholder).
+"""uam-analyze: metrics, tables and figures of recorded sessions, from the recordings alone.
 
-Placeholder written by the packaging work so that the console script resolves;
-it handles ``-h/--help`` and otherwise exits 2.
+``uam-analyze FILE.mcap... [--out DIR] [--no-plots]``
+
+Each FILE is a session recorded by ``uam-case`` (its recorder: ``uam_control.ros.recorder``).
+Nothing but the file is read: the session description (the ``uam_session`` record: case,
+controller, mode, the whole parameter set ...) and the recorded topics rebuild the run as a
+:class:`uam_control.result.SimResult`, and the metrics are the core's own
+(:func:`uam_control.metrics.case_metrics`): for a lockstep session they equal those of the
+in-process :func:`uam_sim.simulate.simulate` of the same case, controller and duration
+(test/test_analyze.py checks it to 1e-12).
+
+How the run is rebuilt, per tick k (``k = round(stamp / dt)``, header stamps; the
+controller state by its column ``k``):
+
+* /joint_states: q (position), qdot (velocity); /motor_states: theta; /contact_wrench: F_e;
+  /disturbance: the injected force, /base_accel: the hover acceleration (x and z fields);
+* /effort_command stamped k: tau; /controller_state (columns named in layout.dim[1].label):
+  Xd (X_d), Xr (X_r), u, s, phi_hat, q_ref (q_d);
+* X and Xdot: the arm's forward kinematics (``uam_sim.arm.FastArm``, the very function the
+  plant measures with) of q, qdot, with the arm parameters of the session;
+* tau_applied: the plant's saturation ``tau_max tanh(tau / tau_max)`` with the session's
+  torque limits. In real time the plant applies the newest command it has (zero-order
+  hold): tau_applied of tick k is then the effort the plant reports in /joint_states of
+  tick k+1, and tau the command it was made of (the command held before if its saturation
+  is that torque, else the newest one stamped <= k whose saturation it is: several
+  commands beyond the limit saturate to the same torque, and then which one the plant had is
+  not observable, but it is saturated either way; the last tick's, logged but never applied, is not observable: the
+  previous tick's is held); ticks without a controller state hold the previous one (as the plant's
+  log does). The recording holds every controller state published; the plant's own npz log
+  (``log_npz``) only those its depth-10 subscription kept, which under real-time load is
+  fewer, so the two differ in real time. The command latency is measured sent to sent
+  (publish times of /clock k and /effort_command k); the plant's log measures state sent
+  to command received.
+
+A message recorded twice for a tick (a lockstep re-send) counts once (the first). The run
+is analysed over its complete ticks: from the first tick that has every message to the last
+before a tick that lacks one.
+
+Cut short: a session is reported cut short when its file has no summary (the recorder was
+killed: read up to its last complete chunk, as :class:`uam_control.mcap_io.RecordingReader`
+does), when its recorder marked it so (``uam_recording``: the run ended without the plant's
+``done``, e.g. interrupted), or when it has fewer complete ticks than the session's
+duration asks. It is analysed all the same, over what it has.
+
+Writes to ``--out`` (default ``results/uam-analyze``): ``metrics.md``, ``metrics.csv``,
+``metrics.json`` (one row per session: case, controller, mode, processes, ticks, cut short,
+the run's speed and real-time figures, every metric), the paper's figures per case
+(``figures/``, :func:`uam_control.plots.plot_case` with every controller of the case) and,
+when case 2 was recorded with all three controllers, the comparison with the paper
+(``reduction.md``, ``reduction.json``). Prints the tables, what was cut short and the time
+taken.
+
+Exit status: 0 done; 2 bad input (a file that is missing, not an MCAP file, or not a
+session of this stack, or without one complete tick), with one message per such file and
+nothing written.
 """
+from __future__ import annotations
+
 import argparse
+import bisect
+import csv
+import json
+import os
+import struct
 import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from uam_control import mcap_io
+
+CASES = ('case1', 'case2')
+METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
+
+#: Topics with one message per tick, stamped with the tick (header or clock).
+PER_TICK_TOPICS = ('/clock', '/joint_states', '/motor_states', '/contact_wrench', '/ee_accel',
+                   '/disturbance', '/base_accel', '/reference', '/disturbance_estimate',
+                   '/effort_command', '/controller_state')
+#: What the SimResult is rebuilt from: needed at every tick (lockstep) ...
+_REQUIRED = ('/joint_states', '/motor_states', '/contact_wrench', '/disturbance', '/base_accel',
+             '/effort_command', '/controller_state')
+#: ... of which the plant's own (the controller's may skip ticks in real time).
+_PLANT = _REQUIRED[:5]
+_STAMPED_FLOATS = ('/joint_states', '/motor_states', '/effort_command')
+_CTRL_COLUMNS = {'Xd': 'X_d', 'Xr': 'X_r', 'u': 'u', 's': 's', 'phi_hat': 'phi_hat'}
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog='uam-analyze', description=__doc__.splitlines()[0])
-    parser.parse_args(sys.argv[1:] if argv is None else argv)
-    print('uam-analyze' + ': not implemented yet', file=sys.stderr)
-    return 2
+class AnalysisError(ValueError):
+    """A file that cannot be analysed: missing, not an MCAP file, not one of our sessions,
+    or without a complete tick. The message names the file."""
+
+
+@dataclass
+class SessionAnalysis:
+    """One recorded session, rebuilt and measured (see :func:`load_session`)."""
+    path: Path
+    session: dict[str, Any]            # the uam_session record
+    end: dict[str, Any]                # the uam_recording record ({} when missing)
+    complete: bool                     # the file has its summary
+    result: Any                        # SimResult over the complete ticks
+    metrics: dict[str, float]          # case_metrics(result) ({} if it failed)
+    metrics_error: str | None
+    ticks: int                         # complete ticks analysed
+    first_tick: int
+    expected_ticks: int | None         # what the session's duration asks
+    cut_short: bool
+    cut_reasons: list[str]
+    counts: dict[str, int]             # messages recorded per topic
+    duplicates: dict[str, int]         # per-tick topics: messages of a tick already had
+    run: dict[str, Any]                # mode, processes, speed, real-time counts ...
+    file_size: int
+    messages: int
+    seconds: float = 0.0               # time taken by load_session
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def case(self) -> str:
+        return self.result.case
+
+    @property
+    def controller(self) -> str:
+        return self.result.controller
+
+
+# ----------------------------------------------------------------------------- reading
+
+def _stamp_ns(data: bytes) -> int:
+    """The first field of a stamped message or a Clock: builtin_interfaces/Time (ns)."""
+    endian = '<' if data[1] & 1 else '>'
+    sec, nsec = struct.unpack_from(endian + 'iI', data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
+class _Collector:
+    """Per topic and tick, the values a SimResult needs (first message of each tick)."""
+
+    def __init__(self, dt_ns: int):
+        from mcap_ros2.decoder import DecoderFactory
+        self.factory = DecoderFactory()
+        self.dt_ns = dt_ns
+        self.values: dict[str, dict[int, Any]] = {t: {} for t in PER_TICK_TOPICS}
+        self.publish: dict[str, dict[int, int]] = {'/clock': {}, '/effort_command': {}}
+        self.duplicates: dict[str, int] = {}
+        self.off_grid: dict[str, int] = {}
+        self.labels: dict[str, str] = {}
+        self.plant_status: list[dict[str, float]] = []
+        self.run_status: list[str] = []
+        self.algorithm = ''
+        self.errors: list[str] = []
+
+    def tick(self, topic: str, ns: int) -> int | None:
+        k, rem = divmod(ns + self.dt_ns // 2, self.dt_ns)
+        if abs(rem - self.dt_ns // 2) > 1000:   # more than 1 us off the tick grid
+            self.off_grid[topic] = self.off_grid.get(topic, 0) + 1
+        return int(k)
+
+    def __call__(self, channel, schema, rec) -> None:
+        topic = channel.topic
+        try:
+            if topic in self.values:
+                self._per_tick(topic, channel, schema, rec)
+            elif topic == '/plant_status':
+                msg = self._decode(channel, schema, rec.data)
+                cols = msg.layout.dim[1].label.split(',') if len(msg.layout.dim) > 1 else []
+                self.plant_status.append(dict(zip(cols, map(float, msg.data))))
+            elif topic == '/run_status':
+                self.run_status.append(self._decode(channel, schema, rec.data).data)
+        except Exception as exc:  # noqa: BLE001 - a message we cannot read: say so, go on
+            if len(self.errors) < 5:
+                self.errors.append(f'{topic}: undecodable message ({type(exc).__name__}: {exc})')
+
+    def _decode(self, channel, schema, data: bytes):
+        if schema is None:
+            raise ValueError('no schema')
+        return self.factory.decoder_for(channel.message_encoding, schema)(data)
+
+    def _per_tick(self, topic, channel, schema, rec) -> None:
+        if topic == '/controller_state':
+            msg = self._decode(channel, schema, rec.data)
+            label = msg.layout.dim[1].label
+            cols = self.labels.setdefault(topic, label)
+            if label != cols:
+                raise ValueError(f'columns changed: {label!r} after {cols!r}')
+            data = np.asarray(msg.data, dtype=float)
+            index = self._columns(label)
+            k = int(round(data[index['k'][0]]))
+            store = self.values[topic]
+            if k in store:
+                self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
+                return
+            self.algorithm = self.algorithm or msg.layout.dim[0].label
+            store[k] = data
+            return
+        k = self.tick(topic, _stamp_ns(rec.data))
+        store = self.values[topic]
+        if k in store:
+            self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
+            return
+        if topic in self.publish:
+            self.publish[topic][k] = rec.publish_time
+        if topic in _STAMPED_FLOATS:
+            msg = self._decode(channel, schema, rec.data)
+            store[k] = (list(msg.position), list(msg.velocity), list(msg.effort))
+        elif topic in ('/contact_wrench', '/disturbance'):
+            f = self._decode(channel, schema, rec.data).wrench.force
+            store[k] = (f.x, f.z)
+        elif topic == '/base_accel':
+            a = self._decode(channel, schema, rec.data).accel.linear
+            store[k] = (a.x, a.z)
+        else:
+            store[k] = None      # only its presence counts
+
+    _col_cache: dict[str, dict[str, list[int]]] = {}
+
+    @classmethod
+    def _columns(cls, label: str) -> dict[str, list[int]]:
+        """``'k,t,X_d.x,X_d.z,...'`` -> {'k': [0], 't': [1], 'X_d': [2, 3], ...}."""
+        if label not in cls._col_cache:
+            out: dict[str, list[int]] = {}
+            for i, c in enumerate(label.split(',')):
+                out.setdefault(c.split('.', 1)[0], []).append(i)
+            cls._col_cache[label] = out
+        return cls._col_cache[label]
+
+
+def _session_config(path: Path, session: Mapping[str, Any]):
+    from uam_control.config import ConfigError, from_dict
+    params = session.get('parameters')
+    if not isinstance(params, dict) or not session.get('case'):
+        raise AnalysisError(
+            f'{path}: not a session of this stack: its uam_session record has no case and '
+            f'parameters (record sessions with uam-case, or give the recorder '
+            f'session_metadata with them)')
+    try:
+        return from_dict(params)
+    except ConfigError as exc:
+        raise AnalysisError(f'{path}: the session parameters are not valid: {exc}') from None
+
+
+def load_session(path: str | os.PathLike) -> SessionAnalysis:
+    """Read one recorded session and rebuild its run (see the module docstring).
+
+    Raises AnalysisError for a file that is missing, not an MCAP file, not a session of this
+    stack, or without one complete tick.
+    """
+    from uam_control.metrics import case_metrics
+    from uam_control.result import SimResult
+    from uam_sim.arm import ArmModel, FastArm
+    from uam_sim.plant import saturate
+
+    t0 = time.perf_counter()
+    path = Path(path)
+    if not path.is_file():
+        raise AnalysisError(f'{path}: no such file')
+    try:
+        with open(path, 'rb') as f:
+            magic = f.read(8)
+    except OSError as exc:
+        raise AnalysisError(f'{path}: cannot read: {exc.strerror or exc}') from None
+    if magic != b'\x89MCAP0\r\n':
+        raise AnalysisError(f'{path}: not an MCAP file')
+    # The session record comes first: read it before the messages (to know dt).
+    session = _first_session_record(path)
+    cfg = _session_config(path, session)
+    dt = cfg.simulation.dt
+    dt_ns = int(round(dt * 1e9))
+    col = _Collector(dt_ns)
+    try:
+        info = mcap_io.scan(path, on_message=col)
+    except OSError as exc:
+        raise AnalysisError(f'{path}: cannot read: {exc.strerror or exc}') from None
+    if info.header_profile == '':
+        raise AnalysisError(f'{path}: not an MCAP recording ({info.error})')
+    end = mcap_io.decode_values(info.metadata.get(mcap_io.END_RECORD, {}))
+    mode = session.get('mode', 'lockstep')
+    realtime = mode == 'realtime'
+    v = col.values
+
+    # the complete ticks: from the first with every message to the last before a gap
+    need = _PLANT if realtime else _REQUIRED
+    have = [set(v[t]) for t in need]
+    common = set.intersection(*have) if have else set()
+    if realtime and v['/effort_command']:
+        # the command applied at a tick is the newest stamped <= it: none before the first
+        common = {j for j in common if j >= min(v['/effort_command'])}
+    elif realtime:
+        common = set()
+    lacking = [t for t in need if not v[t]]
+    if not common:
+        raise AnalysisError(f'{path}: no complete tick recorded' + (
+            f' (no messages on {", ".join(lacking)})' if lacking else ''))
+    k0 = min(common)
+    k = k0
+    while k + 1 in common:
+        k += 1
+    ticks = np.arange(k0, k + 1)
+    M = len(ticks)
+
+    def stack(topic, pick):
+        return np.array([pick(v[topic][j]) for j in ticks], dtype=float)
+
+    q = stack('/joint_states', lambda r: r[0])
+    qdot = stack('/joint_states', lambda r: r[1])
+    theta = stack('/motor_states', lambda r: r[0])
+    F_e = stack('/contact_wrench', lambda r: r)
+    disturbance = stack('/disturbance', lambda r: r)
+    base_accel = stack('/base_accel', lambda r: r)
+    for name, arr, n in (('/joint_states position', q, 3), ('/joint_states velocity', qdot, 3),
+                         ('/motor_states position', theta, 3)):
+        if arr.shape != (M, n):
+            raise AnalysisError(f'{path}: {name}: expected {n} values per message')
+
+    fast = FastArm(ArmModel(cfg.arm))
+    X = np.empty((M, 2))
+    Xdot = np.empty((M, 2))
+    for i in range(M):
+        a, b = q[i].tolist(), qdot[i].tolist()
+        Xi, Xdi = fast.terms(a[0], a[1], a[2], b[0], b[1], b[2], 0.0, 0.0)[2:4]
+        X[i], Xdot[i] = Xi, Xdi
+
+    tau_max = np.array(cfg.transmission.torque_limit)
+    cmds = v['/effort_command']
+    tau = np.empty((M, 3))
+    tau_applied = np.empty((M, 3))
+    if not realtime:
+        for i, j in enumerate(ticks):
+            tau[i] = cmds[j][2]
+            tau_applied[i] = saturate(tau[i], tau_max)
+    else:
+        order = sorted(cmds)
+        joints = v['/joint_states']
+        held = -1                    # index in ``order`` of the command identified last
+        for i, j in enumerate(ticks):
+            n = bisect.bisect_right(order, j) - 1
+            newest = np.array(cmds[order[n]][2])
+            if i < M - 1 and len(joints[j + 1][2]) == 3:
+                applied = np.array(joints[j + 1][2])
+                tau_applied[i] = applied
+                tau[i] = newest
+
+                def fits(m):
+                    return np.array_equal(saturate(np.array(cmds[order[m]][2]), tau_max), applied)
+                # The plant's choice only moves forward; where several commands saturate to
+                # the same torque (beyond the limit tanh is 1.0 in floating point) the one
+                # held is taken if it fits (a late command is held), else the newest that does.
+                if 0 <= held <= n and fits(held):
+                    m = held
+                else:
+                    m = next((m for m in range(n, max(held, n - 50, 0) - 1, -1) if fits(m)), None)
+                if m is not None:
+                    held = m
+                    tau[i] = cmds[order[m]][2]
+            else:
+                # the last tick's command is logged, not applied: nothing observable says
+                # which the plant had; the previous tick's is held
+                tau[i] = tau[i - 1] if i > 0 else newest
+                tau_applied[i] = saturate(tau[i], tau_max)
+
+    states = v['/controller_state']
+    label = col.labels.get('/controller_state', '')
+    cols = _Collector._columns(label) if label else {}
+    missing_cols = [c for c in list(_CTRL_COLUMNS.values()) + ['q_d'] if c not in cols]
+    if missing_cols:
+        raise AnalysisError(f'{path}: /controller_state has no columns {", ".join(missing_cols)} '
+                            f'(columns: {label!r})')
+    have_state = np.array([j in states for j in ticks])
+    if not have_state.any():
+        raise AnalysisError(f'{path}: no /controller_state within the complete ticks')
+    idx = np.where(have_state, np.arange(M), -1)
+    idx = np.maximum.accumulate(idx)
+    idx[idx < 0] = int(np.argmax(have_state))
+    rows = np.array([states[ticks[i]] if have_state[i] else states[ticks[idx[i]]]
+                     for i in range(M)])
+    ctrl = {name: rows[:, cols[src]] for name, src in _CTRL_COLUMNS.items()}
+    q_ref = rows[:, cols['q_d']]
+
+    case = session['case']
+    controller = session.get('controller') or col.algorithm
+    if col.algorithm and controller != col.algorithm:
+        raise AnalysisError(f'{path}: the session says controller {controller!r}, the recorded '
+                            f'/controller_state {col.algorithm!r}')
+    meta = {'case': case, 'controller': controller, 'dt': dt, 'seed': cfg.disturbance.seed,
+            'torque_limit': list(cfg.transmission.torque_limit), 'mode': mode,
+            'processes': session.get('processes'), 'ticks': M, 'first_tick': int(k0),
+            'sim_time': (M - 1) * dt, 'recording': str(path)}
+    result = SimResult(case=case, controller=controller, t=ticks * dt, X=X, Xdot=Xdot,
+                       Xd=ctrl['Xd'], Xr=ctrl['Xr'], u=ctrl['u'], tau=tau,
+                       tau_applied=tau_applied, F_e=F_e, q=q, qdot=qdot, theta=theta,
+                       q_ref=q_ref, disturbance=disturbance, base_accel=base_accel,
+                       phi_hat=ctrl['phi_hat'], s=ctrl['s'], meta=meta)
+    metrics_error = None
+    try:
+        metrics = case_metrics(result)
+    except ValueError as exc:
+        metrics, metrics_error = {}, str(exc)
+
+    # cut short?
+    expected = session.get('ticks')
+    expected = int(expected) if isinstance(expected, (int, float)) else None
+    reasons = []
+    if not info.complete:
+        reasons.append(f'the file has no summary (its recorder did not finish); read up to '
+                       f'byte {info.truncated_at} of {path.stat().st_size} ({info.error})')
+    elif end and end.get('cut_short', True):
+        status = end.get('run_status')
+        reasons.append(f"the recorder marked it cut short (end: {end.get('end_reason')}; run "
+                       f"status: {status if status else 'no done'})")
+    elif not end:
+        reasons.append('the file has no uam_recording end record')
+    if expected is not None and M < expected:
+        reasons.append(f'{M} of {expected} ticks complete ({(M - 1) * dt:.3f} of '
+                       f'{(expected - 1) * dt:.3f} s)')
+    if k0 > 0:
+        reasons.append(f'starts at tick {k0}, not 0')
+    # a run that ends (or is cut) mid-tick leaves some topics one tick ahead; more is a gap
+    beyond = [t for t in need if any(j > k + 1 for j in v[t])]
+    if beyond:
+        lack = [t for t in need if (k + 1) not in v[t]]
+        reasons.append(f'tick {k + 1} lacks {", ".join(lack)}, but {", ".join(beyond)} '
+                       f'go on to later ticks (messages lost)')
+    warnings = list(col.errors)
+    if col.off_grid:
+        warnings.append('stamps off the tick grid: ' + ', '.join(
+            f'{t} {n}' for t, n in sorted(col.off_grid.items())))
+    if col.duplicates:
+        warnings.append('messages of a tick recorded again (re-sent), counted once: ' + ', '.join(
+            f'{t} {n}' for t, n in sorted(col.duplicates.items())))
+
+    run = _run_figures(session, col, ticks, dt, realtime, M)
+    ends = [x for x in col.run_status if x == 'done' or x.startswith('failed')]
+    run.update(ticks=M, expected_ticks=expected, cut_short=bool(reasons),
+               run_status=end['run_status'] if 'run_status' in end else
+               ('done' if 'done' in ends else (ends[-1] if ends else None)))
+    return SessionAnalysis(
+        path=path, session=session, end=end, complete=info.complete, result=result,
+        metrics=metrics, metrics_error=metrics_error, ticks=M, first_tick=int(k0),
+        expected_ticks=expected, cut_short=bool(reasons), cut_reasons=reasons,
+        counts=dict(sorted(info.message_counts.items())), duplicates=dict(col.duplicates),
+        run=run, file_size=path.stat().st_size, messages=sum(info.message_counts.values()),
+        seconds=time.perf_counter() - t0, warnings=warnings)
+
+
+def _first_session_record(path: Path) -> dict[str, Any]:
+    """The uam_session record (right after the header in our files), without reading on."""
+    from mcap.records import Metadata
+    reader = mcap_io.RecordingReader(path)
+    records = reader.records()
+    for rec in records:
+        if isinstance(rec, Metadata) and rec.name == mcap_io.SESSION_RECORD:
+            records.close()
+            return mcap_io.decode_values(rec.metadata)
+        if type(rec).__name__ in ('Chunk', 'Message', 'DataEnd', 'Footer'):
+            records.close()
+            break
+    if reader.truncated_at == 0:
+        raise AnalysisError(f'{path}: not an MCAP recording ({reader.error})')
+    raise AnalysisError(f'{path}: not a session of this stack: no uam_session record '
+                        f'(recorded by uam-case?)')
+
+
+def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtime: bool,
+                 M: int) -> dict[str, Any]:
+    """Mode, speed and, in real time, the plant's counts and the command latency."""
+    out: dict[str, Any] = {'case': session.get('case'), 'controller': session.get('controller'),
+                           'mode': session.get('mode'), 'processes': session.get('processes'),
+                           'sim_time': (M - 1) * dt}
+    clock = col.publish['/clock']
+    first, last = int(ticks[0]), int(ticks[-1])
+    if first in clock and last in clock and last > first:
+        wall = (clock[last] - clock[first]) / 1e9
+        out['wall_time'] = wall
+        out['speed'] = (last - first) * dt / wall if wall > 0 else float('inf')
+    if col.plant_status:
+        st = col.plant_status[-1]
+        for key in ('on_time', 'late', 'missing', 'resent', 'startup_resent', 'overruns'):
+            if key in st:
+                out[key] = int(st[key])
+    if realtime:
+        cmd = col.publish['/effort_command']
+        lat = np.array([(cmd[j] - clock[j]) / 1e9 if j in cmd and j in clock else np.nan
+                        for j in ticks[1:]])
+        got = lat[np.isfinite(lat)]
+        out['within_1ms'] = float(np.mean(np.isfinite(lat) & (lat <= 1e-3))) if lat.size else 1.0
+        out['latency_p50'] = float(np.median(got)) if got.size else float('nan')
+        out['latency_p99'] = float(np.percentile(got, 99)) if got.size else float('nan')
+        out['commands'] = len(cmd)
+    return out
+
+
+# ----------------------------------------------------------------------------- report
+
+def session_row(a: SessionAnalysis) -> dict[str, Any]:
+    """One row of the comparison table."""
+    r = a.run
+    row = {'case': a.case, 'controller': a.controller, 'mode': r.get('mode'),
+           'processes': r.get('processes'), 'ticks': a.ticks, 'expected_ticks': a.expected_ticks,
+           'cut_short': a.cut_short, 'sim_time': r.get('sim_time'), 'speed': r.get('speed')}
+    if r.get('mode') == 'realtime':
+        n = max(1, a.ticks - 1)
+        row.update(on_time=r.get('on_time', 0) / n, within_1ms=r.get('within_1ms'),
+                   missing=r.get('missing', 0) / n, overruns=r.get('overruns', 0))
+    row.update(a.metrics)
+    row['recording'] = str(a.path)
+    return row
+
+
+def _keys(analyses: Sequence[SessionAnalysis]) -> list[str]:
+    """Legend names: the controller, with mode/processes where a case has it twice."""
+    names = []
+    for a in analyses:
+        twins = [b for b in analyses if b.case == a.case and b.controller == a.controller]
+        name = a.controller
+        if len(twins) > 1:
+            name = f'{a.controller} ({a.run.get("mode")}, {a.run.get("processes")}, ' \
+                   f'{a.path.parent.name}/{a.path.name})'
+        names.append(name)
+    return names
+
+
+def write_report(analyses: Sequence[SessionAnalysis], out: str | os.PathLike,
+                 plots: bool = True) -> str:
+    """Write OUT/metrics.{md,csv,json}, the figures and the paper comparison; return the
+    Markdown text (also OUT/metrics.md)."""
+    from uam_control.metrics import format_reduction_markdown, metrics_markdown, reduction_table
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = [session_row(a) for a in analyses]
+    (out / 'metrics.json').write_text(json.dumps(rows, indent=2, default=float) + '\n')
+    keys: list[str] = []
+    for row in rows:
+        keys += [k for k in row if k not in keys]
+    with open(out / 'metrics.csv', 'w', newline='') as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    names = _keys(analyses)
+    parts = []
+    for case in list(CASES) + sorted({a.case for a in analyses} - set(CASES)):
+        runs = [(n, a) for n, a in zip(names, analyses) if a.case == case]
+        if not runs:
+            continue
+        by_ctrl = {n: a.metrics for n, a in runs}
+        parts.append(f'## {case}\n\n' + metrics_markdown(by_ctrl, METRIC_KEYS))
+        speed = ', '.join(f"{n} {a.run['speed']:.2f}x" for n, a in runs if 'speed' in a.run)
+        modes = sorted({f"{a.run.get('mode')}, {a.run.get('processes')}" for _, a in runs})
+        if speed:
+            parts.append(f'Simulated seconds per wall second ({"; ".join(modes)}): {speed}\n')
+        rt = [(n, a) for n, a in runs if a.run.get('mode') == 'realtime']
+        if rt:
+            parts.append('Real time: ' + ', '.join(
+                f"{n}: command within 1 ms {100 * a.run.get('within_1ms', 0):.1f} %, on time "
+                f"{100 * a.run.get('on_time', 0) / max(1, a.ticks - 1):.1f} %" for n, a in rt) + '\n')
+        cut = [(n, a) for n, a in runs if a.cut_short]
+        if cut:
+            parts.append('Cut short: ' + '; '.join(
+                f"{n} ({a.path.name}): {'; '.join(a.cut_reasons)}" for n, a in cut) + '\n')
+        if plots:
+            good = {n: a.result for n, a in runs if a.metrics}
+            if good:
+                from uam_control.plots import plot_case
+                paths = plot_case(good, out / 'figures', case)
+                parts.append(f'Figures: {len(paths)} files in {out / "figures"}\n')
+        plain = {a.controller: a.metrics for n, a in runs if n == a.controller}
+        from uam_control.metrics import CONTROLLERS
+        if case == 'case2' and all(c in plain and 'rmse_x' in plain[c] for c in CONTROLLERS):
+            red = reduction_table(plain)
+            (out / 'reduction.json').write_text(json.dumps(red, indent=2, default=float) + '\n')
+            table = format_reduction_markdown(red)
+            (out / 'reduction.md').write_text(table)
+            parts.append('### FONTSM-DOB vs the baselines (case 2, paper section 4.2)\n\n' + table)
+    text = '\n'.join(parts)
+    (out / 'metrics.md').write_text(text)
+    return text
+
+
+def describe(a: SessionAnalysis) -> str:
+    """One paragraph on a session: what it is, what it holds, whether it was cut short."""
+    s = a.session
+    lines = [f'{a.path}: {a.case} / {a.controller} ({a.run.get("mode")}, '
+             f'{a.run.get("processes")}), {a.ticks} ticks ({(a.ticks - 1) * a.result.dt:.3f} s), '
+             f'{a.messages} messages on {len(a.counts)} topics, {a.file_size / 1e6:.2f} MB, '
+             f'analysed in {a.seconds:.2f} s'
+             + (f'; package {s.get("package_version")}' if s.get('package_version') else '')
+             + (f', git {s.get("git_commit")}' if s.get('git_commit') else '')]
+    if a.cut_short:
+        lines.append('  CUT SHORT: ' + '; '.join(a.cut_reasons))
+    if a.metrics_error:
+        lines.append(f'  no metrics: {a.metrics_error}')
+    for w in a.warnings:
+        lines.append(f'  note: {w}')
+    return '\n'.join(lines)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='uam-analyze', description=__doc__.splitlines()[0],
+                                epilog='See the module uam_control.tools.analyze for details.')
+    p.add_argument('files', nargs='+', metavar='FILE', help='session recordings (.mcap)')
+    p.add_argument('--out', default='results/uam-analyze', metavar='DIR',
+                   help='output folder (default: %(default)s)')
+    p.add_argument('--no-plots', action='store_true', help='skip the figures')
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    t0 = time.perf_counter()
+    analyses, bad = [], []
+    for f in args.files:
+        try:
+            analyses.append(load_session(f))
+        except AnalysisError as exc:
+            bad.append(str(exc))
+    if bad:
+        for msg in bad:
+            print(f'uam-analyze: {msg}', file=sys.stderr)
+        return 2
+    t_read = time.perf_counter() - t0
+    for a in analyses:
+        print(describe(a), file=sys.stderr)
+    text = write_report(analyses, args.out, plots=not args.no_plots)
+    print(text)
+    total = time.perf_counter() - t0
+    print(f'uam-analyze: {len(analyses)} session(s) read in {t_read:.2f} s, report '
+          f'{"" if args.no_plots else "and figures "}in {total - t_read:.2f} s; results in '
+          f'{Path(args.out).resolve()}', file=sys.stderr)
+    cut = [a for a in analyses if a.cut_short]
+    if cut:
+        print(f'uam-analyze: {len(cut)} session(s) cut short: '
+              + ', '.join(str(a.path) for a in cut), file=sys.stderr)
+    return 0
 
 
 if __name__ == '__main__':

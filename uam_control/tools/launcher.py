@@ -1,16 +1,27 @@
-"""uam-case: run the paper's cases with the ROS nodes and report the results.
+"""uam-case: run the paper's cases with the ROS nodes, record them and report the results.
 
-Each run (one case, one controller) starts the nodes as processes of this Python
-(``python -m <module>``: the same interpreter and packages as this launcher, in a venv
-or a colcon install alike), separately (planner, observer for FONTSM-DOB, controller,
-plant) or composed in one process; waits for the plant to finish, showing the simulated
-time on stderr; ends every process it started (SIGINT, then SIGTERM, then SIGKILL, by
-pid); and writes to ``OUT/<case>_<controller>/``: ``run.npz`` (the plant's log, every
-tick), ``metrics.json`` and ``logs/<node>.out|.err``. Runs are sequential; the first
-failure (a node that exits non-zero, is killed or times out) stops the batch, and the
-launcher exits 1 naming the node. At the end it writes ``OUT/metrics.{md,csv,json}``,
-the figures of each case (``OUT/figures``) and, when all three controllers ran case 2,
-the comparison with the paper (``OUT/reduction.{md,json}``), and prints the tables.
+Each run (one case, one controller) starts, as processes of this Python (``python -m
+<module>``: the same interpreter and packages as this launcher, in a venv or a colcon
+install alike), first the recorder (``uam_control.ros.recorder``, every topic into
+``OUT/<case>_<controller>/session.mcap`` with the session's description: case,
+controller, mode, processes, every parameter, seed, package version, git commit), waits
+until it records, then the nodes, separately (planner, observer for FONTSM-DOB,
+controller, plant) or composed in one process. The nodes wait for the recorder on their
+own publishers and the plant for the others' ``ready`` before tick 0 (see
+``uam_control.ros.common``, "Recording"), so the recording holds every message of the run,
+once. The launcher shows the simulated time on stderr, waits for the plant to finish,
+ends every process it started (SIGINT, then SIGTERM, then SIGKILL, by pid; the recorder
+last, with SIGINT, which finishes its file), and analyses the recording alone
+(``uam-analyze``'s :func:`uam_control.tools.analyze.load_session`). It writes to
+``OUT/<case>_<controller>/``: ``session.mcap``, ``metrics.json`` (metrics, run figures,
+messages published and recorded per topic) and ``logs/<node>.out|.err``. Runs are
+sequential; the first failure (a node or the recorder that exits non-zero, is killed or
+times out, or the recording of a completed run that is incomplete) stops the batch, and
+the launcher exits 1 naming it (the recording of the failed run stays, cut short). At the
+end it writes, from the recordings, ``OUT/metrics.{md,csv,json}``, the figures of each
+case (``OUT/figures``) and, when all three controllers ran case 2, the comparison with the
+paper (``OUT/reduction.{md,json}``), and prints the tables. SIGINT or SIGTERM ends
+everything the same way (exit 130); the recording is then finished, marked cut short.
 
 Without arguments: both cases, all three controllers, separate processes, lockstep.
 ROS isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, and a
@@ -19,7 +30,6 @@ ROS isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, and a
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -36,6 +46,7 @@ from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, config
 
 MODES = ('lockstep', 'realtime')
 PROCESSES = ('separate', 'composed')
+RECORDER_MODULE = 'uam_control.ros.recorder'
 NODE_MODULES = {
     'plant': 'uam_sim.ros.plant_node',
     'planner': 'uam_control.ros.planner_node',
@@ -45,7 +56,6 @@ NODE_MODULES = {
 }
 EXIT_MEANING = {1: 'failed (exit 1: an error)', 3: 'timed out (exit 3: a peer is missing)',
                 4: 'aborted (exit 4: another node failed)'}
-METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
 
 
 class RunError(RuntimeError):
@@ -93,19 +103,22 @@ def node_argv(module: str, ros_args: Sequence[str], python: str | None = None) -
 
 
 def ros_arguments(*, case: str, controller: str, mode: str, files: Sequence[Path], profile: str,
-                  duration: float, log_npz: Path, lockstep_timeout: float,
-                  startup_timeout: float) -> list[str]:
+                  duration: float, lockstep_timeout: float, startup_timeout: float,
+                  log_npz: Path | str | None = None) -> list[str]:
     """The ROS arguments shared by every node (each declares what it uses); ``-p`` after
-    the params files, since the later of the two wins."""
+    the params files, since the later of the two wins. ``log_npz``: the plant's npz log
+    (uam-case writes none: its results come from the recording)."""
     args: list[str] = []
     for f in files:
         args += ['--params-file', str(f)]
     for name, value in (('use_sim_time', 'true'), ('profile', profile), ('case', case),
                         ('controller.algorithm', controller), ('mode', mode),
-                        ('duration', repr(float(duration))), ('log_npz', str(log_npz)),
+                        ('duration', repr(float(duration))),
                         ('lockstep_timeout', repr(float(lockstep_timeout))),
                         ('startup_timeout', repr(float(startup_timeout)))):
         args += ['-p', f'{name}:={value}']
+    if log_npz:
+        args += ['-p', f'log_npz:={log_npz}']
     return args
 
 
@@ -246,13 +259,109 @@ def _last_error(path: Path) -> str:
     return lines[-1] if lines else ''
 
 
+def _wait_for_line(proc: subprocess.Popen, path: Path, text: str, timeout: float) -> bool:
+    """Wait until ``text`` appears in the file ``path`` (a child's stderr); False if the
+    child exited or ``timeout`` s passed first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            if text in path.read_text(errors='replace'):
+                return True
+        except OSError:
+            pass
+        if proc.poll() is not None:
+            return False
+        time.sleep(0.05)
+    return False
+
+
+_PUBLISHED = re.compile(r'\[(\w+)\]: published (\{[^}]*\})')
+
+
+def published_counts(paths: Sequence[Path]) -> dict[str, int]:
+    """Topic -> messages published, summed over the ``published {...}`` lines that the
+    nodes log at their end (see uam_control.ros.common, "Recording")."""
+    total: dict[str, int] = {}
+    for path in paths:
+        try:
+            text = path.read_text(errors='replace')
+        except OSError:
+            continue
+        for m in _PUBLISHED.finditer(text):
+            try:
+                counts = json.loads(m.group(2))
+            except ValueError:
+                continue
+            for topic, n in counts.items():
+                total[topic] = total.get(topic, 0) + int(n)
+    return dict(sorted(total.items()))
+
+
+def session_description(*, case: str, controller: str, mode: str, processes: str,
+                        duration: float, ticks: int, cfg, profile: str,
+                        files: Sequence[Path], nodes: Sequence[str]) -> dict[str, Any]:
+    """The ``uam_session`` record of a run: what a recording alone needs to be analysed."""
+    from uam_control import mcap_io
+    from uam_control.config import to_dict
+    from uam_control.ros.recorder import git_commit
+    return {
+        'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
+        'duration': duration, 'ticks': ticks, 'dt': cfg.simulation.dt,
+        'seed': cfg.disturbance.seed, 'profile': profile,
+        'params_files': [str(f) for f in files], 'parameters': to_dict(cfg),
+        'package_version': mcap_io.package_version(), 'git_commit': git_commit(),
+        'nodes': list(nodes), 'launcher': 'uam-case',
+        'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+    }
+
+
+def _stop_recorder(rec: subprocess.Popen, timeout: float = 20.0) -> None:
+    """SIGINT (the recorder finishes its file), then escalate if it does not end."""
+    if rec.poll() is None:
+        try:
+            rec.send_signal(signal.SIGINT)
+        except ProcessLookupError:
+            pass
+        try:
+            rec.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+    _stop({'recorder': rec})
+
+
+class _NoInterrupts:
+    """SIGINT and SIGTERM ignored while every child is being ended (main thread only)."""
+
+    def __enter__(self):
+        self.saved = {}
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.saved[sig] = signal.signal(sig, signal.SIG_IGN)
+            except (ValueError, OSError):   # not the main thread
+                pass
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self.saved.items():
+            signal.signal(sig, handler)
+        return False
+
+
 def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: str = 'separate',
              out: str | os.PathLike, duration: float | None = None,
              params_files: Sequence[str | os.PathLike] | None = None, profile: str = 'tuned',
              lockstep_timeout: float = 5.0, startup_timeout: float = 30.0,
              domain_id: int | None = None, env: Mapping[str, str] | None = None,
              progress: bool = True, python: str | None = None) -> dict[str, Any]:
-    """Run one case with one controller over ROS and return its results.
+    """Run one case with one controller over ROS, record it and analyse the recording.
+
+    The recorder starts first (``OUT/<case>_<controller>/session.mcap``, with the session
+    description: case, controller, mode, processes, duration, every parameter, seed,
+    package version, git commit); the nodes get ``wait_for_recorder`` and the plant
+    ``wait_for_nodes``, so the recording holds every message of the run from tick 0 (see
+    uam_control.ros.common, "Recording"). After the nodes the recorder is ended with SIGINT;
+    the results are computed from the recording alone (:func:`uam_control.tools.analyze.
+    load_session`), as ``uam-analyze`` does.
 
     Parameters
     ----------
@@ -273,19 +382,22 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     Returns
     -------
     dict
-        ``case, controller, mode, processes, run_dir, npz, logs`` (node -> stderr path),
-        ``exit_codes``, ``result`` (SimResult from the plant's log), ``meta`` (the plant's:
-        speed, wall_time, realtime counts ...), ``metrics`` (case_metrics), ``wall``.
+        ``case, controller, mode, processes, run_dir, recording`` (the .mcap), ``logs``
+        (node -> stderr path), ``exit_codes``, ``analysis`` (the SessionAnalysis),
+        ``result`` (SimResult from the recording), ``meta`` (speed, wall_time, realtime
+        counts ... from the recording), ``metrics`` (case_metrics), ``published`` and
+        ``recorded`` (topic -> messages), ``wall`` (s, the whole run).
 
     Raises
     ------
     ConfigError
         Bad arguments or configuration (nothing is started).
     RunError
-        A node failed (``.node`` names it); every process has been ended.
+        A node or the recorder failed (``.node`` names it), or the recording of a run that
+        completed is incomplete; every process has been ended.
     """
-    from uam_control.metrics import case_metrics
-    from uam_control.ros.common import load_run_log
+    from uam_control.ros.recorder import recorder_arguments
+    from uam_control.tools.analyze import AnalysisError, load_session
     from uam_sim.simulate import n_ticks
 
     for name, value, allowed in (('case', case, CASES), ('controller', controller, CONTROLLERS),
@@ -309,39 +421,71 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     run_dir = Path(out).resolve() / f'{case}_{controller}'
     log_dir = run_dir / 'logs'
     log_dir.mkdir(parents=True, exist_ok=True)
-    npz = run_dir / 'run.npz'
-    for stale in (npz, run_dir / 'metrics.json'):
+    recording = run_dir / 'session.mcap'
+    for stale in (recording, run_dir / 'metrics.json', run_dir / 'run.npz'):
+        stale.unlink(missing_ok=True)
+    for stale in log_dir.glob('*.*'):
         stale.unlink(missing_ok=True)
     env = run_environment(env, domain_id, run_dir / 'ros_log')
-    ros_args = ros_arguments(case=case, controller=controller, mode=mode, files=files,
-                             profile=profile, duration=duration, log_npz=npz,
-                             lockstep_timeout=lockstep_timeout, startup_timeout=startup_timeout)
     if processes == 'composed':
         names = ['composed']
+        hosted = ['planner'] + (['observer'] if _uses_observer(controller) else []) + ['controller']
     else:
         names = ['planner'] + (['observer'] if _uses_observer(controller) else []) + ['controller', 'plant']
+        hosted = names[:-1]
+    ros_args = ros_arguments(case=case, controller=controller, mode=mode, files=files,
+                             profile=profile, duration=duration,
+                             lockstep_timeout=lockstep_timeout, startup_timeout=startup_timeout)
+    # Every node waits for the recorder on its publishers; the plant for its peers' 'ready'
+    # (then tick 0 reaches everyone at the first sending: nothing is re-sent, nothing lost).
+    # A re-send after 1 s instead of 0.25 s: with every subscription matched, a late answer
+    # is a slow machine, and a re-sent tick would be recorded twice.
+    ros_args += ['-p', 'wait_for_recorder:=true', '-p', f'wait_for_nodes:={",".join(hosted)}',
+                 '-p', 'resend_period:=1.0']
+    session = session_description(case=case, controller=controller, mode=mode,
+                                  processes=processes, duration=duration, ticks=ticks, cfg=cfg,
+                                  profile=profile, files=files, nodes=names)
+    rec_cmd = node_argv(RECORDER_MODULE, [], python)[:-1] + recorder_arguments(
+        recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
+        exclude=['/parameter_events'])
     label = f'{case}/{controller} ({mode}, {processes})'
     commands = {n: node_argv(NODE_MODULES[n], ros_args, python) for n in names}
     iso = ' '.join(f'{k}={env[k]}' for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID'))
     (run_dir / 'commands.txt').write_text(f'# environment: {iso}\n' + ''.join(
-        f'{n}: ' + ' '.join(commands[n]) + '\n' for n in names))
+        f'{n}: ' + ' '.join(commands[n]) + '\n' for n in names)
+        + 'recorder: ' + ' '.join(rec_cmd) + '\n')
     if progress:
         print(f'uam-case: {label}, {duration:g} s, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, '
               f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}', file=sys.stderr)
 
     procs: dict[str, subprocess.Popen] = {}
+    rec: subprocess.Popen | None = None
     exits: list[tuple[str, int]] = []          # in the order seen
     monitor = None
     t_start = time.monotonic()
+    completed = False
+
+    def popen(name, argv):
+        with open(log_dir / f'{name}.out', 'wb') as fo, open(log_dir / f'{name}.err', 'wb') as fe:
+            proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=fo,
+                                    stderr=fe, start_new_session=True)
+        if progress:
+            print(f'uam-case: started {name} (pid {proc.pid})', file=sys.stderr)
+        return proc
+
     try:
-        # the monitor first: discovered by the time the plant publishes its first status
+        # the recorder first, ready before any node exists
+        rec = popen('recorder', rec_cmd)
+        if not _wait_for_line(rec, log_dir / 'recorder.err', 'recording to', startup_timeout):
+            rc = rec.poll()
+            detail = _last_error(log_dir / 'recorder.err')
+            raise RunError(f'{label}: the recorder ' + (
+                _describe_exit(rc) if rc is not None else f'did not start within {startup_timeout:g} s')
+                + (f': {detail}' if detail else '') + f'\n  logs: {log_dir}', 'recorder')
+        # the monitor next: discovered by the time the plant publishes its first status
         monitor = _Monitor(env) if progress else None
         for n in names:
-            with open(log_dir / f'{n}.out', 'wb') as fo, open(log_dir / f'{n}.err', 'wb') as fe:
-                procs[n] = subprocess.Popen(commands[n], env=env, stdin=subprocess.DEVNULL,
-                                            stdout=fo, stderr=fe, start_new_session=True)
-            if progress:
-                print(f'uam-case: started {n} (pid {procs[n].pid})', file=sys.stderr)
+            procs[n] = popen(n, commands[n])
         bar = _Progress(label, duration, progress)
         main_name = 'composed' if processes == 'composed' else 'plant'
         # Backstop only: the nodes' own time limits end a stalled run long before this.
@@ -363,6 +507,9 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
                 done_at = done_at or time.monotonic()
                 if len(exits) == len(procs) or time.monotonic() - done_at > 5.0:
                     break
+            if rec.poll() is not None:
+                exits.append(('recorder', rec.returncode if rec.returncode != 0 else 1))
+                break
             if time.monotonic() - t_start > limit:
                 raise RunError(f'{label}: no end after {limit:.0f} s (nodes still running: '
                                f'{", ".join(n for n, p in procs.items() if p.poll() is None)})')
@@ -372,106 +519,82 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
         bar.end()
         failed = [(n, rc) for n, rc in exits if rc != 0]
         if failed:
-            # the first to fail is the culprit, except a node that only reports another's failure
+            # the first to fail is the culprit, except a node that only reports another's
+            # failure (and the recorder gone makes no node fail: it is the culprit then)
             time.sleep(0.3)
             for n, p in procs.items():
                 if p.poll() is not None and all(n != e[0] for e in exits):
                     exits.append((n, p.returncode))
-            primary = [(n, rc) for n, rc in exits if rc not in (0, 4)] or failed
+            primary = [(n, rc) for n, rc in exits if n == 'recorder'] or \
+                [(n, rc) for n, rc in exits if rc not in (0, 4)] or failed
             name, rc = primary[0]
+            if name == 'recorder':
+                rc = rec.returncode
             detail = _last_error(log_dir / f'{name}.err') if rc > 0 else ''
             inner = re.search(r"composed: node '(\w+)' failed", detail) if name == 'composed' else None
-            who = f"node '{inner.group(1)}' (composed process)" if inner else f"node '{name}'"
+            who = f"node '{inner.group(1)}' (composed process)" if inner else (
+                'the recorder' if name == 'recorder' else f"node '{name}'")
             raise RunError(f'{label}: {who} {_describe_exit(rc)}'
                            + (f': {detail}' if detail else '')
-                           + f'\n  logs: {log_dir}', inner.group(1) if inner else name)
+                           + f'\n  logs: {log_dir}\n  recording: {recording}',
+                           inner.group(1) if inner else name)
+        completed = True
     finally:
-        if procs:
-            _stop(procs)
-        if monitor is not None:
-            monitor.close()
+        with _NoInterrupts():
+            if procs:
+                _stop(procs)
+            if rec is not None:
+                _stop_recorder(rec)
+            if monitor is not None:
+                monitor.close()
+        if not completed and recording.is_file() and sys.exc_info()[0] is not None:
+            print(f'uam-case: {label}: ended early; the recording {recording} is cut short '
+                  f'(uam-analyze reads it)', file=sys.stderr)
     wall = time.monotonic() - t_start
     exit_codes = {n: p.returncode for n, p in procs.items()}
-    if not npz.is_file():
-        raise RunError(f'{label}: the plant ended without writing {npz}', 'plant')
-    result, extras, meta = load_run_log(npz)
+    exit_codes['recorder'] = rec.returncode
+    if rec.returncode != 0:
+        detail = _last_error(log_dir / 'recorder.err')
+        raise RunError(f'{label}: the recorder {_describe_exit(rec.returncode)}'
+                       + (f': {detail}' if detail else '') + f'\n  logs: {log_dir}', 'recorder')
     try:
-        metrics = case_metrics(result)
-    except ValueError as exc:  # e.g. a real-time run whose controller never answered
-        metrics = {}
-        meta['metrics_error'] = str(exc)
-        print(f'uam-case: {label}: no metrics: {exc}', file=sys.stderr)
-    (run_dir / 'metrics.json').write_text(json.dumps(
-        {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-         'metrics': metrics, 'run': {k: v for k, v in meta.items() if k != 'config'}},
-        indent=2, default=float) + '\n')
+        analysis = load_session(recording)
+    except AnalysisError as exc:
+        raise RunError(f'{label}: the recording cannot be analysed: {exc}', 'recorder') from None
+    if analysis.cut_short:
+        raise RunError(f'{label}: the run completed but its recording is incomplete: '
+                       f'{"; ".join(analysis.cut_reasons)}\n  recording: {recording}', 'recorder')
+    published = published_counts([log_dir / f'{n}.err' for n in names])
+    lost = {t: (n, analysis.counts.get(t, 0)) for t, n in published.items()
+            if analysis.counts.get(t, 0) < n}
+    if lost:
+        raise RunError(f'{label}: the recorder lost messages (topic: published, recorded): '
+                       + ', '.join(f'{t}: {n}, {r}' for t, (n, r) in lost.items())
+                       + f'\n  recording: {recording}', 'recorder')
+    if analysis.metrics_error:
+        print(f'uam-case: {label}: no metrics: {analysis.metrics_error}', file=sys.stderr)
+    row = {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
+           'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
+           'published': published, 'recorded': analysis.counts,
+           'launcher_wall_time': wall}
+    (run_dir / 'metrics.json').write_text(json.dumps(row, indent=2, default=float) + '\n')
     return {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-            'run_dir': run_dir, 'npz': npz, 'logs': {n: log_dir / f'{n}.err' for n in names},
-            'exit_codes': exit_codes, 'result': result, 'extras': extras,
-            'meta': {k: v for k, v in meta.items() if k != 'config'}, 'metrics': metrics,
-            'wall': wall}
+            'run_dir': run_dir, 'recording': recording,
+            'logs': {n: log_dir / f'{n}.err' for n in names + ['recorder']},
+            'exit_codes': exit_codes, 'analysis': analysis, 'result': analysis.result,
+            'meta': analysis.run, 'metrics': analysis.metrics, 'published': published,
+            'recorded': analysis.counts, 'wall': wall}
 
 
 # ----------------------------------------------------------------------------- report
 
-def _run_row(r: Mapping[str, Any]) -> dict[str, Any]:
-    m = r['meta']
-    row = {'case': r['case'], 'controller': r['controller'], 'mode': r['mode'],
-           'processes': r['processes'], 'sim_time': m['sim_time'], 'speed': m['speed']}
-    if r['mode'] == 'realtime':
-        n = max(1, m['ticks'] - 1)
-        row.update(on_time=m['on_time'] / n, within_1ms=m['within_1ms'],
-                   missing=m['missing'] / n, overruns=m.get('overruns', 0))
-    row.update(r['metrics'])
-    return row
-
-
 def write_report(results: Sequence[Mapping[str, Any]], out: str | os.PathLike,
                  plots: bool = True) -> str:
-    """Write OUT/metrics.{md,csv,json}, the figures and the paper comparison; return the
+    """Write OUT/metrics.{md,csv,json}, the figures and the paper comparison from the
+    runs' recordings (:func:`uam_control.tools.analyze.write_report`); return the
     Markdown text (also written as OUT/metrics.md)."""
-    from uam_control.metrics import format_reduction_markdown, metrics_markdown, reduction_table
-
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    rows = [_run_row(r) for r in results]
-    (out / 'metrics.json').write_text(json.dumps(rows, indent=2, default=float) + '\n')
-    keys: list[str] = []
-    for row in rows:
-        keys += [k for k in row if k not in keys]
-    with open(out / 'metrics.csv', 'w', newline='') as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    parts = []
-    for case in CASES:
-        runs = [r for r in results if r['case'] == case]
-        if not runs:
-            continue
-        by_ctrl = {r['controller']: r['metrics'] for r in runs}
-        parts.append(f'## {case}\n\n' + metrics_markdown(by_ctrl, METRIC_KEYS))
-        speed = ', '.join(f"{r['controller']} {r['meta']['speed']:.2f}x" for r in runs)
-        parts.append(f'Simulated seconds per wall second ({runs[0]["mode"]}, '
-                     f'{runs[0]["processes"]}): {speed}\n')
-        rt = [r for r in runs if r['mode'] == 'realtime']
-        if rt:
-            parts.append('Real time: ' + ', '.join(
-                f"{r['controller']}: command within 1 ms {100 * r['meta']['within_1ms']:.1f} %, "
-                f"on time {100 * r['meta']['on_time'] / max(1, r['meta']['ticks'] - 1):.1f} %"
-                for r in rt) + '\n')
-        if plots and all(r['metrics'] for r in runs):
-            from uam_control.plots import plot_case
-            paths = plot_case({r['controller']: r['result'] for r in runs}, out / 'figures', case)
-            parts.append(f'Figures: {len(paths)} files in {out / "figures"}\n')
-        if case == 'case2' and all(c in by_ctrl and 'rmse_x' in by_ctrl[c] for c in CONTROLLERS):
-            red = reduction_table(by_ctrl)
-            (out / 'reduction.json').write_text(json.dumps(red, indent=2, default=float) + '\n')
-            table = format_reduction_markdown(red)
-            (out / 'reduction.md').write_text(table)
-            parts.append('### FONTSM-DOB vs the baselines (case 2, paper section 4.2)\n\n' + table)
-    text = '\n'.join(parts)
-    (out / 'metrics.md').write_text(text)
-    return text
+    from uam_control.tools.analyze import write_report as analysis_report
+    return analysis_report([r['analysis'] for r in results], out, plots=plots)
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -529,6 +652,7 @@ def main(argv=None) -> int:
             print(f'uam-case: --params-file {f}: no such file', file=sys.stderr)
             return 2
     results = []
+    t0 = time.monotonic()
     try:
         for case in cases:
             for ctrl in controllers:
@@ -549,8 +673,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print('uam-case: interrupted', file=sys.stderr)
         return 130
+    t_runs = time.monotonic() - t0
     print(write_report(results, args.out, plots=not args.no_plots))
-    print(f'uam-case: results in {Path(args.out).resolve()}', file=sys.stderr)
+    print(f'uam-case: {len(results)} run(s) in {t_runs:.1f} s ('
+          + ', '.join(f"{r['case']}/{r['controller']} {r['wall']:.1f} s" for r in results)
+          + f'), report in {time.monotonic() - t0 - t_runs:.1f} s; results in '
+          f'{Path(args.out).resolve()}', file=sys.stderr)
     return 0
 
 

@@ -1,7 +1,10 @@
 """Plant node: the simulated cable-driven arm on the hovering quadrotor (:class:`uam_sim.plant.Plant`).
 
-The plant is the clock of a run. It publishes tick k (``/clock`` first, then every
-measurement of tick k, all stamped ``t_k = k dt``), then
+The plant is the clock of a run. Once it is ready (with ``wait_for_recorder`` or
+``wait_for_nodes``: the recorder subscribes to its topics and every node of
+``wait_for_nodes`` said ``ready``, see ``uam_control.ros.common``, "Recording"; else at
+once) it publishes tick k (``/clock`` first, then every measurement of tick k, all stamped
+``t_k = k dt``), then
 
 * ``mode: lockstep`` (default): waits for the ``/effort_command`` stamped k, applies it
   over one period and publishes tick k+1. Deterministic: the same numbers as the
@@ -47,9 +50,9 @@ Publishes
     force.x, .z: the injected disturbance force at the gripper (N), ground truth.
 /base_accel (geometry_msgs/AccelStamped, STREAM, frame body)
     linear.x, .z: the injected hover acceleration of the quadrotor (m/s^2), ground truth.
-/plant_status (std_msgs/Float64MultiArray, LATCHED)
+/plant_status (std_msgs/Float64MultiArray, transient_local, keep_last 10)
     every 100 ticks and at the end; columns k, t, duration, ticks, on_time, late, missing,
-    resent, wall, realtime (see common.PLANT_STATUS_FIELDS).
+    resent, wall, realtime, startup_resent, overruns (see common.PLANT_STATUS_FIELDS).
 /run_status (std_msgs/String, STATUS)
     ``done`` at the end, ``failed plant: <reason>`` on a failure.
 
@@ -68,6 +71,10 @@ case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulati
 duration (double, s, default 0 = the case's duration)
 mode (string, lockstep | realtime), lockstep_timeout (double, s, 5), startup_timeout (30)
 resend_period (double, s, 0.25): lockstep re-publication of a tick still unanswered.
+wait_for_recorder (bool, false), recorder_node (string, recorder), ready_settle (s, 0.5):
+    see common.py, "Recording".
+wait_for_nodes (string, comma-separated, default ''): nodes whose ``ready`` the plant
+    awaits before tick 0 (``uam-case``: planner, observer, controller).
 log_npz (string, default ''): where to write the run log (see common.save_run_log).
 status_every (int, ticks, 100): period of /plant_status.
 """
@@ -84,7 +91,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from uam_control.config import ConfigError, to_dict
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_NAMES, MOTOR_NAMES, NODE_SECTIONS, PLANT_STATUS_FIELDS,
-                                    QOS_LATCHED, QOS_STREAM, STATUS_DONE, TOPICS, MessageError, RunNode,
+                                    QOS_PLANT_STATUS, QOS_STREAM, STATUS_DONE, TOPICS, MessageError, RunNode,
                                     accel_msg, declare, declare_config, dt_nanoseconds,
                                     joint_state_arrays, joint_state_msg, labelled_arrays,
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
@@ -111,6 +118,13 @@ class PlantNode(RunNode):
         self.resend_period = float(declare(self, 'resend_period', 0.25,
                                            'lockstep: re-publish an unanswered tick after this many s'))
         self.status_every = int(declare(self, 'status_every', 100, 'ticks between /plant_status'))
+        peers = declare(self, 'wait_for_nodes', '',
+                        "nodes (comma-separated) whose 'ready' the plant awaits before tick 0")
+        if isinstance(peers, str):
+            peers = peers.split(',')
+        if not isinstance(peers, list) or not all(isinstance(x, str) for x in peers):
+            raise ConfigError(f'wait_for_nodes = {peers!r}: must be node names, comma-separated')
+        self.wait_for_nodes = [x.strip() for x in peers if x.strip()]
         if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
             raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
         if self.status_every < 1 or self.resend_period <= 0:
@@ -135,7 +149,8 @@ class PlantNode(RunNode):
         self.pub_accel = self.create_publisher(AccelStamped, TOPICS['ee_accel'], q)
         self.pub_dist = self.create_publisher(WrenchStamped, TOPICS['disturbance'], q)
         self.pub_base = self.create_publisher(AccelStamped, TOPICS['base_accel'], q)
-        self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'], QOS_LATCHED)
+        self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
+                                                QOS_PLANT_STATUS)
         self.create_subscription(JointState, TOPICS['effort_command'], self._on_command, q)
         self.create_subscription(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
                                  QOS_STREAM)
@@ -152,7 +167,9 @@ class PlantNode(RunNode):
         self.algorithm = ''
 
         self.k = 0
-        self.phase = 'starting'        # starting -> running -> draining -> ended
+        # waiting (for the recorder and the peers) -> starting (tick 0 out, unanswered)
+        # -> running -> draining -> ended
+        self.phase = 'starting'
         self.latest = (-1, self.hold)  # realtime: (tick, tau) of the newest command
         self.counts = {'on_time': 0, 'late': 0, 'missing': 0, 'resent': 0, 'startup_resent': 0,
                        'overruns': 0}
@@ -165,8 +182,24 @@ class PlantNode(RunNode):
         self._m = self._stamp = None
         self.get_logger().info(
             f'{self.case}, {self.N} ticks of {self.dt * 1e3:g} ms ({(self.N - 1) * self.dt:g} s), '
-            f'mode {self.run["mode"]}, log {self.log_npz or "(none)"}')
-        self._publish_tick()
+            f'mode {self.run["mode"]}, log {self.log_npz or "(none)"}'
+            + (f', waiting for {", ".join(self.wait_for_nodes)}' if self.wait_for_nodes else '')
+            + (' and the recorder' if self.run['wait_for_recorder'] else ''))
+        if self.run['wait_for_recorder'] or self.wait_for_nodes:
+            self.phase = 'waiting'
+            self.waiting_for = 'the peers and the recorder to be ready'
+        else:
+            self._publish_tick()
+
+    # ------------------------------------------------------------------ start-up
+    def peers_missing(self) -> list[str]:
+        return [n for n in self.wait_for_nodes if n not in self.ready_peers]
+
+    def on_ready(self) -> None:
+        if self.phase == 'waiting' and self.exit_code is None:
+            self.phase = 'starting'
+            self.get_logger().info('publishing tick 0')
+            self._publish_tick()
 
     # ------------------------------------------------------------------ publishing
     def _publish_tick(self) -> None:
@@ -215,12 +248,13 @@ class PlantNode(RunNode):
         self.pub_status.publish(labelled_msg('plant_status', PLANT_STATUS_FIELDS, {
             'k': self.k, 't': self.k * self.dt, 'duration': (self.N - 1) * self.dt,
             'ticks': self.k, 'on_time': c['on_time'], 'late': c['late'], 'missing': c['missing'],
-            'resent': c['resent'], 'wall': wall, 'realtime': float(self.realtime)}))
+            'resent': c['resent'], 'wall': wall, 'realtime': float(self.realtime),
+            'startup_resent': c['startup_resent'], 'overruns': c['overruns']}))
 
     # ------------------------------------------------------------------ inputs
     def _on_command(self, msg: JointState) -> None:
-        if self.phase in ('draining', 'ended'):
-            return
+        if self.phase in ('waiting', 'draining', 'ended'):
+            return  # (waiting: tick 0 is not out; a command now is from someone else)
         kc = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['effort_command'])
         tau = joint_state_arrays(msg, JOINT_NAMES, ('effort',), TOPICS['effort_command'])['effort']
         if kc > self.k:
@@ -306,6 +340,9 @@ class PlantNode(RunNode):
 
     # ------------------------------------------------------------------ time limits, end
     def awaiting(self) -> str:
+        if self.phase == 'waiting':
+            return ', '.join((['the recorder'] if self.run['wait_for_recorder'] else [])
+                             + self.wait_for_nodes) + ' (to start tick 0)'
         k = self.k
         what = 'any /effort_command' if self.realtime and self.phase == 'running' else \
             f'/effort_command stamped tick {k} (t = {k * self.dt:.3f} s)'
