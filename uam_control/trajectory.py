@@ -17,7 +17,7 @@ import numpy as np
 
 from uam_sim.arm import FastArm
 
-from uam_control.kinematics import solve_ik
+from uam_control.kinematics import UnreachableTargetError, solve_ik
 
 __all__ = ["QuinticTrajectory", "PlanSample", "CartesianPlan", "plan_case"]
 
@@ -271,7 +271,7 @@ class CartesianPlan:
                 f"q_start={self.q_start.round(4).tolist()}, q_goal={self.q_goal.round(4).tolist()})")
 
 
-def plan_case(model, case_params) -> CartesianPlan:
+def plan_case(model, case_params, name: str | None = None) -> CartesianPlan:
     """Build the plan of one case from its :class:`uam_control.config.CaseParams`.
 
     Both kinds: ``q_start = solve_ik(model, start, ik_seed)`` (the plant's initial joint
@@ -284,10 +284,21 @@ def plan_case(model, case_params) -> CartesianPlan:
     Raises
     ------
     UnreachableTargetError
-        The start or goal point cannot be reached (see :func:`solve_ik`).
+        The start or goal point cannot be reached (see :func:`solve_ik`); with ``name``
+        (the case, e.g. ``'case2'``) the message begins with the parameter and its value,
+        ``case2.goal = [1.5, 0.0]: ...``.
     """
-    q_start = solve_ik(model, case_params.start, case_params.ik_seed)
-    q_goal = solve_ik(model, case_params.goal, q_start)
+    def solve(what, target, seed):
+        try:
+            return solve_ik(model, target, seed)
+        except UnreachableTargetError as exc:
+            if name is None:
+                raise
+            raise UnreachableTargetError(
+                f"{name}.{what} = {[float(x) for x in target]!r}: {exc}") from None
+
+    q_start = solve("start", case_params.start, case_params.ik_seed)
+    q_goal = solve("goal", case_params.goal, q_start)
     goal = None if case_params.kind == "quintic" else case_params.goal
     return CartesianPlan(model, case_params.kind, q_start, q_goal, case_params.duration,
                          move_time=case_params.move_time, goal=goal)

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from uam_control import metrics, plots
 from uam_control.config import CASES, CONTROLLERS, ConfigError, load_config
-from uam_control.kinematics import workspace_monte_carlo
+from uam_control.kinematics import UnreachableTargetError, workspace_monte_carlo
+from uam_control.trajectory import plan_case
 from uam_sim.arm import ArmModel
 from uam_sim.simulate import simulate
 
@@ -88,13 +89,15 @@ def main(argv=None) -> int:
     ap.add_argument("--case", default="all", choices=("all",) + CASES)
     ap.add_argument("--params-file", action="append", default=[], help="extra params file (later wins)")
     args = ap.parse_args(argv)
+    cases = CASES if args.case == "all" else (args.case,)
     try:
         cfg = load_config(*args.params_file, profile=args.profile)
-    except ConfigError as exc:
+        for case in cases:  # an unreachable start or goal: one message before any run
+            plan_case(ArmModel(cfg.arm), cfg.case_params(case), name=case)
+    except (ConfigError, UnreachableTargetError) as exc:
         print(f"uam report: {exc}", file=sys.stderr)
         return 2
     args.out.mkdir(parents=True, exist_ok=True)
-    cases = CASES if args.case == "all" else (args.case,)
     print(f"in-process runs, profile {args.profile}:", file=sys.stderr)
     results = run_all(cfg, cases=cases, log=lambda s: print(s, file=sys.stderr))
     table = write_tables(results, args.out)

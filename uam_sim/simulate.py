@@ -67,7 +67,7 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     dt = cfg.simulation.dt
     N = n_ticks(cfg, case, duration)
 
-    plan = plan_case(ArmModel(cfg.arm), cp)
+    plan = plan_case(ArmModel(cfg.arm), cp, name=case)
     plant = Plant(cfg, plan.q_start)
     ctrl = make_controller(cfg, algorithm)
     ctrl.reset()

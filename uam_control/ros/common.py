@@ -878,12 +878,20 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
     from rclpy.executors import ExternalShutdownException
     from rclpy.utilities import remove_ros_args
 
+    from uam_control.kinematics import UnreachableTargetError
+
     argv = sys.argv if argv is None else argv
     parser = argparse.ArgumentParser(
         prog=prog, description=description,
         epilog='ROS arguments follow --ros-args (e.g. --params-file config/uam.yaml '
                '-p use_sim_time:=true); see the module docstring for topics and parameters.')
-    parser.parse_args(remove_ros_args(argv)[1:])
+    try:
+        plain = remove_ros_args(argv)
+    except RuntimeError as exc:  # rclpy's RCLInvalidROSArgsError: e.g. a malformed params file
+        detail = (str(exc).strip().strip('"').splitlines() or [repr(exc)])[0]
+        print(f'{prog}: invalid ROS arguments: {detail}', file=sys.stderr)
+        return EXIT_ERROR
+    parser.parse_args(plain[1:])
 
     rclpy.init(args=argv)
     nodes = []
@@ -904,7 +912,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
         for n in nodes:
             n.interrupted()
         _end_publications(nodes, 0.5)
-    except (ConfigError, MessageError) as exc:
+    except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         code = EXIT_ERROR
     finally:

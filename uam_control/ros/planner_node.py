@@ -47,7 +47,7 @@ class PlannerNode(RunNode):
         self.dt = cfg.simulation.dt
         self.dt_ns = dt_nanoseconds(self.dt)
         cp = cfg.case_params()
-        self.plan = plan_case(ArmModel(cfg.arm), cp)
+        self.plan = plan_case(ArmModel(cfg.arm), cp, name=cfg.case)
         self.grid = self.plan.sample_grid(self.dt)
         self.n_grid = self.grid.t.shape[0]
         self.last_k = -1

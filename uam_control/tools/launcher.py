@@ -347,6 +347,18 @@ class _NoInterrupts:
         return False
 
 
+def _check_plan(cfg, case: str) -> None:
+    """The case's start and goal must be reachable (the planner's IK), else a ConfigError
+    naming the parameter, before any process starts."""
+    from uam_control.kinematics import UnreachableTargetError
+    from uam_control.trajectory import plan_case
+    from uam_sim.arm import ArmModel
+    try:
+        plan_case(ArmModel(cfg.arm), cfg.case_params(case), name=case)
+    except UnreachableTargetError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: str = 'separate',
              out: str | os.PathLike, duration: float | None = None,
              params_files: Sequence[str | os.PathLike] | None = None, profile: str = 'tuned',
@@ -410,6 +422,7 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
             raise ConfigError(f'{name} = {value!r}: must be a number > 0 (s)')
     extra = [Path(p).resolve() for p in (params_files or [])]
     cfg = load_config(*extra, profile=profile, overrides={'case': case, 'controller.algorithm': controller})
+    _check_plan(cfg, case)
     if duration is None:
         duration = cfg.case_params(case).duration
     if not (isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0):

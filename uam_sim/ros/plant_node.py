@@ -136,7 +136,7 @@ class PlantNode(RunNode):
         self.dt_ns = dt_nanoseconds(self.dt)
         self.N = n_ticks(cfg, self.case, float(duration) or None)
         self.realtime = self.run['mode'] == 'realtime'
-        plan = plan_case(ArmModel(cfg.arm), cfg.case_params(self.case))
+        plan = plan_case(ArmModel(cfg.arm), cfg.case_params(self.case), name=self.case)
         self.plant = Plant(cfg, plan.q_start)
         # The torque that held the arm at rest before t = 0: the command until the first arrives.
         self.hold = self.plant.arm.gravity(plan.q_start)
