@@ -364,7 +364,7 @@ def test_realtime_session_rebuilds_what_the_plant_applied(procs, tmp_path):
     assert np.all((got_tau == ref.tau[:-1]) | (sat & (np.abs(got_tau) >= tau_max)))
     for k in a.metrics:
         if k.startswith('sat_frac'):
-            assert abs(a.metrics[k] - case_metrics(ref)[k]) <= 1.0 / TICKS, k
+            assert abs(a.metrics[k] - case_metrics(ref)[k]) <= 1.0 / TICKS + 1e-12, k  # one sample, up to rounding
     got = extras['controller_state_received']
     for f in ('Xd', 'Xr', 'u', 's', 'phi_hat', 'q_ref'):
         assert np.array_equal(getattr(a.result, f)[got], getattr(ref, f)[got]), f
