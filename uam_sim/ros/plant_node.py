@@ -283,12 +283,7 @@ class PlantNode(RunNode):
             return
         if kc < self.k:
             return  # a re-sent command of a tick already applied
-        self._apply(tau, kc)
-        if self.k < self.N - 1:
-            self.k += 1
-            self._publish_tick()
-        else:
-            self._end()
+        self._step_to_next(tau, kc)
 
     def deadline(self) -> float | None:
         return self.t_next if self.realtime and self.phase == 'running' else None
@@ -310,6 +305,10 @@ class PlantNode(RunNode):
             self.counts['on_time'] += 1
         else:
             self.counts['missing'] += 1
+        self._step_to_next(tau, kc)
+
+    def _step_to_next(self, tau, kc: int) -> None:
+        """Apply ``tau`` (the command of tick ``kc``), then publish the next tick or end the run."""
         self._apply(tau, kc)
         if self.k < self.N - 1:
             self.k += 1
