@@ -1,0 +1,454 @@
+#!/usr/bin/env python3
+"""The node stack over ROS topics: lockstep speed, real-time timing, the recorder, start-up.
+
+    .venv/bin/python bench/bench_stack.py [--case case2] [--controller fontsm_dob]
+        [--duration 5] [--only lockstep,realtime,startup] [--json results/bench/stack.json]
+
+Variants, each one run of the case (default: the default case, case2 with FONTSM-DOB, 5 s):
+
+* lockstep, separate processes and composed, without recorder: the nodes started here
+  (``python -m <module> --ros-args --params-file config/uam.yaml --params-file
+  config/profile_tuned.yaml -p ...``, as test/test_nodes.py does), the plant writing its
+  log (``log_npz``): speed = simulated s / wall s of ticks 1..N-1 (the plant's meta);
+* lockstep, separate and composed, with the recorder: :func:`uam_control.tools.launcher.
+  run_case` (what ``uam-case`` runs): speed from the recording, messages published and
+  recorded per topic;
+* realtime (1 kHz), separate and composed, without recorder (started here, plant log):
+  share of ticks stepped with the command of that very tick (``on_time``), share of
+  commands back within 1 ms of their state, command latency (state k published -> command
+  k received by the plant) p50, p99, max;
+* realtime, separate and composed, with the recorder (run_case): the same figures from the
+  recording, and the recorder's CPU share and messages lost at 1 kHz on every topic;
+* start-up: ``uam-case --case C --controller X --duration 0.5`` run as a command, wall time
+  from its start to the plant's ``publishing tick 0`` (and to ``running``: tick 0
+  answered), separate and composed.
+
+CPU: every process this script (or run_case) starts is sampled (``/proc/<pid>/stat``
+utime + stime, every 50 ms); its CPU share is its CPU time over the running part of the
+run (from the plant's ``running`` log line to its final line) divided by that wall time.
+
+Isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ROS_DOMAIN_ID of each run's
+own (160..229); every process started here is ended by pid and process group (SIGINT,
+then SIGKILL) in a ``finally``, also on failure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from benchlib import machine, write_json  # noqa: E402
+
+VENV = Path(sys.executable).resolve().parent.parent if (Path(sys.prefix) / "pyvenv.cfg").is_file() \
+    else ROOT / ".venv"
+MODULES = {
+    "plant": "uam_sim.ros.plant_node", "planner": "uam_control.ros.planner_node",
+    "observer": "uam_control.ros.observer_node", "controller": "uam_control.ros.controller_node",
+    "composed": "uam_control.ros.composed", "recorder": "uam_control.ros.recorder",
+}
+TARGETS = {"lockstep_separate": 1.0, "lockstep_composed": 5.0, "realtime_composed_on_time": 0.995}
+_DOMAINS = list(range(160, 230))
+random.shuffle(_DOMAINS)
+_LOGLINE = re.compile(r"\[(?:INFO|WARN|ERROR)\] \[(\d+\.\d+)\] \[(\w+)\]: (.*)")
+
+
+def next_domain() -> int:
+    return _DOMAINS.pop()
+
+
+def ros_env(domain: int, log_dir: Path) -> dict:
+    e = dict(os.environ)
+    for k in ("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY"):
+        e.pop(k, None)
+    e["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    e["ROS_DOMAIN_ID"] = str(domain)
+    ament = [str(VENV)] + [p for p in e.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p and p != str(VENV)]
+    e["AMENT_PREFIX_PATH"] = os.pathsep.join(ament)
+    e["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + [p for p in e.get("PYTHONPATH", "").split(os.pathsep)
+                                                     if p and p != str(ROOT)])
+    e["PATH"] = str(VENV / "bin") + os.pathsep + e.get("PATH", "")
+    e["PYTHONUNBUFFERED"] = "1"
+    e["RCUTILS_LOGGING_BUFFERED_STREAM"] = "0"
+    e["RCUTILS_COLORIZED_OUTPUT"] = "0"
+    e["ROS_LOG_DIR"] = str(log_dir)
+    return e
+
+
+# ----------------------------------------------------------------------------- processes
+
+def stop_pids(procs: dict, grace: float = 5.0) -> None:
+    """SIGINT to each child's process group and pid, then SIGKILL after ``grace`` s."""
+    for sig, wait in ((signal.SIGINT, grace), (signal.SIGKILL, 2.0)):
+        alive = [p for p in procs.values() if p.poll() is None]
+        if not alive:
+            return
+        for p in alive:
+            for kill in (lambda: os.killpg(p.pid, sig), lambda: os.kill(p.pid, sig)):
+                try:
+                    kill()
+                except (ProcessLookupError, PermissionError):
+                    pass
+        deadline = time.monotonic() + wait
+        while time.monotonic() < deadline and any(p.poll() is None for p in alive):
+            time.sleep(0.02)
+
+
+def _cpu_ticks(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            rest = f.read().rsplit(b")", 1)[1].split()
+        return int(rest[11]) + int(rest[12])   # utime + stime (fields 14, 15)
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def _children_by_module() -> dict[int, str]:
+    """pid -> stack name of this process's children that run a stack module."""
+    me = os.getpid()
+    out = {}
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat", "rb") as f:
+                ppid = int(f.read().rsplit(b")", 1)[1].split()[1])
+            if ppid != me:
+                continue
+            with open(f"/proc/{d}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except (OSError, ValueError, IndexError):
+            continue
+        for name, mod in MODULES.items():
+            if mod.encode() in argv:
+                out[int(d)] = name
+    return out
+
+
+class CpuSampler:
+    """Samples utime+stime of this process's stack children every ``period`` s (a thread)."""
+
+    HZ = os.sysconf("SC_CLK_TCK")
+
+    def __init__(self, period: float = 0.05):
+        self.period = period
+        self.samples: dict[str, list[tuple[float, float]]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self):
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join(2.0)
+        return False
+
+    def _run(self):
+        known: dict[int, str] = {}
+        next_scan = 0.0
+        while not self._stop.is_set():
+            now = time.time()
+            if now >= next_scan:
+                known.update(_children_by_module())
+                next_scan = now + 0.5
+            for pid, name in list(known.items()):
+                t = _cpu_ticks(pid)
+                if t is None:
+                    known.pop(pid)
+                    continue
+                self.samples.setdefault(name, []).append((now, t / self.HZ))
+            self._stop.wait(self.period)
+
+    def share(self, name: str, t0: float, t1: float) -> float | None:
+        """CPU seconds of ``name`` between wall times t0 and t1 (epoch), over t1 - t0."""
+        s = self.samples.get(name)
+        if not s or t1 <= t0:
+            return None
+        t = np.array([a for a, _ in s])
+        c = np.array([b for _, b in s])
+        if t[0] > t0 + 0.2 or t[-1] < t1 - 0.2:   # not sampled over the window
+            c0 = np.interp(t0, t, c)
+            c1 = np.interp(t1, t, c)
+        else:
+            c0, c1 = np.interp(t0, t, c), np.interp(t1, t, c)
+        return float((c1 - c0) / (t1 - t0))
+
+    def total(self, name: str) -> float | None:
+        s = self.samples.get(name)
+        return s[-1][1] if s else None
+
+
+def plant_window(text: str) -> tuple[float | None, float | None, float | None]:
+    """Epoch times of the plant's 'publishing tick 0', 'running' and final lines."""
+    t_tick0 = t_run = t_end = None
+    for m in _LOGLINE.finditer(text):
+        t, node, msg = float(m.group(1)), m.group(2), m.group(3)
+        if node != "plant":
+            continue
+        if msg.startswith("publishing tick 0"):
+            t_tick0 = t
+        elif msg.startswith("peers answered tick 0"):
+            t_run = t
+        elif re.match(r"\d+ ticks, ", msg):
+            t_end = t
+    return t_tick0, t_run, t_end
+
+
+def node_ros_args(case: str, controller: str, mode: str, duration: float, log_npz: Path) -> list[str]:
+    files = [ROOT / "config" / "uam.yaml", ROOT / "config" / "profile_tuned.yaml"]
+    args = []
+    for f in files:
+        args += ["--params-file", str(f)]
+    for k, v in (("use_sim_time", "true"), ("case", case), ("controller.algorithm", controller),
+                 ("mode", mode), ("duration", repr(float(duration))), ("log_npz", str(log_npz))):
+        args += ["-p", f"{k}:={v}"]
+    return args
+
+
+def run_own(case: str, controller: str, mode: str, processes: str, duration: float,
+            work: Path, timeout: float) -> dict:
+    """Start the nodes here (no recorder), wait for the plant, read its log."""
+    from uam_control.controllers import ALGORITHMS
+    from uam_control.ros.common import load_run_log
+    tag = f"{mode}_{processes}_norec"
+    d = work / tag
+    d.mkdir(parents=True, exist_ok=True)
+    npz = d / "run.npz"
+    env = ros_env(next_domain(), d / "ros_log")
+    if processes == "composed":
+        names = ["composed"]
+    else:
+        names = ["planner"] + (["observer"] if ALGORITHMS[controller].uses_observer else []) + \
+            ["controller", "plant"]
+    args = node_ros_args(case, controller, mode, duration, npz)
+    procs: dict[str, subprocess.Popen] = {}
+    main = "composed" if processes == "composed" else "plant"
+    t_launch = time.time()
+    try:
+        with CpuSampler() as cpu:
+            for n in names:
+                with open(d / f"{n}.err", "wb") as fe:
+                    procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], "--ros-args", *args],
+                                                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                                stderr=fe, start_new_session=True)
+            rc = procs[main].wait(timeout)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
+                time.sleep(0.05)
+    finally:
+        stop_pids(procs)
+    err = (d / f"{main}.err").read_text(errors="replace")
+    if rc != 0 or not npz.is_file():
+        raise RuntimeError(f"{tag}: {main} exited {rc}: {err.strip().splitlines()[-3:]}")
+    _, extras, meta = load_run_log(npz)
+    t_tick0, t_run, t_end = plant_window(err)
+    row = {"variant": tag, "mode": mode, "processes": processes, "recorder": False,
+           "speed": meta["speed"], "wall_time": meta["wall_time"], "sim_time": meta["sim_time"],
+           "ticks": meta["ticks"], "startup_s": (t_run - t_launch) if t_run else None}
+    if t_run and t_end:
+        row["cpu_share"] = {n: cpu.share(n, t_run, t_end) for n in names}
+    if mode == "realtime":
+        lat = extras["cmd_latency"][1:]
+        got = lat[np.isfinite(lat)]
+        steps = meta["ticks"] - 1
+        row.update({
+            "on_time": meta["on_time"], "missing": meta["missing"], "late": meta["late"],
+            "overruns": meta["overruns"], "on_time_share": meta["on_time"] / steps,
+            "within_1ms": meta["within_1ms"], "commands_received": meta["commands_received"],
+            "latency_p50_ms": 1e3 * float(np.median(got)) if got.size else None,
+            "latency_p99_ms": 1e3 * float(np.percentile(got, 99)) if got.size else None,
+            "latency_max_ms": 1e3 * float(np.max(got)) if got.size else None,
+        })
+    return row
+
+
+def run_recorded(case: str, controller: str, mode: str, processes: str, duration: float,
+                 work: Path) -> dict:
+    """run_case (what uam-case runs: recorder first, readiness barrier), CPU sampled."""
+    from uam_control.tools.launcher import RunError, run_case
+    tag = f"{mode}_{processes}_rec"
+    out = work / tag
+    domain = next_domain()
+    error = None
+    t_launch = time.time()
+    with CpuSampler() as cpu:
+        try:
+            res = run_case(case=case, controller=controller, mode=mode, processes=processes,
+                           out=out, duration=duration, domain_id=domain,
+                           env=ros_env(domain, out / "ros_log"), progress=False)
+        except RunError as exc:    # e.g. the recorder lost messages: still measured below
+            res, error = None, str(exc)
+    run_dir = out / f"{case}_{controller}"
+    main = "composed" if processes == "composed" else "plant"
+    err = (run_dir / "logs" / f"{main}.err").read_text(errors="replace")
+    t_tick0, t_run, t_end = plant_window(err)
+    row = {"variant": tag, "mode": mode, "processes": processes, "recorder": True, "error": error,
+           "startup_s": (t_run - t_launch) if t_run else None}
+    names = sorted(cpu.samples)
+    if t_run and t_end:
+        row["cpu_share"] = {n: cpu.share(n, t_run, t_end) for n in names}
+        row["run_window_s"] = t_end - t_run
+    row["cpu_total_s"] = {n: cpu.total(n) for n in names}
+    if res is not None:
+        run = res["meta"]
+        published, recorded = res["published"], res["recorded"]
+    else:
+        # the error names published/recorded counts; re-read them from the logs and the file
+        from uam_control.tools.analyze import load_session
+        from uam_control.tools.launcher import published_counts
+        published = published_counts(sorted((run_dir / "logs").glob("*.err")))
+        try:
+            a = load_session(run_dir / "session.mcap")
+            run, recorded = a.run, a.counts
+        except Exception as exc:  # noqa: BLE001
+            run, recorded = {}, {}
+            row["error"] += f"; recording unreadable: {exc}"
+    lost = {t: n - recorded.get(t, 0) for t, n in published.items()}
+    row.update({"speed": run.get("speed"), "wall_time": run.get("wall_time"),
+                "sim_time": run.get("sim_time"), "published": published, "recorded": recorded,
+                "lost": lost, "lost_total": int(sum(max(v, 0) for v in lost.values())),
+                "published_total": int(sum(published.values()))})
+    if mode == "realtime":
+        steps = round(run.get("sim_time", duration) / 1e-3)
+        row.update({k: run.get(k) for k in ("on_time", "missing", "late", "overruns", "within_1ms")})
+        row["on_time_share"] = run["on_time"] / steps if run.get("on_time") is not None and steps else None
+        for k in ("latency_p50", "latency_p99"):
+            row[k + "_ms"] = 1e3 * run[k] if run.get(k) is not None else None
+    return row
+
+
+def run_startup(case: str, controller: str, processes: str, work: Path, timeout: float) -> dict:
+    """``uam-case`` as a command: wall time from its start to the plant's first tick."""
+    out = work / f"startup_{processes}"
+    domain = next_domain()
+    env = ros_env(domain, out / "ros_log")
+    exe = VENV / "bin" / "uam-case"
+    argv = [str(exe)] if exe.is_file() else [sys.executable, "-m", "uam_control.tools.launcher"]
+    argv += ["--case", case, "--controller", controller, "--processes", processes,
+             "--duration", "0.5", "--out", str(out), "--domain-id", str(domain)]
+    procs = {}
+    t0 = time.time()
+    try:
+        procs["uam-case"] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
+                                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                             start_new_session=True)
+        _, stderr = procs["uam-case"].communicate(timeout=timeout)
+        t_done = time.time()
+        rc = procs["uam-case"].returncode
+    finally:
+        stop_pids(procs)
+    main = "composed" if processes == "composed" else "plant"
+    log = out / f"{case}_{controller}" / "logs" / f"{main}.err"
+    t_tick0, t_run, _ = plant_window(log.read_text(errors="replace") if log.is_file() else "")
+    rec_err = out / f"{case}_{controller}" / "logs" / "recorder.err"
+    t_rec = None
+    if rec_err.is_file():
+        for m in _LOGLINE.finditer(rec_err.read_text(errors="replace")):
+            if "recording to" in m.group(3):
+                t_rec = float(m.group(1))
+                break
+    if rc != 0:
+        raise RuntimeError(f"uam-case ({processes}) exited {rc}: {stderr.decode(errors='replace')[-500:]}")
+    return {"variant": f"startup_{processes}", "processes": processes,
+            "to_recorder_ready_s": (t_rec - t0) if t_rec else None,
+            "to_first_tick_s": (t_tick0 - t0) if t_tick0 else None,
+            "to_running_s": (t_run - t0) if t_run else None, "uam_case_total_s": t_done - t0}
+
+
+def _fmt(v, f="{:.2f}"):
+    return "-" if v is None else f.format(v)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--case", default="case2")
+    ap.add_argument("--controller", default="fontsm_dob")
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--only", default="lockstep,realtime,startup",
+                    help="comma-separated subset of lockstep, realtime, startup")
+    ap.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
+    ap.add_argument("--json", type=Path, default=ROOT / "results" / "bench" / "stack.json")
+    args = ap.parse_args(argv)
+    parts = set(args.only.split(","))
+    mach = machine()
+    print(f"machine: {mach['cpu']}, {mach['cores']} cores, load average {mach['loadavg_at_start']}")
+    print(f"{args.case} {args.controller}, {args.duration:g} s per run")
+    work = Path(tempfile.mkdtemp(prefix="uam_bench_stack_"))
+    timeout = 60.0 + 40.0 * args.duration
+    rows, errors = [], []
+
+    def attempt(label, fn, *a):
+        print(f"  running {label} ...", flush=True)
+        try:
+            r = fn(*a)
+            rows.append(r)
+            return r
+        except Exception as exc:  # noqa: BLE001 - report and go on with the other variants
+            errors.append(f"{label}: {exc}")
+            print(f"  {label} FAILED: {exc}", flush=True)
+
+    c, k, T = args.case, args.controller, args.duration
+    try:
+        if "lockstep" in parts:
+            for p in ("separate", "composed"):
+                attempt(f"lockstep {p}", run_own, c, k, "lockstep", p, T, work, timeout)
+                attempt(f"lockstep {p} recorded", run_recorded, c, k, "lockstep", p, T, work)
+        if "realtime" in parts:
+            for p in ("separate", "composed"):
+                attempt(f"realtime {p}", run_own, c, k, "realtime", p, T, work, timeout)
+                attempt(f"realtime {p} recorded", run_recorded, c, k, "realtime", p, T, work)
+        if "startup" in parts:
+            for p in ("separate", "composed"):
+                attempt(f"start-up {p}", run_startup, c, k, p, work, timeout)
+    finally:
+        if args.keep:
+            print(f"run folders kept in {work}")
+        else:
+            subprocess.run(["rm", "-rf", str(work)], check=False)
+
+    print(f"\n{'variant':24s} {'x real time':>11s} {'on time':>8s} {'<=1 ms':>7s} {'p50 ms':>7s} "
+          f"{'p99 ms':>7s} {'max ms':>7s} {'lost':>6s} {'recorder CPU':>12s}")
+    for r in rows:
+        if r["variant"].startswith("startup"):
+            continue
+        rc = (r.get("cpu_share") or {}).get("recorder")
+        print(f"{r['variant']:24s} {_fmt(r.get('speed')):>11s} {_fmt(r.get('on_time_share'), '{:.1%}'):>8s} "
+              f"{_fmt(r.get('within_1ms'), '{:.1%}'):>7s} {_fmt(r.get('latency_p50_ms')):>7s} "
+              f"{_fmt(r.get('latency_p99_ms')):>7s} {_fmt(r.get('latency_max_ms')):>7s} "
+              f"{_fmt(r.get('lost_total'), '{:d}'):>6s} {_fmt(rc, '{:.0%}'):>12s}")
+    for r in rows:
+        if r["variant"].startswith("startup"):
+            print(f"{r['variant']:24s} uam-case -> recorder ready {_fmt(r['to_recorder_ready_s'])} s, "
+                  f"-> tick 0 {_fmt(r['to_first_tick_s'])} s, -> running {_fmt(r['to_running_s'])} s "
+                  f"(whole 0.5 s run {_fmt(r['uam_case_total_s'])} s)")
+    for r in rows:
+        if r.get("cpu_share"):
+            print(f"  CPU share during the run, {r['variant']}: "
+                  + ", ".join(f"{n} {_fmt(v, '{:.0%}')}" for n, v in r["cpu_share"].items()))
+        if r.get("error"):
+            print(f"  note, {r['variant']}: {r['error'].splitlines()[0]}")
+    for e in errors:
+        print(f"  FAILED {e}")
+    write_json(args.json, {"bench": "stack", "machine": mach, "case": c, "controller": k,
+                           "duration": T, "targets": TARGETS, "rows": rows, "errors": errors})
+    return 1 if errors else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
