@@ -53,7 +53,6 @@ from functools import lru_cache
 from numbers import Real
 
 import numpy as np
-from scipy.signal import fftconvolve
 
 __all__ = [
     "FractionalIntegral",
@@ -725,6 +724,9 @@ def full_memory_integral(g, order, dt):
         if n < 64:
             conv = np.array([[c[:i + 1][::-1] @ G[1:i + 2, ch] for ch in range(G.shape[1])] for i in range(n - 1)])
         else:
+            # imported here: scipy.signal costs about 0.8 s to import, and every node
+            # imports this module (the controllers need only the streaming operator)
+            from scipy.signal import fftconvolve
             conv = fftconvolve(c[:, None], G[1:], mode="full", axes=0)[:n - 1]
         out[1:] = (conv + a[:, None] * G[0][None, :]) * (dt ** mu / math.gamma(mu + 2.0))
     return out[:, 0] if one_d else out
