@@ -22,6 +22,8 @@ spring-damper and inertial forces reach the gripper.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from uam_control.config import Config
@@ -76,6 +78,7 @@ class Plant:
         self.Dq_l = [float(v) for v in self.Dq]
         self.Dm_l = [float(v) for v in self.Dm]
         self.Jm_l = [float(v) for v in self.Jm]
+        self._stage_offsets = None
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -132,26 +135,29 @@ class Plant:
     def step(self, tau_cmd) -> None:
         """Apply ``tau_cmd`` (3,) N m through the saturation for one control period (RK4)."""
         tau_cmd = np.asarray(tau_cmd, dtype=float)
-        if tau_cmd.shape != (3,) or not np.all(np.isfinite(tau_cmd)):
+        if tau_cmd.shape != (3,) or not all(map(math.isfinite, tau_cmd.tolist())):
             raise ValueError(f"tau_cmd must be 3 finite numbers, got {tau_cmd!r}")
         ua_arr = saturate(tau_cmd, self.tau_max)
         self.tau_applied = ua_arr
-        ua = [float(v) for v in ua_arr]
+        ua = ua_arr.tolist()
         n = self.substeps
         hs = self.dt / n
+        h2 = 0.5 * hs          # the same products as x + 0.5 * hs * k, evaluated left to right
+        h6 = hs / 6.0
         t0 = self.k * self.dt
         # the disturbance at every RK4 stage time of this period, in one vectorised call
-        D = self.dist.series(t0 + hs * 0.5 * np.arange(2 * n + 1)).tolist()
-        x = [float(v) for v in self.x]
+        if self._stage_offsets is None or self._stage_offsets[0] != hs:
+            self._stage_offsets = (hs, hs * 0.5 * np.arange(2 * n + 1))
+        D = self.dist.series(t0 + self._stage_offsets[1]).tolist()
+        x = self.x.tolist()
         rhs = self._rhs
-        r = range(16)
         for i in range(n):
             d0, dm, d1 = D[2 * i], D[2 * i + 1], D[2 * i + 2]
             k1 = rhs(x, ua, d0)[0]
-            k2 = rhs([x[j] + 0.5 * hs * k1[j] for j in r], ua, dm)[0]
-            k3 = rhs([x[j] + 0.5 * hs * k2[j] for j in r], ua, dm)[0]
-            k4 = rhs([x[j] + hs * k3[j] for j in r], ua, d1)[0]
-            x = [x[j] + (hs / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in r]
+            k2 = rhs([a + h2 * b for a, b in zip(x, k1)], ua, dm)[0]
+            k3 = rhs([a + h2 * b for a, b in zip(x, k2)], ua, dm)[0]
+            k4 = rhs([a + hs * b for a, b in zip(x, k3)], ua, d1)[0]
+            x = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
         self.x = np.array(x)
         self.k += 1
         self.t = self.k * self.dt
