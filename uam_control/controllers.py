@@ -178,7 +178,7 @@ class FONTSM(ImpedanceController):
         I = np.empty(2)
         D = np.empty(2)
         for i, f in enumerate(self.frac):
-            I[i] = f.step(g[i])[0]
+            I[i] = f.step(g[i:i + 1])[0]          # shape (1,): the operator's own shape
             D[i] = f.derivative_caputo()[0] if self.caputo else f.derivative_rl()[0]
         s = ed + self.kf * I                                        # eq. (24)
         w_hat = self._disturbance(ev, phi_hat)

@@ -32,12 +32,20 @@ class NominalModel:
     def __init__(self, arm_params, motor_inertia):
         self.arm = ArmModel(arm_params, extra_joint_inertia=motor_inertia)
         self._fast = FastArm(self.arm)
+        self._last = (None, None)
 
     def evaluate(self, q, qd) -> dict:
         """Everything a controller or observer needs at (q, qd), one pass: M (3, 3), J (2, 3),
-        Lam = M_x (2, 2), JMinv = J M^-1 (2, 3), X (2,), Xd (2,)."""
+        Lam = M_x (2, 2), JMinv = J M^-1 (2, 3), X (2,), Xd (2,).
+
+        The last evaluation is kept: an observer and a controller that share this model
+        (in-process simulation) evaluate the same (q, qd) once per tick. The arrays of the
+        returned dict are shared with the next caller at the same (q, qd): read them only."""
         q0, q1, q2 = (float(v) for v in q)
         w0, w1, w2 = (float(v) for v in qd)
+        key = (q0, q1, q2, w0, w1, w2)
+        if self._last[0] == key:
+            return self._last[1]
         Mv, _, X, Xd, Jv, _ = self._fast.terms(q0, q1, q2, w0, w1, w2, 0.0, 0.0)
         M = np.array([[Mv[0], Mv[1], Mv[2]], [Mv[1], Mv[3], Mv[4]], [Mv[2], Mv[4], Mv[5]]])
         J = np.array([Jv[:3], Jv[3:]])
@@ -45,7 +53,9 @@ class NominalModel:
         A = JMinv @ J.T                                  # J M^-1 J^T, symmetric 2x2
         det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
         Lam = np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]) / det
-        return {"M": M, "J": J, "Lam": Lam, "JMinv": JMinv, "X": np.array(X), "Xd": np.array(Xd)}
+        ev = {"M": M, "J": J, "Lam": Lam, "JMinv": JMinv, "X": np.array(X), "Xd": np.array(Xd)}
+        self._last = (key, ev)
+        return ev
 
     def applied_acceleration(self, q, tau_applied) -> np.ndarray:
         """a_u = J M_c^-1 tau (2,), the task acceleration of a torque on the nominal model."""

@@ -25,8 +25,10 @@ from uam_sim.arm import ArmModel
 from uam_sim.plant import Plant
 
 
-def make_observer(cfg: Config) -> DisturbanceObserver:
-    model = NominalModel(cfg.arm, cfg.transmission.motor_inertia)
+def make_observer(cfg: Config, model: NominalModel | None = None) -> DisturbanceObserver:
+    """The observer of ``cfg``; ``model`` (the controller's, the same nominal model) is shared
+    when given, so that its evaluation at the tick's (q, qd) is done once for both."""
+    model = model or NominalModel(cfg.arm, cfg.transmission.motor_inertia)
     d = cfg.controller.dob
     return DisturbanceObserver(model, d.gain, cfg.simulation.dt, d.form, cfg.transmission.torque_limit)
 
@@ -71,7 +73,7 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     plant = Plant(cfg, plan.q_start)
     ctrl = make_controller(cfg, algorithm)
     ctrl.reset()
-    obs = make_observer(cfg)
+    obs = make_observer(cfg, ctrl.model)
 
     rec = {k: np.zeros((N, n)) for k, n in (
         ("X", 2), ("Xdot", 2), ("Xd", 2), ("Xr", 2), ("u", 2), ("tau", 3), ("tau_applied", 3),
