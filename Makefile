@@ -61,10 +61,23 @@ test: install
 demo: install
 	$(VENV)/bin/uam-case --out results/demo $(DEMO_ARGS)
 
-bench: install
-	@set -e; found=0; for f in bench/*.py; do \
-	    [ -e "$$f" ] || continue; found=1; echo "== $$f"; $(VPY) "$$f"; \
-	done; [ $$found = 1 ] || echo "bench: no bench/*.py yet"
+# The benchmarks (docs/benchmarks.md), then the report built from their JSON
+# (results/bench/). Not bench/tune_gains.py: that is the gain search (about 12
+# minutes, and it rewrites config/profile_tuned.yaml). The profilers are dev
+# tools, installed into the venv here only (not in setup.py: `make test` and
+# the package do not need them).
+BENCH_SCRIPTS := bench/bench_simulate.py bench/bench_fractional.py bench/bench_stack.py \
+                 bench/profile_hot.py
+BENCH_TOOLS_STAMP := $(VENV)/.uam-bench-tools-installed
+
+$(BENCH_TOOLS_STAMP): | $(VPY)
+	$(VPY) -m pip install --disable-pip-version-check pyinstrument py-spy
+	touch $@
+
+bench: install $(BENCH_TOOLS_STAMP)
+	@status=0; for f in $(BENCH_SCRIPTS); do \
+	    echo "== $$f"; $(VPY) "$$f" || { echo "bench: $$f failed" >&2; status=1; }; \
+	done; echo "== bench/report.py"; $(VPY) bench/report.py && exit $$status
 
 clean:
 	rm -rf build install log .pytest_cache .hypothesis *.egg-info

@@ -5,7 +5,9 @@
     .venv/bin/python bench/profile_hot.py [--only simulate,composed] [--out docs/profiles]
 
 * ``simulate``: pyinstrument around ``simulate(case2, fontsm_dob)`` (imports excluded):
-  the call tree in percent of the run and the flat list of functions by own time;
+  the call tree in percent of the run (simulate_pyinstrument.txt); py-spy (1 kHz) of the
+  same in a process of its own: the split by part and the functions by own and by
+  inclusive time (simulate_pyspy.txt);
 * ``composed``: py-spy sampling (200 Hz, native frames off) the composed lockstep process of
   case2 fontsm_dob, 5 s, no recorder; folded stacks aggregated here into the functions by
   own time and by inclusive time (percent of samples), plus the split by layer (rclpy
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import os
 import random
 import re
 import shutil
@@ -29,9 +32,6 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from benchlib import machine  # noqa: E402
-
-
-DEBUG = False
 
 
 def _header(title: str) -> str:
@@ -55,13 +55,22 @@ def profile_simulate(out: Path) -> Path:
     prof.stop()
     session = prof.last_session
     tree = TextRenderer(time="percent_of_total", show_all=False, unicode=False, color=False).render(session)
-    flat = TextRenderer(time="percent_of_total", flat=True, unicode=False, color=False).render(session)
     path = out / "simulate_pyinstrument.txt"
     path.write_text(_header(f"pyinstrument: simulate(case2, fontsm_dob), 5 s simulated, "
                             f"{r.meta['wall_time']:.2f} s wall under the profiler")
-                    + "## call tree (percent of the run; library frames folded)\n\n" + tree
-                    + "\n## functions by own time (flat)\n\n" + "\n".join(flat.splitlines()[:60]) + "\n")
+                    + "## call tree (percent of the run; library frames folded)\n\n" + tree)
     print(f"wrote {path}")
+    # the flat view (functions by own time) from py-spy, in a process of its own
+    work = Path(tempfile.mkdtemp(prefix="uam_profile_"))
+    code = ("import sys; sys.path.insert(0, %r)\n"
+            "from uam_control.config import load_config\nfrom uam_sim.simulate import simulate\n"
+            "cfg = load_config()\nfor c in ('fontsm_dob',):\n    simulate(cfg, case='case2', controller=c)\n" % str(ROOT))
+    raw = _pyspy(work, [sys.executable, "-c", code], dict(os.environ, PYTHONPATH=str(ROOT)), 300, rate=1000)
+    text = _summarise(raw, "simulate (uam_sim/simulate.py)", "simulate()", _SIM_LAYERS)
+    shutil.rmtree(work, ignore_errors=True)
+    path2 = out / "simulate_pyspy.txt"
+    path2.write_text(_header("py-spy (1 kHz): simulate(case2, fontsm_dob), 5 s simulated, set-up included") + text)
+    print(f"wrote {path2}")
     return path
 
 
@@ -83,35 +92,43 @@ def _layer(frame: str) -> str | None:
     return None
 
 
-def profile_composed(out: Path, duration: float = 5.0) -> Path:
-    from bench_stack import node_ros_args, ros_env, stop_pids
+def _pyspy(work: Path, argv: list, env: dict, timeout: float, rate: int = 200) -> Path:
+    """Run ``argv`` under ``py-spy record`` (raw folded stacks); the folded file."""
+    from bench_stack import stop_pids
     spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
-    work = Path(tempfile.mkdtemp(prefix="uam_profile_"))
-    raw = work / "composed.folded"
-    env = ros_env(random.randrange(160, 230), work / "ros_log")
-    argv = [spy, "record", "--format", "raw", "--rate", "200", "--output", str(raw), "--",
-            sys.executable, "-m", "uam_control.ros.composed", "--ros-args",
-            *node_ros_args("case2", "fontsm_dob", "lockstep", duration, work / "run.npz")]
+    raw = work / "profile.folded"
     procs = {}
     try:
-        with open(work / "composed.err", "wb") as fe:
-            procs["py-spy"] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
-                                               stdout=subprocess.DEVNULL, stderr=fe,
-                                               start_new_session=True)
-        rc = procs["py-spy"].wait(120 + 40 * duration)
-        if DEBUG:
-            shutil.copy(raw, "/tmp/composed.folded")
+        with open(work / "profiled.err", "wb") as fe:
+            procs["py-spy"] = subprocess.Popen(
+                [spy, "record", "--nonblocking", "--format", "raw", "--rate", str(rate), "--output", str(raw), "--", *argv],
+                env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=fe,
+                start_new_session=True)
+        rc = procs["py-spy"].wait(timeout)
     finally:
         stop_pids(procs)
-    err = (work / "composed.err").read_text(errors="replace")
     if rc != 0 or not raw.is_file():
+        err = (work / "profiled.err").read_text(errors="replace")
         raise RuntimeError(f"py-spy run failed ({rc}): {err[-800:]}")
-    speed = [ln for ln in err.splitlines() if "x real time" in ln]
-    own = collections.Counter()
-    incl = collections.Counter()
-    layers = collections.Counter()
-    total = 0
-    run_total = 0
+    return raw
+
+
+_SIM_LAYERS = (
+    ("plant RK4 (Plant.step)", ("Plant.step (",)),
+    ("plant measurement (Plant.measure)", ("Plant.measure (",)),
+    ("controller (step)", ("ImpedanceController.step (",)),
+    ("observer (step, command)", ("DisturbanceObserver.",)),
+    ("planning (grid, IK)", ("trajectory.py", "kinematics.py")),
+)
+
+
+def _summarise(raw: Path, anchor: str, what: str, layers_def, innermost_first: bool = False,
+               native_label: str | None = None) -> str:
+    """Own and inclusive time per function (percent of the samples under ``anchor``) and the
+    split into ``layers_def`` (name, substrings): a sample counts for the first (outermost) or,
+    with ``innermost_first``, the innermost frame that matches."""
+    own, incl, layers = collections.Counter(), collections.Counter(), collections.Counter()
+    total = run_total = 0
     for line in raw.read_text().splitlines():
         stack, _, n = line.rpartition(" ")
         if not stack:
@@ -120,40 +137,52 @@ def profile_composed(out: Path, duration: float = 5.0) -> Path:
         # one entry per function (py-spy gives "name (file:line)"): drop the line number
         frames = [re.sub(r":\d+\)$", ")", f) for f in stack.split(";")]
         total += n
-        # samples of the spin loop (common.spin_nodes); start-up and the end are excluded
-        in_run = any(f.startswith("spin_nodes ") for f in frames)
-        if not in_run:
+        if anchor not in frames:
             continue
+        frames = frames[frames.index(anchor):]
         run_total += n
         own[frames[-1]] += n
         for f in set(frames):
             incl[f] += n
-        # attribute the sample to the innermost frame that has a layer
-        if frames[-1].startswith("spin_nodes "):
-            layers["rclpy EventsExecutor, native (wait, take, deserialise, dispatch)"] += n
+        if native_label and frames[-1] == anchor:
+            layers[native_label] += n
+            continue
+        for f in (reversed(frames) if innermost_first else frames):
+            hit = next((name for name, keys in layers_def if any(k in f for k in keys)), None)
+            if hit:
+                layers[hit] += n
+                break
         else:
-            for f in reversed(frames):
-                lay = _layer(f)
-                if lay:
-                    layers[lay] += n
-                    break
-            else:
-                layers["other"] += n
-    lines = [_header(f"py-spy (200 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, no recorder")]
-    lines.append(f"plant: {speed[-1].split(']: ')[-1] if speed else '(no speed line)'}\n")
-    lines.append(f"samples: {total}, of them in the spin loop (the run; start-up and end excluded): {run_total}\n")
-    lines.append("\n## by layer (innermost frame of a known layer, percent of run samples)\n\n")
-    for k, v in layers.most_common():
-        lines.append(f"{100 * v / run_total:6.1f}%  {k}\n")
-    lines.append("\n## functions by own time (percent of run samples)\n\n")
-    for f, v in own.most_common(40):
-        lines.append(f"{100 * v / run_total:6.1f}%  {f}\n")
-    lines.append("\n## functions by inclusive time (percent of run samples)\n\n")
-    for f, v in incl.most_common(60):
-        lines.append(f"{100 * v / run_total:6.1f}%  {f}\n")
-    path = out / "composed_lockstep_pyspy.txt"
-    path.write_text("".join(lines))
+            layers["other"] += n
+    if not run_total:
+        return f"no samples under {anchor}\n"
+    lines = [f"samples: {total}, of them in {what}: {run_total} (the percentages below)\n",
+             "\n## by part\n\n"]
+    lines += [f"{100 * v / run_total:6.1f}%  {k}\n" for k, v in layers.most_common()]
+    lines.append("\n## functions by own time\n\n")
+    lines += [f"{100 * v / run_total:6.1f}%  {f}\n" for f, v in own.most_common(40)]
+    lines.append("\n## functions by inclusive time\n\n")
+    lines += [f"{100 * v / run_total:6.1f}%  {f}\n" for f, v in incl.most_common(60)]
+    return "".join(lines)
+
+
+def profile_composed(out: Path, duration: float = 5.0) -> Path:
+    from bench_stack import node_ros_args, ros_env
+    work = Path(tempfile.mkdtemp(prefix="uam_profile_"))
+    env = ros_env(random.randrange(160, 230), work / "ros_log")
+    argv = [sys.executable, "-m", "uam_control.ros.composed", "--ros-args",
+            *node_ros_args("case2", "fontsm_dob", "lockstep", duration, work / "run.npz")]
+    raw = _pyspy(work, argv, env, 120 + 40 * duration)
+    err = (work / "profiled.err").read_text(errors="replace")
+    speed = [ln for ln in err.splitlines() if "x real time" in ln]
+    text = _summarise(raw, "spin_nodes (uam_control/ros/common.py)",
+                      "the spin loop (the run; start-up and end excluded)", _LAYERS,
+                      innermost_first=True,
+                      native_label="rclpy EventsExecutor, native (wait, take, deserialise, dispatch)")
     shutil.rmtree(work, ignore_errors=True)
+    path = out / "composed_lockstep_pyspy.txt"
+    path.write_text(_header(f"py-spy (200 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, no recorder")
+                    + f"plant: {speed[-1].split(']: ')[-1] if speed else '(no speed line)'}\n" + text)
     print(f"wrote {path}")
     return path
 

@@ -1,0 +1,315 @@
+#!/usr/bin/env python3
+"""Build docs/benchmarks.md from the JSON the bench scripts wrote (results/bench/*.json)
+and the profiles in docs/profiles/.
+
+    .venv/bin/python bench/report.py [--results results/bench] [--out docs/benchmarks.md]
+
+Run it after the benches (``make bench`` does both); a missing JSON file leaves its section
+saying so, so that the document can be regenerated from any subset.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+DEFAULT = ("case2", "fontsm_dob")
+
+
+def _load(d: Path, name: str):
+    p = d / f"{name}.json"
+    try:
+        return json.loads(p.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _f(v, fmt="{:.2f}", none="-"):
+    if v is None:
+        return none
+    try:
+        return fmt.format(v)
+    except (ValueError, TypeError):
+        return str(v)
+
+
+def _met(ok) -> str:
+    return "-" if ok is None else ("**met**" if ok else "not met")
+
+
+def _profile_part(path: Path, header: str = "## by part") -> str:
+    """The 'by part' block and the first own-time rows of a profile file, as a code block."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return f"(no profile: {path.relative_to(ROOT)} is missing; run bench/profile_hot.py)\n"
+    m = re.search(re.escape(header) + r"\n\n(.*?)\n\n", text, re.S)
+    own = re.search(r"## functions by own time\n\n(.*?)(\n\n|$)", text, re.S)
+    first = [ln for ln in text.splitlines() if ln.startswith(("plant:", "samples:"))]
+    out = "\n".join(first) + "\n\nby part:\n" + (m.group(1) if m else "(none)")
+    if own:
+        out += "\n\ntop functions by own time:\n" + "\n".join(own.group(1).splitlines()[:12])
+    return "```\n" + out + "\n```\n"
+
+
+def machine_section(sources: dict) -> str:
+    m = next((s["machine"] for s in sources.values() if s and "machine" in s), None)
+    if m is None:
+        return "No benchmark results found (run `make bench`).\n"
+    lines = ["| | |", "|---|---|",
+             f"| CPU | {m['cpu']} |", f"| cores | {m['cores']} (usable {m.get('cores_usable')}) |",
+             f"| RAM | {m['ram_gib']} GiB |", f"| OS | {m['os']} |",
+             f"| Python | {m['python']} |",
+             f"| numpy, scipy, rclpy | {m['numpy']}, {m['scipy']}, {m['rclpy']} (ROS 2 Jazzy wheels, "
+             "rmw Fast DDS, EventsExecutor) |"]
+    lines.append("")
+    lines.append("| bench | run at (UTC) | commit | load average at start (1, 5, 15 min) |")
+    lines.append("|---|---|---|---|")
+    for name, s in sources.items():
+        if s and "machine" in s:
+            mm = s["machine"]
+            la = ", ".join(f"{v:.2f}" for v in mm["loadavg_at_start"]) if mm.get("loadavg_at_start") else "-"
+            lines.append(f"| {name} | {mm['date_utc']} | {mm.get('git_commit')} | {la} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--results", type=Path, default=ROOT / "results" / "bench")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks.md")
+    args = ap.parse_args(argv)
+    sim = _load(args.results, "simulate")
+    frac = _load(args.results, "fractional")
+    stack = _load(args.results, "stack")
+    sources = {"bench_simulate.py": sim, "bench_fractional.py": frac, "bench_stack.py": stack}
+    rows = {r["variant"]: r for r in (stack or {}).get("rows", [])}
+
+    def srow(v):
+        return rows.get(v, {})
+
+    # ----------------------------------------------------------------- the closing table
+    summary = []   # (figure, target, measured, met)
+    if sim:
+        d = next((r for r in sim["rows"] if (r["case"], r["controller"]) == DEFAULT), None)
+        lo = min(r["realtime_factor"] for r in sim["rows"])
+        hi = max(r["realtime_factor"] for r in sim["rows"])
+        if d:
+            summary.append(("in-process `simulate()`, x real time (case2 fontsm_dob; all six: "
+                            f"{lo:.2f}-{hi:.2f})", f">= {sim['target']:g}", f"{d['realtime_factor']:.2f}",
+                            d["realtime_factor"] >= sim["target"]))
+    if stack:
+        t = stack["targets"]
+        for v, label in (("lockstep_separate_rec", "lockstep, separate processes, recorded (`uam-case`)"),
+                         ("lockstep_separate_norec", "lockstep, separate processes, no recorder")):
+            r = srow(v)
+            summary.append((label + ", x real time", f">= {t['lockstep_separate']:g}", _f(r.get("speed")),
+                            None if r.get("speed") is None else r["speed"] >= t["lockstep_separate"]))
+        for v, label in (("lockstep_composed_rec", "lockstep, composed, recorded (`uam-case --processes composed`)"),
+                         ("lockstep_composed_norec", "lockstep, composed, no recorder")):
+            r = srow(v)
+            summary.append((label + ", x real time", f">= {t['lockstep_composed']:g}", _f(r.get("speed")),
+                            None if r.get("speed") is None else r["speed"] >= t["lockstep_composed"]))
+        for v, label in (("realtime_composed_rec", "realtime 1 kHz, composed, recorded"),
+                         ("realtime_composed_norec", "realtime 1 kHz, composed, no recorder")):
+            r = srow(v)
+            share = r.get("on_time_share")
+            summary.append((label + ": ticks stepped with their own command", f">= {100 * t['realtime_composed_on_time']:g} %",
+                            _f(share, "{:.1%}"), None if share is None else share >= t["realtime_composed_on_time"]))
+    if frac:
+        s1 = [r for r in frac["rows"] if r["operator"] == "streaming" and r["channels"] == 1]
+        summary.append(("streaming fractional operator, us per step (worst of 5 k, 360 k, 3.6 M samples); "
+                        "memory constant", f"<= {frac['target_us']:g} us, constant",
+                        f"{frac['streaming_worst_us']:.2f} us, "
+                        + ("constant" if frac["streaming_memory_constant"] else "NOT constant")
+                        + f" ({s1[0]['memory_nbytes'] / 1024:.1f} KiB)" if s1 else "",
+                        frac["streaming_worst_us"] <= frac["target_us"] and frac["streaming_memory_constant"]))
+
+    out = []
+    w = out.append
+    w("# Benchmarks\n")
+    w("Generated by `bench/report.py` from `results/bench/*.json` (written by the bench scripts) "
+      "and `docs/profiles/`; regenerate with `make bench`, or run the scripts one by one:\n")
+    w("```sh\n.venv/bin/python bench/bench_simulate.py     # 1. in-process simulate(), per controller and case, per-tick breakdown\n"
+      ".venv/bin/python bench/bench_stack.py        # 2, 3, 5, 6. lockstep and realtime over topics, recorder, start-up\n"
+      ".venv/bin/python bench/bench_fractional.py   # 4. fractional operators at 5 k, 360 k, 3.6 M samples\n"
+      ".venv/bin/python bench/profile_hot.py        # profiles -> docs/profiles/\n"
+      ".venv/bin/python bench/report.py             # this file\n```\n")
+    w("They are benchmarks, not timed tests: they print their figures and write them as JSON, and "
+      "nothing fails on a slow figure. Where two things are compared (the operators; the stack "
+      "variants) they are measured in one run, one after the other, because these machines are noisy.\n")
+    w("## Machine\n")
+    w(machine_section(sources))
+
+    w("\n## Figures against the targets\n")
+    w("Default case: case2 with FONTSM-DOB (what `uam-case --case case2 --controller fontsm_dob` runs), 5 s.\n")
+    w("| figure | target | measured | |")
+    w("|---|---|---|---|")
+    for fig, tgt, val, ok in summary:
+        w(f"| {fig} | {tgt} | {val} | {_met(ok)} |")
+    w("")
+
+    # ----------------------------------------------------------------- 1. simulate
+    w("## 1. In-process `simulate()`\n")
+    if sim:
+        w(f"Simulated seconds per wall second for the 5 s case, best of {sim['repeat']} interleaved runs "
+          "(set-up included), target >= 20:\n")
+        w("| case | controller | wall s | x real time |")
+        w("|---|---|---:|---:|")
+        for r in sim["rows"]:
+            w(f"| {r['case']} | {r['controller']} | {r['wall_s_best']:.2f} | {r['realtime_factor']:.2f} |")
+        w("\nWhere one tick goes (us per tick, each part of simulate()'s loop timed on its own; "
+          "best of the repeats):\n")
+        parts = ("plant_measure", "observer_step", "controller_step", "observer_command", "plant_step", "record")
+        w("| case | controller | " + " | ".join(p.replace("_", " ") for p in parts) + " | total | set-up ms |")
+        w("|---|---|" + "---:|" * (len(parts) + 2))
+        for b in sim["breakdown"]:
+            pt = b["per_tick_s"]
+            w(f"| {b['case']} | {b['controller']} | " + " | ".join(f"{1e6 * pt[p]:.1f}" for p in parts)
+              + f" | {1e6 * pt['total']:.1f} | {1e3 * sum(b['setup_s'].values()):.1f} |")
+        w("")
+    else:
+        w("(no results/bench/simulate.json)\n")
+
+    # ----------------------------------------------------------------- 2. lockstep
+    w("## 2. Lockstep over topics\n")
+    if stack:
+        w(f"{stack['case']} {stack['controller']}, {stack['duration']:g} s. Speed = simulated s / wall s of "
+          "ticks 1..N-1 (after the tick-0 handshake). CPU share = CPU time of the process over the "
+          "running part of the run / its wall time (1.0 = one core; the machine has "
+          f"{stack['machine']['cores']}).\n")
+        w("| processes | recorder | x real time | CPU share per process | messages published |")
+        w("|---|---|---:|---|---:|")
+        for v in ("lockstep_separate_norec", "lockstep_separate_rec", "lockstep_composed_norec", "lockstep_composed_rec"):
+            r = srow(v)
+            if not r:
+                w(f"| {v} | | (failed or not run) | | |")
+                continue
+            cpu = ", ".join(f"{n} {_f(x, '{:.0%}')}" for n, x in (r.get("cpu_share") or {}).items())
+            w(f"| {r['processes']} | {'yes' if r['recorder'] else 'no'} | {_f(r.get('speed'))} | {cpu} | "
+              f"{_f(r.get('published_total'), '{:d}')} |")
+        w("")
+    else:
+        w("(no results/bench/stack.json)\n")
+
+    # ----------------------------------------------------------------- 3. realtime
+    w("## 3. Realtime at 1 kHz\n")
+    if stack:
+        w("*on time*: ticks (1..N-1) that the plant stepped with the command stamped with that very "
+          "tick (the others held an older command); *within 1 ms*: commands back at the plant within "
+          "1 ms of the publication of their state; latency = state k published -> command k "
+          "received (from the plant's log without recorder, from the recording with it; max only "
+          "from the plant's log).\n")
+        w("| processes | recorder | on time | missing | overruns | within 1 ms | p50 ms | p99 ms | max ms |")
+        w("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+        for v in ("realtime_separate_norec", "realtime_separate_rec", "realtime_composed_norec", "realtime_composed_rec"):
+            r = srow(v)
+            if not r:
+                w(f"| {v} | | (failed or not run) | | | | | | |")
+                continue
+            w(f"| {r['processes']} | {'yes' if r['recorder'] else 'no'} | {_f(r.get('on_time_share'), '{:.1%}')} | "
+              f"{_f(r.get('missing'), '{:d}')} | {_f(r.get('overruns'), '{:d}')} | {_f(r.get('within_1ms'), '{:.1%}')} | "
+              f"{_f(r.get('latency_p50_ms'))} | {_f(r.get('latency_p99_ms'))} | {_f(r.get('latency_max_ms'))} |")
+        w("")
+
+    # ----------------------------------------------------------------- 4. fractional
+    w("## 4. Fractional operators\n")
+    if frac:
+        s1 = [r for r in frac["rows"] if r["operator"] == "streaming"]
+        w(f"Order mu = {frac['order']:g} (1 - r of the tuned FONTSM-DOB), dt = {frac['dt']:g} s. Streaming "
+          f"= `FractionalIntegral` ({s1[0]['n_terms']} exponentials + {s1[0]['window_steps']}-sample exact "
+          "window), stepped for real through the whole history; full memory = `FullMemoryIntegral`, its "
+          "history filled directly, then real steps timed. Streaming and full memory agree to "
+          f"{frac['agreement_rel']:.1e} (relative, 20 000 steps). Memory: `memory_nbytes()` (the arrays "
+          "each holds), tracemalloc of construction (streaming) or of construction + history (full), and "
+          "the process RSS growth since the first streaming step.\n")
+        w("| operator | channels | history (samples) | us per step | us per step + Caputo derivative | "
+          "memory_nbytes | tracemalloc | RSS growth |")
+        w("|---|---:|---:|---:|---:|---:|---:|---:|")
+        for r in frac["rows"]:
+            w(f"| {r['operator']} | {r['channels']} | {r['history']:,} | {r['us_per_step']:.2f} | "
+              f"{_f(r.get('us_per_step_with_caputo'))} | {r['memory_nbytes']:,} | {r['tracemalloc_bytes']:,} | "
+              f"{_f(r.get('rss_growth_bytes'), '{:,}')} |")
+        w("")
+    else:
+        w("(no results/bench/fractional.json)\n")
+
+    # ----------------------------------------------------------------- 5. recorder
+    w("## 5. The recorder\n")
+    if stack:
+        w("All topics recorded (`uam-case`: every topic but /parameter_events). Lost = published "
+          "(the nodes' `published {...}` lines) - recorded (the MCAP). CPU share of the recorder "
+          "process over the running part of the run.\n")
+        w("| mode | processes | recorder CPU share | CPU s total | messages published | lost | per topic lost |")
+        w("|---|---|---:|---:|---:|---:|---|")
+        for v in ("realtime_separate_rec", "realtime_composed_rec", "lockstep_separate_rec", "lockstep_composed_rec"):
+            r = srow(v)
+            if not r:
+                continue
+            lost = ", ".join(f"{t} {n}" for t, n in (r.get("lost") or {}).items() if n) or "none"
+            w(f"| {r['mode']} | {r['processes']} | {_f((r.get('cpu_share') or {}).get('recorder'), '{:.0%}')} | "
+              f"{_f((r.get('cpu_total_s') or {}).get('recorder'))} | {_f(r.get('published_total'), '{:d}')} | "
+              f"{_f(r.get('lost_total'), '{:d}')} | {lost} |")
+        w("")
+
+    # ----------------------------------------------------------------- 6. start-up
+    w("## 6. Start-up\n")
+    if stack:
+        w("`uam-case --case case2 --controller fontsm_dob --duration 0.5` as a command; wall time from "
+          "its start to the recorder's `recording to`, to the plant's `publishing tick 0` (the first "
+          "tick), and to `running` (tick 0 answered by the controller).\n")
+        w("| processes | -> recorder ready s | -> first tick s | -> running s | whole 0.5 s run s |")
+        w("|---|---:|---:|---:|---:|")
+        for v in ("startup_separate", "startup_composed"):
+            r = srow(v)
+            if r:
+                w(f"| {r['processes']} | {_f(r.get('to_recorder_ready_s'))} | {_f(r.get('to_first_tick_s'))} | "
+                  f"{_f(r.get('to_running_s'))} | {_f(r.get('uam_case_total_s'))} |")
+        w("")
+    if stack and stack.get("errors"):
+        w("Variants that failed in this run:\n")
+        for e in stack["errors"]:
+            w(f"- {e.splitlines()[0]}")
+        w("")
+
+    # ----------------------------------------------------------------- profiles
+    w("## Profiles\n")
+    w("`bench/profile_hot.py` (pyinstrument and py-spy from PyPI; `make bench` installs them). "
+      "Full text: [simulate, pyinstrument call tree](profiles/simulate_pyinstrument.txt), "
+      "[simulate, py-spy](profiles/simulate_pyspy.txt), "
+      "[composed lockstep run, py-spy](profiles/composed_lockstep_pyspy.txt).\n")
+    w("In-process `simulate(case2, fontsm_dob)` (py-spy, 1 kHz sampling):\n")
+    w(_profile_part(ROOT / "docs" / "profiles" / "simulate_pyspy.txt"))
+    w("Composed lockstep run (py-spy, 200 Hz, samples of the spin loop; a sample counts for the "
+      "innermost frame of a known layer):\n")
+    w(_profile_part(ROOT / "docs" / "profiles" / "composed_lockstep_pyspy.txt"))
+
+    notes = ROOT / "bench" / "benchmarks_notes.md"
+    if notes.is_file():
+        w(notes.read_text())
+
+    w("## Closing note: each figure next to its target\n")
+    for fig, tgt, val, ok in summary:
+        w(f"- {fig}: **{val}** (target {tgt}) - {_met(ok)}.")
+    if stack:
+        r = srow("realtime_separate_norec") or srow("realtime_separate_rec")
+        w(f"- realtime 1 kHz, separate processes (no target): on time {_f(r.get('on_time_share'), '{:.1%}')}, "
+          f"latency p50 {_f(r.get('latency_p50_ms'))} ms, p99 {_f(r.get('latency_p99_ms'))} ms.")
+        rr = srow("realtime_composed_rec")
+        w(f"- recorder at 1 kHz, composed (no target): CPU {_f((rr.get('cpu_share') or {}).get('recorder'), '{:.0%}')} "
+          f"of a core, {_f(rr.get('lost_total'), '{:d}')} of {_f(rr.get('published_total'), '{:d}')} messages lost.")
+        su = srow("startup_separate")
+        sc = srow("startup_composed")
+        w(f"- start-up, `uam-case` to the first tick (no target): separate {_f(su.get('to_first_tick_s'))} s, "
+          f"composed {_f(sc.get('to_first_tick_s'))} s.")
+    w("")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(out))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
