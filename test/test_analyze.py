@@ -361,7 +361,13 @@ def test_realtime_session_rebuilds_what_the_plant_applied(procs, tmp_path):
     tau_max = np.array(cfg.transmission.torque_limit)
     sat = np.abs(ref.tau_applied[:-1]) >= tau_max             # tanh is 1.0 there
     got_tau = a.result.tau[:-1]
-    assert np.all((got_tau == ref.tau[:-1]) | (sat & (np.abs(got_tau) >= tau_max)))
+    # ... and under the plant's safe torque (its command watchdog expired: a loaded machine)
+    # the inverse of the saturation, to rounding
+    safe = extras['safe_torque'][:-1, None]
+    close = np.isclose(got_tau, ref.tau[:-1], rtol=1e-9, atol=1e-12)
+    assert np.all((got_tau == ref.tau[:-1]) | (sat & (np.abs(got_tau) >= tau_max))
+                  | (safe & (close | sat)))
+    assert a.result.meta['safe_torque_ticks'] == int(extras['safe_torque'][:-1].sum())
     for k in a.metrics:
         if k.startswith('sat_frac'):
             assert abs(a.metrics[k] - case_metrics(ref)[k]) <= 1.0 / TICKS + 1e-12, k  # one sample, up to rounding

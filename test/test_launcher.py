@@ -1,4 +1,4 @@
-"""uam-case, the launcher: a real short run, bad arguments, and a node killed mid-run.
+"""uam-case, the launcher: a real short run, bad arguments, a node killed mid-run, signals.
 
 Its results come from the session it records (session.mcap, analysed by uam-analyze's
 load_session); test_analyze.py checks that recording message by message and the crashes
@@ -97,39 +97,112 @@ def test_bad_parameter_value_is_named_before_anything_starts(procs, tmp_path):
     assert 'started' not in err
 
 
+def _alive(pid: int | None) -> bool:
+    if pid is None:
+        return False
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
 @pytest.mark.cli
 @pytest.mark.ros
 @pytest.mark.slow
-def test_killed_node_fails_the_run_naming_it(procs, tmp_path):
+@pytest.mark.parametrize('victim', ['controller', 'plant'])
+def test_killed_node_stops_the_run_within_2_s_naming_it(procs, tmp_path, victim):
+    """SIGKILL to one node mid-run: every other process (the recorder included) has ended
+    within 2 s, the launcher exits 1 naming the node, and the recording is a finished file
+    holding the run up to the fault, which uam-analyze reads."""
+    from uam_control import mcap_io
+    from uam_control.tools.analyze import load_session
+
     out = tmp_path / 'out'
     procs.start('uam-case', LAUNCHER + ['--case', 'case1', '--controller', 'fontsm',
-                                        '--duration', '3', '--lockstep-timeout', '2',
+                                        '--duration', '30', '--lockstep-timeout', '2',
                                         '--no-plots', '--out', str(out)])
-    plant_log = out / 'case1_fontsm' / 'logs' / 'plant.err'
+    run = out / 'case1_fontsm'
+    plant_log = run / 'logs' / 'plant.err'
+    names = ('recorder', 'planner', 'controller', 'plant')
     deadline = time.monotonic() + RUN_TIMEOUT
-    pid = None
+    pids = {}
     while time.monotonic() < deadline:
-        pid = pid or _pid_of(procs.stderr('uam-case'), 'controller')
-        if pid and plant_log.is_file() and 'running' in plant_log.read_text():
+        err = procs.stderr('uam-case')
+        pids = {n: _pid_of(err, n) for n in names}
+        if all(pids.values()) and plant_log.is_file() and 'running' in plant_log.read_text():
             break
         assert procs.procs['uam-case'].poll() is None, procs.describe()
         time.sleep(0.05)
     else:
         pytest.fail('the run did not start\n' + procs.describe())
-    os.kill(pid, signal.SIGKILL)
+    time.sleep(1.0)          # well into the run
+    os.kill(pids[victim], signal.SIGKILL)
     t0 = time.monotonic()
+    others = [n for n in names if n != victim]
+    ended = {}
+    while time.monotonic() - t0 < 30 and len(ended) < len(others):
+        for n in others:
+            if n not in ended and not _alive(pids[n]):
+                ended[n] = time.monotonic() - t0
+        time.sleep(0.01)
     assert procs.wait('uam-case', 60) == 1
-    assert time.monotonic() - t0 < 20
+    assert max(ended.values()) <= 2.0, ended
     err = procs.stderr('uam-case')
-    assert "node 'controller' was killed by SIGKILL" in err, err
-    assert str(out / 'case1_fontsm' / 'logs') in err
-    # the recorder was ended after the nodes: its file is finished, and cut short
-    from uam_control import mcap_io
-    recording = out / 'case1_fontsm' / 'session.mcap'
+    assert f"node '{victim}' was killed by SIGKILL" in err, err
+    assert str(run / 'logs') in err
+    # the recording: finished (the recorder was ended after the nodes), marked cut short,
+    # and holding every tick up to the fault
+    recording = run / 'session.mcap'
     assert str(recording) in err
     info = mcap_io.scan(recording)
     assert info.complete and info.cut_short
-    assert not (out / 'case1_fontsm' / 'metrics.json').exists()
+    assert not (run / 'metrics.json').exists()
+    session = load_session(recording)
+    # every tick recorded is complete but the last one or two (cut mid-tick by the fault)
+    clocks = info.message_counts['/clock']
+    assert session.cut_short and 100 < session.ticks < 30001
+    assert clocks - 2 <= session.ticks <= clocks, (session.ticks, clocks)
+    res = session.result
+    assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.tau))
+    assert np.array_equal(res.t, np.arange(session.ticks) * 1e-3)   # no tick missing
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_to_uam_case_ends_every_process_and_finishes_the_recording(procs, tmp_path, sig):
+    from uam_control import mcap_io
+
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'fontsm',
+                                        '--duration', '30', '--no-plots', '--out', str(out)])
+    run = out / 'case2_fontsm'
+    plant_log = run / 'logs' / 'plant.err'
+    deadline = time.monotonic() + RUN_TIMEOUT
+    while time.monotonic() < deadline:
+        if plant_log.is_file() and 'running' in plant_log.read_text():
+            break
+        assert procs.procs['uam-case'].poll() is None, procs.describe()
+        time.sleep(0.05)
+    else:
+        pytest.fail('the run did not start\n' + procs.describe())
+    time.sleep(0.5)
+    os.kill(procs.procs['uam-case'].pid, sig)
+    assert procs.wait('uam-case', 60) == 130
+    err = procs.stderr('uam-case')
+    assert 'interrupted' in err and 'cut short' in err and 'Traceback' not in err
+    for name in ('recorder', 'planner', 'controller', 'plant'):
+        assert not _alive(_pid_of(err, name)), name
+        log = (run / 'logs' / f'{name}.err').read_text()
+        assert 'Traceback' not in log, (name, log)
+    assert 'interrupted at tick' in plant_log.read_text()
+    info = mcap_io.scan(run / 'session.mcap')
+    assert info.complete and info.cut_short
+    end = mcap_io.decode_values(info.metadata['uam_recording'])
+    assert end['cut_short'] is True and end['end_reason'] == 'SIGINT'
+    assert info.message_counts['/joint_states'] > 100
 
 
 @pytest.mark.unit

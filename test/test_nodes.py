@@ -281,36 +281,3 @@ def test_killed_peer_ends_the_run_with_a_timeout(procs, tmp_path):
     assert 'lockstep timeout: no /effort_command stamped tick' in err and 'within 1 s' in err
     assert procs.wait('planner', 30) in (3, 4)   # told by /run_status, or its own timeout
     assert not (tmp_path / 'x.npz').exists()
-
-
-@pytest.mark.ros
-@pytest.mark.slow
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # lark, imported by rclpy
-def test_nan_command_is_rejected_with_a_clear_error(procs, tmp_path):
-    """A command with NaN ends the run (exit 1) with a message naming the topic and field."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-    from sensor_msgs.msg import JointState
-
-    from uam_control.ros.common import JOINT_NAMES, QOS_STREAM, TOPICS
-
-    procs.start('plant', node_argv('plant', default_files(), case='case2', duration=0.1))
-    ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = rclpy.create_node('nan_sender', context=ctx)
-        pub = node.create_publisher(JointState, TOPICS['effort_command'], QOS_STREAM)
-        msg = JointState()
-        msg.name = list(JOINT_NAMES)
-        msg.effort = [0.0, math.nan, 0.0]       # stamp 0 = tick 0, the one the plant awaits
-        deadline = time.monotonic() + RUN_TIMEOUT
-        while procs.procs['plant'].poll() is None and time.monotonic() < deadline:
-            if pub.get_subscription_count():
-                pub.publish(msg)
-            time.sleep(0.1)
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
-    assert procs.wait('plant', 10) == 1
-    assert '/effort_command.effort: values must be finite' in procs.stderr('plant')

@@ -89,6 +89,21 @@ Nothing for ``lockstep_timeout`` s (wall clock) ends the node with exit code 3 a
 naming the missing topic; before the first tick the limit is ``startup_timeout``.
 At the end the plant publishes ``done`` on ``/run_status`` and every node exits 0; a node
 that fails publishes ``failed <node>: <reason>`` and the others exit with code 4.
+
+Bad messages
+------------
+Every subscription of the stack goes through :meth:`RunNode.subscribe`: a message that
+cannot be used raises :class:`MessageError` with a ``kind`` and is *rejected*: dropped,
+counted per (topic, kind), and logged once per kind and topic (a warning naming the
+topic, the field and the value; the same fault at 1 kHz is not logged again). At the end
+each node logs ``rejected {topic kind: count}``. The kinds: ``non_finite`` (NaN, Inf),
+``wrong_length``, ``not_numbers``, ``names`` (joint names other than the expected ones, in
+that order), ``layout`` (a Float64MultiArray of other columns), ``stamp_off_grid`` (a stamp
+between two ticks), ``stamp_stale`` (a tick older than the one a node has already
+computed: out of order), ``stamp_future`` (more than ``MAX_AHEAD`` ticks ahead of the
+node's last one). A message of the tick a node computed last is a re-send (above), not a
+fault. What a node does instead of the rejected message (a safe command, a held
+estimate, the plant's command watchdog) is in each node's docstring.
 """
 from __future__ import annotations
 
@@ -182,8 +197,23 @@ STATUS_READY = 'ready'
 STACK_TOPIC_NAMES = frozenset(TOPICS.values())
 
 
+#: A stamp more ticks than this ahead of the last tick a node computed is rejected
+#: (``stamp_future``): 1 s at 1 kHz; a healthy run is never more than a tick ahead.
+MAX_AHEAD = 1000
+
+MESSAGE_ERROR_KINDS = ('non_finite', 'wrong_length', 'not_numbers', 'names', 'layout',
+                       'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid')
+
+
 class MessageError(ValueError):
-    """A message that cannot be turned into the arrays a core object expects."""
+    """A message that cannot be turned into the arrays a core object expects.
+
+    ``kind`` (one of MESSAGE_ERROR_KINDS) is what nodes count and log once per topic.
+    """
+
+    def __init__(self, message: str, kind: str = 'invalid'):
+        super().__init__(message)
+        self.kind = kind if kind in MESSAGE_ERROR_KINDS else 'invalid'
 
 
 # ----------------------------------------------------------------------------- time
@@ -207,8 +237,21 @@ def stamp_tick(stamp: TimeMsg, dt_ns: int, topic: str = 'message') -> int:
     k, rem = divmod(ns, dt_ns)
     if rem:
         raise MessageError(f'{topic}: stamp {ns} ns is not a multiple of the period '
-                           f'{dt_ns} ns (not a tick of the simulation timeline)')
+                           f'{dt_ns} ns (not a tick of the simulation timeline)',
+                           'stamp_off_grid')
     return int(k)
+
+
+def check_order(k: int, last_k: int, topic: str, max_ahead: int = MAX_AHEAD) -> None:
+    """Refuse tick ``k`` on ``topic`` after ``last_k`` (the tick a node computed last, -1
+    before the first): older is ``stamp_stale``, more than ``max_ahead`` ahead is
+    ``stamp_future``. ``k == last_k`` (a re-send) is the caller's to handle."""
+    if k < last_k:
+        raise MessageError(f'{topic}: stamp of tick {k} after tick {last_k} was computed '
+                           '(stale or out of order)', 'stamp_stale')
+    if last_k >= 0 and k > last_k + max_ahead:
+        raise MessageError(f'{topic}: stamp of tick {k}, more than {max_ahead} ticks ahead '
+                           f'of tick {last_k} (a clock of another run?)', 'stamp_future')
 
 
 # ----------------------------------------------------------------------------- arrays
@@ -220,13 +263,19 @@ def _checked(values, n: int, what: str) -> list[float]:
     at 1 kHz with a dozen messages per tick.
     """
     try:
+        size = len(values)
+    except TypeError:
+        raise MessageError(f'{what}: not numbers: {values!r}', 'not_numbers') from None
+    if size != n:   # (before converting: a huge array costs nothing to refuse)
+        raise MessageError(f'{what}: expected {n} values, got {size}', 'wrong_length')
+    try:
         vals = list(map(float, values.tolist() if isinstance(values, np.ndarray) else values))
-    except (TypeError, ValueError):
-        raise MessageError(f'{what}: not numbers: {values!r}') from None
+    except (TypeError, ValueError, OverflowError):
+        raise MessageError(f'{what}: not numbers: {values!r}', 'not_numbers') from None
     if len(vals) != n:
-        raise MessageError(f'{what}: expected {n} values, got {len(vals)}')
+        raise MessageError(f'{what}: expected {n} values, got {len(vals)}', 'wrong_length')
     if not all(map(math.isfinite, vals)):
-        raise MessageError(f'{what}: values must be finite, got {vals}')
+        raise MessageError(f'{what}: values must be finite, got {vals}', 'non_finite')
     return vals
 
 
@@ -261,7 +310,8 @@ def joint_state_arrays(msg: JointState, names: Sequence[str], fields: Iterable[s
     """The requested fields ('position', 'velocity', 'effort') of a JointState whose names
     must be exactly ``names`` in that order."""
     if list(msg.name) != list(names):
-        raise MessageError(f'{topic}: joint names {list(msg.name)} != expected {list(names)}')
+        raise MessageError(f'{topic}: joint names {list(msg.name)} != expected {list(names)}',
+                           'names')
     return {f: _vec(getattr(msg, f), len(names), f'{topic}.{f}') for f in fields}
 
 
@@ -325,9 +375,11 @@ def reference_msg(stamp: TimeMsg, row: Mapping[str, Any]) -> JointTrajectory:
 def reference_arrays(msg: JointTrajectory, topic: str = '/reference') -> dict[str, np.ndarray]:
     """The plan sample of a /reference message: X_d, Xd_d, Xdd_d (2,), q_d, qd_d, qdd_d (3,)."""
     if list(msg.joint_names) != list(REFERENCE_NAMES):
-        raise MessageError(f'{topic}: joint_names {list(msg.joint_names)} != {list(REFERENCE_NAMES)}')
+        raise MessageError(f'{topic}: joint_names {list(msg.joint_names)} != '
+                           f'{list(REFERENCE_NAMES)}', 'names')
     if len(msg.points) != 1:
-        raise MessageError(f'{topic}: expected exactly one point, got {len(msg.points)}')
+        raise MessageError(f'{topic}: expected exactly one point, got {len(msg.points)}',
+                           'wrong_length')
     pt = msg.points[0]
     p = _vec(pt.positions, 5, f'{topic}.positions')
     v = _vec(pt.velocities, 5, f'{topic}.velocities')
@@ -371,7 +423,7 @@ def labelled_arrays(msg: Float64MultiArray, fields: Sequence[tuple[str, int]],
     dims = msg.layout.dim
     if len(dims) != 2 or dims[1].label != expected:
         raise MessageError(f'{topic}: unexpected layout {[d.label for d in dims]} (expected the '
-                           f'columns {expected!r})')
+                           f'columns {expected!r})', 'layout')
     total = sum(n for _, n in fields)
     data = _vec(msg.data, total, f'{topic}.data')
     out, i = {}, 0
@@ -501,8 +553,42 @@ class RunNode(Node):
         self.ready_peers: set[str] = set()
         self._ready_since: float | None = None
         self._not_ready: list[str] = ['not checked yet']
+        #: 'topic kind' -> messages rejected (see the module docstring, "Bad messages")
+        self.rejected: dict[str, int] = {}
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
+
+    # -- bad messages ----------------------------------------------------------------------
+    def subscribe(self, msg_type, topic: str, callback, qos_profile):
+        """create_subscription whose callback's MessageError rejects the message
+        (:meth:`reject`) instead of ending the node."""
+        def guarded(msg, _cb=callback, _topic=topic):
+            try:
+                _cb(msg)
+            except MessageError as exc:
+                self.reject(_topic, exc)
+            except Exception:  # noqa: BLE001
+                if not self.context.ok():
+                    return     # SIGINT/SIGTERM shut the context down under a publish: not a fault
+                raise
+        return self.create_subscription(msg_type, topic, guarded, qos_profile)
+
+    def reject(self, topic: str, exc: MessageError) -> None:
+        """Count a rejected message; log the first of each kind on each topic."""
+        key = f'{topic} {exc.kind}'
+        n = self.rejected.get(key, 0) + 1
+        self.rejected[key] = n
+        if n == 1:
+            self.get_logger().warning(
+                f'rejected a message ({exc.kind}): {exc}; further {exc.kind} messages on '
+                f'{topic} are counted, not logged')
+
+    def log_once(self, key: str, message: str) -> None:
+        """A warning logged the first time ``key`` comes up only."""
+        seen = self.__dict__.setdefault('_logged_once', set())
+        if key not in seen:
+            seen.add(key)
+            self.get_logger().warning(message)
 
     def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
         """Node.create_publisher, with a history of PUBLISHER_DEPTH for volatile keep_last
@@ -803,6 +889,10 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
         except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
             raise
         except Exception as exc:  # noqa: BLE001 - a callback raised: end the run loudly
+            if not all(n.context.ok() for n in nodes):
+                # a signal shut the context down in the middle of a callback (rclpy's
+                # handler, SIGINT or SIGTERM): the end of the run, not a node's failure
+                raise rclpy.executors.ExternalShutdownException() from exc
             culprit = _culprit(nodes, exc)
             culprit.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
         now = time.monotonic()
@@ -836,6 +926,9 @@ def _guarded(node: RunNode, fn, now: float, nodes) -> None:
     except (KeyboardInterrupt, SystemExit):
         raise
     except Exception as exc:  # noqa: BLE001
+        if not node.context.ok():
+            import rclpy
+            raise rclpy.executors.ExternalShutdownException() from exc
         node.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
 
 
@@ -861,6 +954,8 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float) -> None:
         try:
             n.get_logger().info(f'published {json.dumps(n.publish_counts, sort_keys=True)}'
                                 + ('' if acked else ' (not all acknowledged)'))
+            if n.rejected:
+                n.get_logger().warning(f'rejected {json.dumps(n.rejected, sort_keys=True)}')
         except Exception:  # noqa: BLE001 - logging after shutdown
             pass
 
@@ -872,6 +967,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
     (a user mistake) is reported in one line without a traceback.
     """
     import argparse
+    import signal
     import sys
 
     import rclpy
@@ -908,6 +1004,10 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
                   file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         # SIGINT is how the launcher ends a node that outlived the run: not a failure.
+        # A second signal must not cut the clean shutdown short (the recorder's last
+        # samples, the log line of what was published).
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         code = EXIT_OK
         for n in nodes:
             n.interrupted()

@@ -19,6 +19,23 @@ Publishes
     FONTSM), w_hat.x/.z (m/s^2, the same in acceleration units), q_d.1..3 (rad), tau.1..3 (N m).
 /run_status (std_msgs/String, STATUS): only ``failed controller: <reason>``.
 
+Bad messages and the safe command
+---------------------------------
+A message that cannot be used is rejected and logged once per kind (common.py, "Bad
+messages"). If it is a measurement (/joint_states, /contact_wrench) of a tick not yet
+computed, that tick cannot be computed: in lockstep the controller answers it with its
+*held command*, the last command it computed from valid inputs, re-stamped with the tick
+(its states do not advance: the fractional integrals, the LESO and the impedance filter
+skip the tick). At most ``hold_limit`` s of consecutive held ticks (default 0.05 s); after
+that it sends nothing, so a persistent fault ends the run through the plant's lockstep
+timeout instead of holding a stale torque for ever. Before its first valid tick it has no
+command to hold and sends nothing (the plant holds its start-up torque). In real time it
+sends nothing for such a tick: the plant holds the last command and, past its
+``command_watchdog``, applies its safe torque (see the plant node). A rejected /reference
+or /disturbance_estimate of a tick is replaced by the last valid one (zero-order hold), in
+both modes. A command that would not be finite (the core's inputs are checked; this is a
+diverged state) is never sent: the run ends with exit 1 naming it.
+
 Subscribes
 ----------
 /joint_states (sensor_msgs/JointState, STREAM), /contact_wrench (geometry_msgs/WrenchStamped,
@@ -29,7 +46,8 @@ Parameters
 ----------
 controller.algorithm (string: fontsm_dob, fontsm or pd_leso) and the other Config sections
 arm.*, transmission.*, simulation.*, impedance.*, controller.* (``profile`` picks the shipped
-defaults). mode, lockstep_timeout, startup_timeout (see common.py).
+defaults). mode, lockstep_timeout, startup_timeout (see common.py). hold_limit (double, s,
+0.05): the longest run of held commands (above).
 """
 from __future__ import annotations
 
@@ -42,10 +60,12 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from uam_control.controllers import Reference, make_controller
+from uam_control.config import ConfigError
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
-                                    QOS_STREAM, TOPICS, RunNode, TickBuffer, declare_config,
-                                    dt_nanoseconds, joint_state_arrays, joint_state_msg,
-                                    labelled_msg, reference_arrays, run_main, stamp_tick,
+                                    QOS_STREAM, TOPICS, MessageError, RunNode, TickBuffer,
+                                    check_order, declare, declare_config, dt_nanoseconds,
+                                    joint_state_arrays, joint_state_msg, labelled_msg,
+                                    reference_arrays, run_main, stamp_tick, tick_stamp,
                                     wrench_xz)
 
 _SOURCES = {'q': '/joint_states from the plant', 'F_e': '/contact_wrench from the plant',
@@ -67,52 +87,111 @@ class ControllerNode(RunNode):
         self.last_k = -1
         self.last_out = ()
         self.held: dict = {}      # real time: the newest reference and estimate
+        hold_limit = declare(self, 'hold_limit', 0.05,
+                             'longest run of held commands after rejected measurements (s)')
+        if isinstance(hold_limit, bool) or not isinstance(hold_limit, (int, float)) \
+                or not hold_limit >= 0:
+            raise ConfigError(f'hold_limit = {hold_limit!r}: must be a number >= 0 (s)')
+        self.hold_ticks = int(round(hold_limit / self.dt))
+        self.last_tau = None      # the last command computed from valid inputs
+        self.last_valid: dict = {}  # the last valid reference and estimate (for a rejected one)
+        self.held_run = 0         # consecutive held ticks
+        self.held_total = 0
         self.waiting_for = '/joint_states from the plant'
         q = self.qos
         self.pub_cmd = self.create_publisher(JointState, TOPICS['effort_command'], q)
         self.pub_state = self.create_publisher(Float64MultiArray, TOPICS['controller_state'],
                                                QOS_STREAM)
-        self.create_subscription(JointState, TOPICS['joint_states'], self._on_joints, q)
-        self.create_subscription(WrenchStamped, TOPICS['contact_wrench'], self._on_wrench, q)
-        self.create_subscription(JointTrajectory, TOPICS['reference'], self._on_reference, q)
+        self.subscribe(JointState, TOPICS['joint_states'], self._on_joints, q)
+        self.subscribe(WrenchStamped, TOPICS['contact_wrench'], self._on_wrench, q)
+        self.subscribe(JointTrajectory, TOPICS['reference'], self._on_reference, q)
         if self.uses_observer:
-            self.create_subscription(WrenchStamped, TOPICS['disturbance_estimate'],
-                                     self._on_estimate, q)
+            self.subscribe(WrenchStamped, TOPICS['disturbance_estimate'], self._on_estimate, q)
         self.get_logger().info(f'{self.algorithm}'
                                + (' (with /disturbance_estimate)' if self.uses_observer else ''))
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
+        """The tick of a message, None for one of the tick computed last (a re-send); a
+        stamp off the grid, stale or far ahead raises MessageError (rejected)."""
         k = stamp_tick(stamp, self.dt_ns, topic)
-        return None if k <= self.last_k else k
+        if not self.lockstep and k < self.last_k:
+            return None   # real time: a late message of a tick skipped or done; normal
+        check_order(k, self.last_k, topic)
+        return None if k == self.last_k else k
 
     def _on_joints(self, msg: JointState) -> None:
-        k = self._tick(msg.header.stamp, TOPICS['joint_states'])
+        topic = TOPICS['joint_states']
+        k = self._tick(msg.header.stamp, topic)
         if k is None:  # the plant re-sent a tick: answer again with the last command
             for pub, out in self.last_out:
                 pub.publish(out)
             return
-        v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), TOPICS['joint_states'])
+        try:
+            v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), topic)
+        except MessageError:
+            self._hold(k, topic)
+            raise
         self.buf.put(k, 'q', (v['position'], v['velocity'], msg.header.stamp))
         self._arrived(k)
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
-        k = self._tick(msg.header.stamp, TOPICS['contact_wrench'])
+        topic = TOPICS['contact_wrench']
+        k = self._tick(msg.header.stamp, topic)
         if k is not None:
-            self.buf.put(k, 'F_e', wrench_xz(msg, TOPICS['contact_wrench']))
+            try:
+                f = wrench_xz(msg, topic)
+            except MessageError:
+                self._hold(k, topic)
+                raise
+            self.buf.put(k, 'F_e', f)
             self._arrived(k)
 
     def _on_reference(self, msg: JointTrajectory) -> None:
-        k = self._tick(msg.header.stamp, TOPICS['reference'])
-        if k is not None:
-            self.buf.put(k, 'ref', reference_arrays(msg, TOPICS['reference']))
-            self._arrived(k)
+        self._held_input(msg, TOPICS['reference'], 'ref', reference_arrays)
 
     def _on_estimate(self, msg: WrenchStamped) -> None:
-        k = self._tick(msg.header.stamp, TOPICS['disturbance_estimate'])
-        if k is not None:
-            self.buf.put(k, 'phi_hat', wrench_xz(msg, TOPICS['disturbance_estimate']))
-            self._arrived(k)
+        self._held_input(msg, TOPICS['disturbance_estimate'], 'phi_hat', wrench_xz)
+
+    def _held_input(self, msg, topic: str, name: str, convert) -> None:
+        """A reference or an estimate; a rejected one is replaced by the last valid one."""
+        k = self._tick(msg.header.stamp, topic)
+        if k is None:
+            return
+        try:
+            value = convert(msg, topic)
+        except MessageError:
+            if name in self.last_valid:
+                self.buf.put(k, name, self.last_valid[name])
+                self._arrived(k)
+            raise
+        self.buf.put(k, name, value)
+        self._arrived(k)
+
+    def _hold(self, k: int, topic: str) -> None:
+        """The measurements of tick k were rejected: in lockstep, answer with the held command."""
+        if not self.lockstep or self.exit_code is not None:
+            return
+        self.touch()
+        if self.last_tau is None:
+            self.log_once('hold-none', f'tick {k}: {topic} rejected before any valid tick; '
+                                       'no command to hold, none sent')
+            return
+        if self.held_run >= self.hold_ticks:
+            self.log_once('hold-limit', f'tick {k}: more than hold_limit '
+                                        f'({self.hold_ticks} ticks) of held commands; sending '
+                                        'none until valid measurements come')
+            return
+        self.held_run += 1
+        self.held_total += 1
+        self.log_once('hold', f'tick {k}: {topic} rejected; holding the last command '
+                              f'{[round(float(x), 4) for x in self.last_tau]} N m '
+                              '(logged once; the count is in the final "held" line)')
+        cmd = joint_state_msg(tick_stamp(k, self.dt_ns), JOINT_NAMES, effort=self.last_tau)
+        self.last_k = k
+        self.buf.drop_through(k)
+        self.last_out = ((self.pub_cmd, cmd),)
+        self.pub_cmd.publish(cmd)
 
     # ------------------------------------------------------------------ one tick
     def _arrived(self, k: int) -> None:
@@ -153,6 +232,10 @@ class ControllerNode(RunNode):
         ref = Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
         phi_in = inp.get('phi_hat')
         tau = self.ctrl.step(q, qd, inp['F_e'], ref, phi_hat=phi_in)
+        if not np.all(np.isfinite(tau)):
+            self.fail(1, f'tick {k}: the {self.algorithm} command is not finite ({tau.tolist()}); '
+                         'its state diverged. Not sent.')
+            return
         info = self.ctrl.info
         zeros = np.zeros(2)
         # what simulate() records as phi_hat: the observer's estimate for FONTSM-DOB
@@ -163,9 +246,28 @@ class ControllerNode(RunNode):
             'q_d': ref.q_d, 'tau': tau})
         cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
         self.last_k = k
+        self.last_tau = tau
+        self.last_valid['ref'] = r
+        if phi_in is not None:
+            self.last_valid['phi_hat'] = phi_in
+        self.held_run = 0
         self.last_out = ((self.pub_state, state), (self.pub_cmd, cmd))
         self.pub_state.publish(state)
         self.pub_cmd.publish(cmd)
+
+    def interrupted(self) -> None:
+        super().interrupted()
+        self._report_held()
+
+    def finish(self, message: str = 'run complete') -> None:
+        if self.exit_code is None:
+            self._report_held()
+        super().finish(message)
+
+    def _report_held(self) -> None:
+        if self.held_total:
+            self.get_logger().warning(f'held {self.held_total} commands (ticks whose '
+                                      'measurements were rejected)')
 
     def awaiting(self) -> str:
         k = self.last_k + 1

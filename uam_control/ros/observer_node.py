@@ -19,6 +19,12 @@ Subscribes
 /effort_command (sensor_msgs/JointState, STREAM): the torque commanded at each tick.
 /run_status (std_msgs/String, STATUS).
 
+A message that cannot be used is rejected and logged once per kind (common.py, "Bad
+messages"). If it is a measurement (/joint_states, /ee_accel) of a tick not yet computed,
+in lockstep the observer answers that tick with its last estimate, re-stamped (its state
+does not advance over the tick); in real time it skips the tick (the controller holds the
+last estimate it has).
+
 Parameters
 ----------
 arm.*, transmission.*, simulation.*, controller.dob.* (Config sections; ``profile`` picks
@@ -31,9 +37,10 @@ import sys
 from geometry_msgs.msg import AccelStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
-from uam_control.ros.common import (JOINT_NAMES, NODE_SECTIONS, TOPICS, RunNode,
-                                    TickBuffer, accel_xz, declare_config, dt_nanoseconds,
-                                    joint_state_arrays, run_main, stamp_tick, wrench_msg)
+from uam_control.ros.common import (JOINT_NAMES, MAX_AHEAD, NODE_SECTIONS, TOPICS, MessageError,
+                                    RunNode, TickBuffer, accel_xz, check_order,
+                                    declare_config, dt_nanoseconds, joint_state_arrays,
+                                    run_main, stamp_tick, tick_stamp, wrench_msg)
 from uam_sim.simulate import make_observer
 
 
@@ -50,37 +57,74 @@ class ObserverNode(RunNode):
         self.last_k = -1          # last tick computed
         self.last_cmd = -1        # tick of the last command given to the observer
         self.last_msg = None
+        self.last_phi = None      # the last estimate (held for a tick whose input was rejected)
         self.waiting_for = '/joint_states from the plant'
         self.pub = self.create_publisher(WrenchStamped, TOPICS['disturbance_estimate'], self.qos)
-        self.create_subscription(JointState, TOPICS['joint_states'], self._on_joints, self.qos)
+        self.subscribe(JointState, TOPICS['joint_states'], self._on_joints, self.qos)
         if self.paper:
-            self.create_subscription(AccelStamped, TOPICS['ee_accel'], self._on_accel, self.qos)
-        self.create_subscription(JointState, TOPICS['effort_command'], self._on_command, self.qos)
+            self.subscribe(AccelStamped, TOPICS['ee_accel'], self._on_accel, self.qos)
+        self.subscribe(JointState, TOPICS['effort_command'], self._on_command, self.qos)
         self.get_logger().info(f'{cfg.controller.dob.form} form, gain l = {list(cfg.controller.dob.gain)}')
 
     # ------------------------------------------------------------------ inputs
+    def _tick(self, stamp, topic: str) -> int | None:
+        """The tick of a measurement; None for one of the tick computed last (a re-send) or,
+        in real time, an older one; off the grid, stale or far ahead: MessageError."""
+        k = stamp_tick(stamp, self.dt_ns, topic)
+        if not self.lockstep and k < self.last_k:
+            return None
+        check_order(k, self.last_k, topic)
+        return None if k == self.last_k else k
+
     def _on_joints(self, msg: JointState) -> None:
-        k = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['joint_states'])
-        if k <= self.last_k:  # the plant re-sent a tick: answer again
+        topic = TOPICS['joint_states']
+        k = self._tick(msg.header.stamp, topic)
+        if k is None:  # the plant re-sent a tick: answer again
             if self.last_msg is not None:
                 self.pub.publish(self.last_msg)
             return
-        v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), TOPICS['joint_states'])
+        try:
+            v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), topic)
+        except MessageError:
+            self._hold(k)
+            raise
         self.buf.put(k, 'q', (v['position'], v['velocity'], msg.header.stamp))
         self.touch()
         self._process()
 
     def _on_accel(self, msg: AccelStamped) -> None:
-        k = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['ee_accel'])
-        if k > self.last_k:
-            self.buf.put(k, 'Xdd', accel_xz(msg, TOPICS['ee_accel']))
+        topic = TOPICS['ee_accel']
+        k = self._tick(msg.header.stamp, topic)
+        if k is not None:
+            try:
+                a = accel_xz(msg, topic)
+            except MessageError:
+                self._hold(k)
+                raise
+            self.buf.put(k, 'Xdd', a)
             self.touch()
             self._process()
+
+    def _hold(self, k: int) -> None:
+        """Lockstep: tick k's measurement was rejected; answer it with the last estimate."""
+        if not self.lockstep or self.last_phi is None or self.exit_code is not None:
+            return
+        if k - 1 in self.commands:
+            self._command(k - 1, self.commands.pop(k - 1))
+        self.touch()
+        self.log_once('hold', f'tick {k}: a measurement was rejected; answering with the last '
+                              'estimate (logged once)')
+        self.last_k = k
+        self.buf.drop_through(k)
+        self.last_msg = wrench_msg(tick_stamp(k, self.dt_ns), self.last_phi)
+        self.pub.publish(self.last_msg)
 
     def _on_command(self, msg: JointState) -> None:
         k = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['effort_command'])
         if k <= self.last_cmd or k in self.commands:
             return
+        if self.last_k >= 0 and k > self.last_k + MAX_AHEAD:   # (older ones: see above)
+            check_order(k, self.last_k, TOPICS['effort_command'])
         self.commands[k] = joint_state_arrays(msg, JOINT_NAMES, ('effort',),
                                               TOPICS['effort_command'])['effort']
         self.touch()
@@ -115,6 +159,7 @@ class ObserverNode(RunNode):
             q, qd, stamp = inputs['q']
             _, phi_hat = self.obs.step(q, qd, inputs.get('Xdd'))
             self.last_k = k
+            self.last_phi = phi_hat
             self.last_msg = wrench_msg(stamp, phi_hat)
             self.pub.publish(self.last_msg)
 

@@ -19,6 +19,8 @@ Publishes
 Subscribes
 ----------
 /clock (rosgraph_msgs/Clock, STREAM), /run_status (std_msgs/String, STATUS).
+A /clock between two ticks, older than the last one answered, or far ahead of it is
+rejected (common.py, "Bad messages"): no /reference is sent for it.
 
 Parameters
 ----------
@@ -33,9 +35,9 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
 from uam_control.ros.common import (BODY_FRAME, NODE_SECTIONS, QOS_LATCHED,
-                                    REFERENCE_NAMES, TOPICS, RunNode, declare_config,
-                                    dt_nanoseconds, reference_msg, reference_point, run_main,
-                                    stamp_tick)
+                                    REFERENCE_NAMES, TOPICS, RunNode, check_order,
+                                    declare_config, dt_nanoseconds, reference_msg,
+                                    reference_point, run_main, stamp_tick)
 from uam_control.trajectory import plan_case
 from uam_sim.arm import ArmModel
 
@@ -55,7 +57,7 @@ class PlannerNode(RunNode):
         self.waiting_for = '/clock from the plant'
         self.pub_ref = self.create_publisher(JointTrajectory, TOPICS['reference'], self.qos)
         self.pub_plan = self.create_publisher(JointTrajectory, TOPICS['plan'], QOS_LATCHED)
-        self.create_subscription(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
+        self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
         self.pub_plan.publish(self._plan_msg())
         self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
 
@@ -76,8 +78,9 @@ class PlannerNode(RunNode):
         if self.exit_code is not None:
             return
         k = stamp_tick(msg.clock, self.dt_ns, TOPICS['clock'])
+        check_order(k, self.last_k, TOPICS['clock'])
         self.touch()
-        if k <= self.last_k:       # the plant re-sent a tick: answer again
+        if k == self.last_k:       # the plant re-sent a tick: answer again
             if self.last_msg is not None:
                 self.pub_ref.publish(self.last_msg)
             return

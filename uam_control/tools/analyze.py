@@ -26,7 +26,9 @@ controller state by its column ``k``):
   is that torque, else the newest one stamped <= k whose saturation it is: several
   commands beyond the limit saturate to the same torque, and then which one the plant had is
   not observable, but it is saturated either way; the last tick's, logged but never applied, is not observable: the
-  previous tick's is held); ticks without a controller state hold the previous one (as the plant's
+  previous tick's is held; a tick whose applied torque is no command's saturation is one
+  of the plant's safe torque, its command watchdog having expired: tau is then the inverse
+  of the saturation, and the ticks are counted in ``meta['safe_torque_ticks']``); ticks without a controller state hold the previous one (as the plant's
   log does). The recording holds every controller state published; the plant's own npz log
   (``log_npz``) only those its depth-10 subscription kept, which under real-time load is
   fewer, so the two differ in real time. The command latency is measured sent to sent
@@ -326,6 +328,7 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     cmds = v['/effort_command']
     tau = np.empty((M, 3))
     tau_applied = np.empty((M, 3))
+    safe_ticks = 0
     if not realtime:
         for i, j in enumerate(ticks):
             tau[i] = cmds[j][2]
@@ -354,6 +357,14 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
                 if m is not None:
                     held = m
                     tau[i] = cmds[order[m]][2]
+                else:
+                    # no command's saturation: the plant's own safe torque (its command
+                    # watchdog expired, uam_sim.safety); the torque it was is the inverse
+                    # of the saturation (exact to rounding below the limit)
+                    safe_ticks += 1
+                    ratio = np.clip(applied / tau_max, -1.0, 1.0)
+                    with np.errstate(divide='ignore'):
+                        tau[i] = tau_max * np.arctanh(ratio)
             else:
                 # the last tick's command is logged, not applied: nothing observable says
                 # which the plant had; the previous tick's is held
@@ -387,6 +398,8 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
             'torque_limit': list(cfg.transmission.torque_limit), 'mode': mode,
             'processes': session.get('processes'), 'ticks': M, 'first_tick': int(k0),
             'sim_time': (M - 1) * dt, 'recording': str(path)}
+    if realtime:
+        meta['safe_torque_ticks'] = safe_ticks
     result = SimResult(case=case, controller=controller, t=ticks * dt, X=X, Xdot=Xdot,
                        Xd=ctrl['Xd'], Xr=ctrl['Xr'], u=ctrl['u'], tau=tau,
                        tau_applied=tau_applied, F_e=F_e, q=q, qdot=qdot, theta=theta,

@@ -227,11 +227,15 @@ def _stop(procs: Mapping[str, subprocess.Popen], grace=(5.0, 3.0, 2.0)) -> None:
         if not alive:
             return
         for p in alive:
-            for kill in (lambda: os.killpg(p.pid, sig), lambda: os.kill(p.pid, sig)):
-                try:
-                    kill()
-                except (ProcessLookupError, PermissionError):
-                    pass
+            # its group (what it started too) when it leads one, else the pid alone: once
+            # (a second SIGINT would interrupt the node's own clean shutdown)
+            try:
+                if os.getpgid(p.pid) == p.pid:
+                    os.killpg(p.pid, sig)
+                else:
+                    os.kill(p.pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
         deadline = time.monotonic() + wait
         while alive and time.monotonic() < deadline:
             time.sleep(0.02)

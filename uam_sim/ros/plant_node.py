@@ -20,6 +20,20 @@ once) it publishes tick k (``/clock`` first, then every measurement of tick k, a
   back-to-back firing after an overrun starves the subscriptions. No command at all for
   ``lockstep_timeout`` s ends the run.
 
+Bad commands and the command watchdog
+-------------------------------------
+A command that cannot be used (NaN or Inf, wrong length, other joint names, a stamp off
+the tick grid, of a tick not yet published, or of a tick before the one awaited that was
+never answered) is rejected and logged once per kind (common.py, "Bad messages"); it is
+never applied. In lockstep the plant keeps waiting for a valid command of its tick (and
+ends the run after ``lockstep_timeout``). In real time it holds the last valid command
+(zero-order hold) for up to ``command_watchdog`` s (default 0.05); when no valid command
+has arrived for longer, it applies the *safe torque* of :mod:`uam_sim.safety`,
+``G(q) + K_s (q_hold - q) - D_s thetadot`` (gravity compensation, a hold of the posture
+where the watchdog expired, motor damping), until a valid command comes again. Both
+transitions are logged; the ticks under the safe torque are counted (``safe_ticks``) and
+flagged in the log (``safe_torque``, and ``cmd_tick`` -1).
+
 After the last tick (``duration``) it writes the log ``log_npz`` (if set), publishes
 ``done`` on ``/run_status`` and exits 0.
 
@@ -27,7 +41,7 @@ The log (:func:`uam_control.ros.common.save_run_log`, read back by ``load_run_lo
 SimResult): per tick k, the plant's own signals (X, Xdot, F_e, q, qdot, theta, disturbance,
 base_accel; tau = the command applied at tick k, tau_applied after the saturation) and the
 controller's /controller_state of tick k (Xd, Xr, u, s, phi_hat, q_ref, w_hat,
-tau_controller); extras cmd_tick (tick of the command applied), cmd_latency (s, state k
+tau_controller); extras cmd_tick (tick of the command applied; -1: the safe torque), thetad, safe_torque, cmd_latency (s, state k
 sent -> command k received), wall (s), controller_state_received; ``meta`` (JSON): case,
 controller, dt, seed, torque_limit, mode, ticks, speed, wall_time, sim_time, the real-time
 counts, within_1ms, latency_p50/p99 and the plant's whole configuration. In real time a
@@ -71,6 +85,8 @@ case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulati
 duration (double, s, default 0 = the case's duration)
 mode (string, lockstep | realtime), lockstep_timeout (double, s, 5), startup_timeout (30)
 resend_period (double, s, 0.25): lockstep re-publication of a tick still unanswered.
+command_watchdog (double, s, 0.05): real time: the safe torque after this long without a
+    valid command (above).
 wait_for_recorder (bool, false), recorder_node (string, recorder), ready_settle (s, 0.5):
     see common.py, "Recording".
 wait_for_nodes (string, comma-separated, default ''): nodes whose ``ready`` the plant
@@ -90,15 +106,18 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
 from uam_control.config import ConfigError, to_dict
-from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_NAMES, MOTOR_NAMES, NODE_SECTIONS, PLANT_STATUS_FIELDS,
-                                    QOS_PLANT_STATUS, QOS_STREAM, STATUS_DONE, TOPICS, MessageError, RunNode,
-                                    accel_msg, declare, declare_config, dt_nanoseconds,
+from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_NAMES,
+                                    MOTOR_NAMES, NODE_SECTIONS, PLANT_STATUS_FIELDS,
+                                    QOS_PLANT_STATUS, QOS_STREAM, STATUS_DONE, TOPICS,
+                                    MessageError, RunNode, accel_msg, declare, declare_config,
+                                    dt_nanoseconds,
                                     joint_state_arrays, joint_state_msg, labelled_arrays,
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
 from uam_control.trajectory import plan_case
 from uam_sim.arm import ArmModel
 from uam_sim.plant import Plant, saturate
+from uam_sim.safety import safe_torque
 from uam_sim.simulate import n_ticks
 
 #: SimResult fields the plant fills from its own state and from /controller_state.
@@ -118,6 +137,12 @@ class PlantNode(RunNode):
         self.resend_period = float(declare(self, 'resend_period', 0.25,
                                            'lockstep: re-publish an unanswered tick after this many s'))
         self.status_every = int(declare(self, 'status_every', 100, 'ticks between /plant_status'))
+        watchdog = declare(self, 'command_watchdog', 0.05,
+                           'real time: safe torque after this long without a valid command (s)')
+        if isinstance(watchdog, bool) or not isinstance(watchdog, (int, float)) or \
+                not watchdog > 0:
+            raise ConfigError(f'command_watchdog = {watchdog!r}: must be a number > 0 (s)')
+        self.watchdog = float(watchdog)
         peers = declare(self, 'wait_for_nodes', '',
                         "nodes (comma-separated) whose 'ready' the plant awaits before tick 0")
         if isinstance(peers, str):
@@ -151,9 +176,9 @@ class PlantNode(RunNode):
         self.pub_base = self.create_publisher(AccelStamped, TOPICS['base_accel'], q)
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
-        self.create_subscription(JointState, TOPICS['effort_command'], self._on_command, q)
-        self.create_subscription(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
-                                 QOS_STREAM)
+        self.subscribe(JointState, TOPICS['effort_command'], self._on_command, q)
+        self.subscribe(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
+                       QOS_STREAM)
 
         N = self.N
         self.log = {name: np.full((N, n), np.nan) for name, n in _STATE_FIELDS.items()}
@@ -161,6 +186,8 @@ class PlantNode(RunNode):
         self.log['cmd_tick'] = np.full(N, -1, dtype=np.int64)      # tick of the command applied
         self.log['cmd_latency'] = np.full(N, np.nan)               # s, state k sent -> command k in
         self.log['wall'] = np.full(N, np.nan)                      # s since tick 0 was sent
+        self.log['safe_torque'] = np.zeros(N, dtype=bool)          # watchdog: safe torque applied
+        self.log['thetad'] = np.full((N, 3), np.nan)               # motor velocities (rad/s)
         self.t_pub = np.full(N, np.nan)
         self.ctrl_rows = np.zeros(N, dtype=bool)   # /controller_state received for tick k
         self.cmd_seen = np.zeros(N, dtype=bool)    # /effort_command received for tick k
@@ -172,7 +199,9 @@ class PlantNode(RunNode):
         self.phase = 'starting'
         self.latest = (-1, self.hold)  # realtime: (tick, tau) of the newest command
         self.counts = {'on_time': 0, 'late': 0, 'missing': 0, 'resent': 0, 'startup_resent': 0,
-                       'overruns': 0}
+                       'overruns': 0, 'safe_ticks': 0}
+        self.t_valid = None            # realtime: monotonic time of the last valid command
+        self.q_hold = None             # realtime: the posture held under the safe torque
         self.t0_wall = None
         self.t_sent = 0.0
         self.t_drain = 0.0
@@ -210,6 +239,7 @@ class PlantNode(RunNode):
         row = self.log
         row['X'][k], row['Xdot'][k], row['F_e'][k] = m['X'], m['Xd'], m['F_e']
         row['q'][k], row['qdot'][k], row['theta'][k] = m['q'], m['qd'], m['theta']
+        row['thetad'][k] = m['thetad']
         row['disturbance'][k], row['base_accel'][k] = m['disturbance'][:2], m['disturbance'][2:]
         self._m, self._stamp = m, stamp
         now = time.perf_counter()
@@ -255,12 +285,18 @@ class PlantNode(RunNode):
     def _on_command(self, msg: JointState) -> None:
         if self.phase in ('waiting', 'draining', 'ended'):
             return  # (waiting: tick 0 is not out; a command now is from someone else)
-        kc = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['effort_command'])
-        tau = joint_state_arrays(msg, JOINT_NAMES, ('effort',), TOPICS['effort_command'])['effort']
+        topic = TOPICS['effort_command']
+        kc = stamp_tick(msg.header.stamp, self.dt_ns, topic)
+        tau = joint_state_arrays(msg, JOINT_NAMES, ('effort',), topic)['effort']
         if kc > self.k:
-            raise MessageError(f'{TOPICS["effort_command"]}: command stamped tick {kc} while the '
-                               f'plant is at tick {self.k} (a second plant or a stale run?)')
+            raise MessageError(f'{topic}: command stamped tick {kc} while the plant is at tick '
+                               f'{self.k} (a second controller or a stale run?)', 'stamp_future')
+        if kc < 0 or (not self.realtime and kc < self.k and not self.cmd_seen[kc]):
+            raise MessageError(f'{topic}: command stamped tick {kc}, an earlier tick than the '
+                               f'awaited {self.k} and never answered before (out of order)',
+                               'stamp_stale')
         self.touch()
+        self.t_valid = time.monotonic()
         self.cmd_seen[kc] = True
         if np.isnan(self.log['cmd_latency'][kc]):
             self.log['cmd_latency'][kc] = time.perf_counter() - self.t_pub[kc]
@@ -305,7 +341,27 @@ class PlantNode(RunNode):
             self.counts['on_time'] += 1
         else:
             self.counts['missing'] += 1
+        if now - self.t_valid > self.watchdog:
+            tau, kc = self._safe_torque(now), -1
+        elif self.q_hold is not None:
+            self.get_logger().warning(f'tick {self.k}: valid commands again after '
+                                      f'{self.counts["safe_ticks"]} ticks of safe torque (in all)')
+            self.q_hold = None
         self._step_to_next(tau, kc)
+
+    def _safe_torque(self, now: float):
+        """The command watchdog expired: :func:`uam_sim.safety.safe_torque` for this tick."""
+        m = self._m
+        if self.q_hold is None:
+            self.q_hold = m['q'].copy()
+            self.get_logger().warning(
+                f'tick {self.k}: command watchdog: no valid command for '
+                f'{1e3 * (now - self.t_valid):.0f} ms (> {1e3 * self.watchdog:g} ms); applying the '
+                f'safe torque (gravity, hold of q = {np.round(self.q_hold, 4).tolist()} rad, motor '
+                'damping) until one comes')
+        self.counts['safe_ticks'] += 1
+        self.log['safe_torque'][self.k] = True
+        return safe_torque(self.plant.arm, m['q'], m['thetad'], self.q_hold)
 
     def _step_to_next(self, tau, kc: int) -> None:
         """Apply ``tau`` (the command of tick ``kc``), then publish the next tick or end the run."""
@@ -422,6 +478,7 @@ class PlantNode(RunNode):
             'wall_time': wall, 'sim_time': sim, 'speed': sim / wall if wall > 0 else float('inf'),
             'mode': self.run['mode'], 'ticks': self.N, **self.counts,
             'controller_state_missing': int((~self.ctrl_rows).sum()),
+            'rejected': dict(self.rejected),
             'commands_received': int(got.size),
             'within_1ms': float(np.mean(np.isfinite(lat[1:]) & (lat[1:] <= 1e-3))) if self.N > 1 else 1.0,
             'latency_p50': float(np.median(got)) if got.size else float('nan'),

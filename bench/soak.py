@@ -1,0 +1,189 @@
+#!/usr/bin/env python3
+"""Soak: a long realtime run of the whole stack, memory and CPU of every process sampled.
+
+    python bench/soak.py [--minutes 10] [--every 5] [--processes separate] [--json results/bench/soak.json]
+
+Runs ``uam-case --mode realtime`` (case 2, FONTSM-DOB, every session recorded) for
+``--minutes`` of simulated = wall time and samples, every ``--every`` s, each process the
+launcher started (from /proc: resident memory VmRSS and CPU time utime + stime). It then
+prints, per process, the resident memory at the first sample after start-up, at the end and
+its largest value, the growth over the run (a least-squares slope, MB per minute, over the
+samples after the first minute) and the CPU share; and the run's realtime figures from
+the recording (commands on time, missing, late, safe-torque ticks). A second, in-process
+part runs the streaming fractional operators (the controller's sum-of-exponentials
+integral) for as many steps as the soak has ticks and reports the memory they hold at the
+start and at the end (it must not grow: the history is never stored).
+
+Not a test: a run takes the minutes it says. Figures go to the JSON file and are quoted
+in docs/benchmarks.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+CLK_TCK = os.sysconf('SC_CLK_TCK')
+PAGE = os.sysconf('SC_PAGE_SIZE')
+
+
+def proc_sample(pid: int):
+    """(rss_bytes, cpu_seconds) of ``pid``, or None once it is gone."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+        with open(f'/proc/{pid}/statm') as f:
+            rss_pages = int(f.read().split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
+    if fields[0] == 'Z':
+        return None
+    return rss_pages * PAGE, (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def fractional_memory(steps: int) -> dict:
+    """Held bytes of the controller's streaming fractional operator before and after
+    ``steps`` steps (the numpy arrays of its state, and tracemalloc's net allocation)."""
+    import tracemalloc
+
+    sys.path.insert(0, str(ROOT))
+    from uam_control.fractional import FractionalIntegral
+
+    op = FractionalIntegral(0.5, 1e-3, channels=2)
+
+    def held(obj) -> int:
+        return int(sum(v.nbytes for v in vars(obj).values() if isinstance(v, np.ndarray)))
+
+    x = np.array([0.3, -0.2])
+    before = held(op)
+    tracemalloc.start()
+    base, _ = tracemalloc.get_traced_memory()
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(0)
+    noise = rng.standard_normal((1000, 2))
+    for i in range(steps):
+        op.step(x + noise[i % 1000])
+    wall = time.perf_counter() - t0
+    now, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return {'steps': steps, 'held_bytes_start': before, 'held_bytes_end': held(op),
+            'net_allocated_bytes': now - base, 'peak_traced_bytes': peak - base,
+            'us_per_step': 1e6 * wall / steps}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--minutes', type=float, default=10.0)
+    ap.add_argument('--every', type=float, default=5.0, help='sampling period (s)')
+    ap.add_argument('--processes', choices=('separate', 'composed'), default='separate')
+    ap.add_argument('--out', type=Path, default=ROOT / 'results' / 'soak')
+    ap.add_argument('--json', type=Path, default=ROOT / 'results' / 'bench' / 'soak.json')
+    ap.add_argument('--skip-fractional', action='store_true')
+    args = ap.parse_args(argv)
+    if args.minutes <= 0 or args.every <= 0:
+        ap.error('--minutes and --every must be > 0')
+
+    duration = 60.0 * args.minutes
+    env = dict(os.environ)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env.setdefault('ROS_DOMAIN_ID', str(200 + os.getpid() % 30))
+    launcher = [sys.executable, '-m', 'uam_control.tools.launcher', '--case', 'case2',
+                '--controller', 'fontsm_dob', '--mode', 'realtime', '--processes',
+                args.processes, '--duration', f'{duration:g}', '--no-plots',
+                '--out', str(args.out)]
+    print(f'soak: {args.minutes:g} min realtime, {args.processes} processes, sampling every '
+          f'{args.every:g} s (ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]})', flush=True)
+    err_path = args.out / 'launcher.err'
+    args.out.mkdir(parents=True, exist_ok=True)
+    samples: dict[str, list] = {}
+    pids: dict[str, int] = {}
+    t_start = time.monotonic()
+    with open(err_path, 'wb') as ferr:
+        proc = subprocess.Popen(launcher, env=env, stdout=subprocess.DEVNULL, stderr=ferr,
+                                start_new_session=True)
+        try:
+            next_sample = time.monotonic()
+            last_print = 0.0
+            while proc.poll() is None:
+                text = err_path.read_text(errors='replace')
+                for name, pid in re.findall(r'started (\w+) \(pid (\d+)\)', text):
+                    pids.setdefault(name, int(pid))
+                now = time.monotonic()
+                if now >= next_sample:
+                    next_sample += args.every
+                    for name, pid in pids.items():
+                        s = proc_sample(pid)
+                        if s is not None:
+                            samples.setdefault(name, []).append((now - t_start, *s))
+                    if now - last_print >= 60 and samples:
+                        last_print = now
+                        rss = ', '.join(f'{n} {v[-1][1] / 2**20:.0f} MB' for n, v in samples.items())
+                        print(f'soak: {now - t_start:6.0f} s  RSS {rss}', flush=True)
+                time.sleep(0.2)
+        finally:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGINT)
+                try:
+                    proc.wait(60)
+                except subprocess.TimeoutExpired:
+                    os.killpg(proc.pid, signal.SIGKILL)
+    wall = time.monotonic() - t_start
+    rc = proc.returncode
+    print(f'soak: uam-case exited {rc} after {wall:.0f} s', flush=True)
+
+    rows = {}
+    print(f'\n{"process":11s} {"RSS start":>10s} {"RSS end":>9s} {"RSS max":>9s} '
+          f'{"growth":>12s} {"CPU":>6s}')
+    for name, ss in samples.items():
+        a = np.array(ss)
+        t, rss, cpu = a[:, 0], a[:, 1] / 2**20, a[:, 2]
+        settled = t >= t[0] + 60.0
+        slope = float(np.polyfit(t[settled] / 60.0, rss[settled], 1)[0]) if settled.sum() >= 3 else float('nan')
+        share = float((cpu[-1] - cpu[0]) / (t[-1] - t[0])) if t[-1] > t[0] else float('nan')
+        idx0 = int(np.argmax(settled)) if settled.any() else 0
+        rows[name] = {'samples': len(ss), 'rss_mb_start': float(rss[idx0]), 'rss_mb_end': float(rss[-1]),
+                      'rss_mb_max': float(rss.max()), 'rss_mb_per_min': slope,
+                      'cpu_share': share, 'seconds_sampled': float(t[-1] - t[0])}
+        print(f'{name:11s} {rss[idx0]:8.1f} MB {rss[-1]:6.1f} MB {rss.max():6.1f} MB '
+              f'{slope:+8.3f} MB/min {100 * share:5.1f}%')
+
+    run = {}
+    metrics_file = args.out / 'case2_fontsm_dob' / 'metrics.json'
+    if metrics_file.is_file():
+        m = json.loads(metrics_file.read_text())
+        run = {k: m['run'].get(k) for k in ('ticks', 'on_time', 'missing', 'late', 'overruns',
+                                            'safe_ticks', 'within_1ms', 'latency_p50',
+                                            'latency_p99', 'speed', 'wall_time')
+               if k in m['run']}
+        run['recorded'] = m.get('recorded')
+        run['published'] = m.get('published')
+        print('\nrun: ' + ', '.join(f'{k} {v}' for k, v in run.items()
+                                    if k not in ('recorded', 'published')))
+    frac = None
+    if not args.skip_fractional:
+        steps = int(round(duration / 1e-3))
+        frac = fractional_memory(steps)
+        print(f'\nfractional operator, {steps} steps: held {frac["held_bytes_start"]} B at the '
+              f'start, {frac["held_bytes_end"]} B at the end; net allocation '
+              f'{frac["net_allocated_bytes"]} B; {frac["us_per_step"]:.2f} us/step')
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps({
+        'bench': 'soak', 'minutes': args.minutes, 'processes': args.processes,
+        'launcher_exit': rc, 'wall_s': wall, 'per_process': rows, 'run': run,
+        'fractional': frac, 'sample_every_s': args.every,
+        'raw': {n: v for n, v in samples.items()}}, indent=1))
+    print(f'wrote {args.json}')
+    return 0 if rc == 0 else 1
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
