@@ -53,7 +53,7 @@ def breakdown(cfg, case: str, controller: str) -> dict:
     plant = Plant(cfg, plan.q_start)
     ctrl = make_controller(cfg, controller)
     ctrl.reset()
-    obs = make_observer(cfg)
+    obs = make_observer(cfg, ctrl.model)     # as simulate(): one model evaluation per tick
     t3 = pc()
     acc = dict.fromkeys(PARTS, 0.0)
     rec = {k: np.zeros((N, n)) for k, n in (("X", 2), ("Xr", 2), ("tau", 3), ("q", 3),
