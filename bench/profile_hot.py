@@ -182,7 +182,8 @@ def profile_composed(out: Path, duration: float = 5.0) -> Path:
     shutil.rmtree(work, ignore_errors=True)
     path = out / "composed_lockstep_pyspy.txt"
     path.write_text(_header(f"py-spy (200 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, no recorder")
-                    + f"plant: {speed[-1].split(']: ')[-1] if speed else '(no speed line)'}\n" + text)
+                    + f"plant: {speed[-1].split(']: ')[-1].split('; wrote')[0] if speed else '(no speed line)'}\n"
+                    + text)
     print(f"wrote {path}")
     return path
 

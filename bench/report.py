@@ -199,9 +199,10 @@ def main(argv=None) -> int:
     if stack:
         w("*on time*: ticks (1..N-1) that the plant stepped with the command stamped with that very "
           "tick (the others held an older command); *within 1 ms*: commands back at the plant within "
-          "1 ms of the publication of their state; latency = state k published -> command k "
-          "received (from the plant's log without recorder, from the recording with it; max only "
-          "from the plant's log).\n")
+          "1 ms of the publication of their state. Latency without the recorder, from the plant's "
+          "log: state k published -> command k received by the plant. With the recorder, from the "
+          "recording (as `uam-analyze`): publication time of /effort_command k - publication time "
+          "of /clock k, so without the delivery back to the plant; no max there.\n")
         w("| processes | recorder | on time | missing | overruns | within 1 ms | p50 ms | p99 ms | max ms |")
         w("|---|---|---:|---:|---:|---:|---:|---:|---:|")
         for v in ("realtime_separate_norec", "realtime_separate_rec", "realtime_composed_norec", "realtime_composed_rec"):
