@@ -240,6 +240,26 @@ def test_lockstep_composed_equals_simulate(procs, tmp_path, case, ctrl):
 
 @pytest.mark.ros
 @pytest.mark.slow
+@pytest.mark.parametrize('intra', [True, False], ids=['in-process', 'over-dds'])
+def test_composed_paper_form_dob_equals_simulate_both_ways(procs, tmp_path, override_file, intra):
+    """The composed process with the paper-form DOB (/ee_accel on the loop): its messages
+    handed over in-process (the default) or all over DDS, simulate()'s numbers either way."""
+    case, ctrl, duration = 'case2', 'fontsm_dob', 0.25
+    npz = tmp_path / 'run.npz'
+    argv = node_argv('composed', default_files(override_file), case=case, duration=duration,
+                     log_npz=npz, **{'controller.algorithm': ctrl})
+    if not intra:
+        argv.insert(argv.index('--ros-args'), '--no-intra-process')
+    procs.start('composed', argv)
+    assert procs.wait('composed', RUN_TIMEOUT) == 0, procs.describe()
+    assert_same_as_simulate(npz, load_config(override_file), case, ctrl, duration)
+    err = procs.stderr('composed')
+    counts = [line for line in err.splitlines() if '[plant]: published' in line]
+    assert counts and '"/ee_accel": 251' in counts[0], counts
+
+
+@pytest.mark.ros
+@pytest.mark.slow
 def test_realtime_composed_counts_commands(procs, tmp_path):
     """Real time: the plant steps on the wall clock and accounts for every tick."""
     from uam_control.ros.common import load_run_log

@@ -90,6 +90,18 @@ naming the missing topic; before the first tick the limit is ``startup_timeout``
 At the end the plant publishes ``done`` on ``/run_status`` and every node exits 0; a node
 that fails publishes ``failed <node>: <reason>`` and the others exit with code 4.
 
+In-process delivery (composed)
+------------------------------
+When the nodes share a process (``uam_control.ros.composed``), their messages to each other
+go through a :class:`LocalBus`, as rclcpp's intra-process communication does: a publication
+is handed to the subscription callbacks of the nodes in the process directly (the same
+message object, read-only, no serialization, no DDS), queued and delivered by the spin
+loop in publication order; it is also published on DDS when a subscriber outside the
+process is matched (the recorder, a monitor), so a recording is the same. The subscriptions
+of composed nodes on the loop topics are local only: a message from another process on
+them is not received. Everything else (/run_status, the readiness barrier, QoS of what goes
+out) is unchanged; a lockstep run gives the same numbers either way (tested).
+
 Bad messages
 ------------
 Every subscription of the stack goes through :meth:`RunNode.subscribe`: a message that
@@ -108,6 +120,7 @@ estimate, the plant's command watchdog) is in each node's docstring.
 from __future__ import annotations
 
 import array
+import collections
 import functools
 import math
 import time
@@ -203,6 +216,58 @@ MAX_AHEAD = 1000
 
 MESSAGE_ERROR_KINDS = ('non_finite', 'wrong_length', 'not_numbers', 'names', 'layout',
                        'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid')
+
+
+class LocalBus:
+    """In-process delivery between the nodes of one process (see the module docstring).
+
+    :meth:`activate` before the nodes are created makes every RunNode created after it use
+    the bus for its stack subscriptions and publications; :func:`spin_nodes` delivers.
+    """
+
+    current: 'LocalBus | None' = None
+
+    def __init__(self):
+        self.subs: dict[str, list] = {}
+        #: [callback, message] entries in publication order
+        self.pending: collections.deque = collections.deque()
+        #: keep_last 1 subscriptions (real time): callback -> its entry still pending, which a
+        #: newer message replaces (the newest only, as DDS would keep)
+        self.latest_only: dict = {}
+        self.delivered = 0
+
+    @classmethod
+    def activate(cls) -> 'LocalBus':
+        cls.current = cls()
+        return cls.current
+
+    @classmethod
+    def deactivate(cls) -> None:
+        cls.current = None
+
+    def add(self, topic: str, callback, newest_only: bool = False) -> None:
+        self.subs.setdefault(topic, []).append((callback, newest_only))
+
+    def has_subscribers(self, topic: str) -> bool:
+        return bool(self.subs.get(topic))
+
+    def post(self, topic: str, msg) -> None:
+        for cb, newest_only in self.subs.get(topic, ()):
+            if newest_only:
+                entry = self.latest_only.get(cb)
+                if entry is not None:
+                    entry[1] = msg
+                    continue
+                entry = self.latest_only[cb] = [cb, msg]
+            else:
+                entry = [cb, msg]
+            self.pending.append(entry)
+
+    def pop(self):
+        entry = self.pending.popleft()
+        if self.latest_only.get(entry[0]) is entry:
+            del self.latest_only[entry[0]]
+        return entry
 
 
 class MessageError(ValueError):
@@ -539,6 +604,8 @@ class RunNode(Node):
     def __init__(self, name: str, **kwargs):
         #: stack topic -> messages published (every publisher of the stack's topics counts)
         self.publish_counts: dict[str, int] = {}
+        #: in-process delivery (composed), see :class:`LocalBus`
+        self.bus = LocalBus.current
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.reason = ''
@@ -571,7 +638,16 @@ class RunNode(Node):
                 if not self.context.ok():
                     return     # SIGINT/SIGTERM shut the context down under a publish: not a fault
                 raise
+        if self.bus is not None and topic in STACK_TOPIC_NAMES:
+            # composed: from the nodes of this process only; keep_last 1 keeps the newest
+            self.bus.add(topic, guarded, newest_only=getattr(qos_profile, 'depth', 0) == 1)
+            return None
         return self.create_subscription(msg_type, topic, guarded, qos_profile)
+
+    def wanted(self, pub) -> bool:
+        """Whether anyone subscribes to ``pub``'s topic (on DDS or in this process)."""
+        return bool(pub.get_subscription_count()) or (
+            self.bus is not None and self.bus.has_subscribers(pub.topic_name))
 
     def reject(self, topic: str, exc: MessageError) -> None:
         """Count a rejected message; log the first of each kind on each topic."""
@@ -607,10 +683,23 @@ class RunNode(Node):
             counts = self.publish_counts
             counts.setdefault(name, 0)
             publish = pub.publish
+            bus = self.bus
+            local = bus is not None and isinstance(qos_profile, QoSProfile) and \
+                qos_profile.durability == DurabilityPolicy.VOLATILE
 
-            def counted(msg, _publish=publish, _counts=counts, _name=name):
-                _publish(msg)
-                _counts[_name] += 1
+            if local:
+                count = pub.get_subscription_count
+
+                def counted(msg, _publish=publish, _counts=counts, _name=name, _bus=bus,
+                            _count=count):
+                    if _count():          # a subscriber in another process (the recorder)
+                        _publish(msg)
+                    _bus.post(_name, msg)
+                    _counts[_name] += 1
+            else:
+                def counted(msg, _publish=publish, _counts=counts, _name=name):
+                    _publish(msg)
+                    _counts[_name] += 1
             pub.publish = counted
         return pub
 
@@ -872,6 +961,7 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     # fires back to back and starves the subscriptions; here each period is one call and
     # the messages of the loop are served between periods.
     timed = [n for n in nodes if type(n).deadline is not RunNode.deadline]
+    bus = next((n.bus for n in nodes if n.bus is not None), None)
     while True:
         timeout = poll
         if timed:
@@ -885,6 +975,10 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                     if d is not None:
                         timeout = min(timeout, max(0.0, d - time.monotonic()))
         try:
+            if bus is not None and bus.pending:
+                _deliver(bus, budget=0.002)
+                if bus.pending:
+                    timeout = 0.0
             executor.spin_once(timeout_sec=timeout)
         except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
             raise
@@ -918,6 +1012,21 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     if any(n.exit_code == EXIT_ABORTED for n in nodes):
         return EXIT_ABORTED
     return EXIT_OK if all(n.exit_code == EXIT_OK for n in nodes) else EXIT_ERROR
+
+
+def _deliver(bus: LocalBus, budget: float) -> None:
+    """Deliver the bus's queued messages, in order, for up to ``budget`` s (then the
+    executor gets its turn: DDS traffic, /run_status, the time limits)."""
+    pending = bus.pending
+    end = time.perf_counter() + budget
+    n = 0
+    while pending:
+        cb, msg = bus.pop()
+        n += 1
+        cb(msg)
+        if not n % 16 and time.perf_counter() > end:
+            break
+    bus.delivered += n
 
 
 def _guarded(node: RunNode, fn, now: float, nodes) -> None:
@@ -960,11 +1069,13 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float) -> None:
             pass
 
 
-def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
+def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=None) -> int:
     """The shared ``main()``: -h/--help before rclpy.init, spin, clean shutdown.
 
-    ``make_nodes()`` returns the nodes to spin (created after rclpy.init). A ConfigError
-    (a user mistake) is reported in one line without a traceback.
+    ``make_nodes()`` returns the nodes to spin (created after rclpy.init); with
+    ``add_arguments(parser)`` (options of the program's own, before --ros-args) it is
+    called as ``make_nodes(args)``. A ConfigError (a user mistake) is reported in one line
+    without a traceback.
     """
     import argparse
     import signal
@@ -987,13 +1098,15 @@ def run_main(prog: str, description: str, make_nodes, argv=None) -> int:
         detail = (str(exc).strip().strip('"').splitlines() or [repr(exc)])[0]
         print(f'{prog}: invalid ROS arguments: {detail}', file=sys.stderr)
         return EXIT_ERROR
-    parser.parse_args(plain[1:])
+    if add_arguments is not None:
+        add_arguments(parser)
+    args = parser.parse_args(plain[1:])
 
     rclpy.init(args=argv)
     nodes = []
     code = EXIT_ERROR
     try:
-        nodes = make_nodes()
+        nodes = make_nodes(args) if add_arguments is not None else make_nodes()
         code = spin_nodes(nodes)
         _end_publications(nodes, 1.0)
         # nodes that only relayed another's failure first: the last line names the culprit

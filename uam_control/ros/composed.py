@@ -12,6 +12,12 @@ uses). The process ends with the plant's run: exit 0 when it completed, else the
 code of the first node that failed (3 a lockstep timeout, 1 an error), with a line
 ``composed: node '<name>' failed (exit <code>): <reason>`` on stderr.
 
+The nodes hand their messages to each other in-process (``common.LocalBus``, like rclcpp's
+intra-process communication: no serialization, no DDS between them) and publish on DDS
+only what a subscriber outside the process (the recorder) is matched to; the loop
+topics are then not received from other processes. ``--no-intra-process`` (before
+``--ros-args``) turns it off: every message over DDS, as between separate processes.
+
 Parameters of its own: ``observer`` (string: auto | on | off, default auto = only when the
 controller uses the estimate).
 """
@@ -19,15 +25,25 @@ from __future__ import annotations
 
 import sys
 
-from uam_control.ros.common import declare, run_main
+from uam_control.ros.common import LocalBus, declare, run_main
 from uam_control.ros.controller_node import ControllerNode
 from uam_control.ros.observer_node import ObserverNode
 from uam_control.ros.planner_node import PlannerNode
 from uam_sim.ros.plant_node import PlantNode
 
 
-def make_nodes() -> list:
+def add_arguments(parser) -> None:
+    parser.add_argument('--no-intra-process', action='store_true',
+                        help='every message between the hosted nodes over DDS (default: '
+                             'handed over in-process)')
+
+
+def make_nodes(args=None) -> list:
     from uam_control.config import ConfigError
+    if args is not None and args.no_intra_process:
+        LocalBus.deactivate()
+    else:
+        LocalBus.activate()   # before the nodes: their loop topics go through it
     controller = ControllerNode()
     want = declare(controller, 'observer', 'auto',
                    'composed only: host the observer (auto: when the controller uses it, on, off)')
@@ -41,7 +57,8 @@ def make_nodes() -> list:
 
 
 def main(argv=None) -> int:
-    return run_main('composed', __doc__.splitlines()[0], make_nodes, argv)
+    return run_main('composed', __doc__.splitlines()[0], make_nodes, argv,
+                    add_arguments=add_arguments)
 
 
 if __name__ == '__main__':

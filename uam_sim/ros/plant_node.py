@@ -27,8 +27,9 @@ the tick grid, of a tick not yet published, or of a tick before the one awaited 
 never answered) is rejected and logged once per kind (common.py, "Bad messages"); it is
 never applied. In lockstep the plant keeps waiting for a valid command of its tick (and
 ends the run after ``lockstep_timeout``). In real time it holds the last valid command
-(zero-order hold) for up to ``command_watchdog`` s (default 0.05); when no valid command
-has arrived for longer, it applies the *safe torque* of :mod:`uam_sim.safety`,
+(zero-order hold) for up to ``command_watchdog`` s (default 0.05); when the newest valid
+command is for a tick older than that (counted in ticks: a stalled process does not make a
+fresh command stale), it applies the *safe torque* of :mod:`uam_sim.safety`,
 ``G(q) + K_s (q_hold - q) - D_s thetadot`` (gravity compensation, a hold of the posture
 where the watchdog expired, motor damping), until a valid command comes again. Both
 transitions are logged; the ticks under the safe torque are counted (``safe_ticks``) and
@@ -161,6 +162,7 @@ class PlantNode(RunNode):
         self.dt_ns = dt_nanoseconds(self.dt)
         self.N = n_ticks(cfg, self.case, float(duration) or None)
         self.realtime = self.run['mode'] == 'realtime'
+        self.watchdog_ticks = max(1, int(round(self.watchdog / self.dt)))
         plan = plan_case(ArmModel(cfg.arm), cfg.case_params(self.case), name=self.case)
         self.plant = Plant(cfg, plan.q_start)
         # The torque that held the arm at rest before t = 0: the command until the first arrives.
@@ -200,7 +202,6 @@ class PlantNode(RunNode):
         self.latest = (-1, self.hold)  # realtime: (tick, tau) of the newest command
         self.counts = {'on_time': 0, 'late': 0, 'missing': 0, 'resent': 0, 'startup_resent': 0,
                        'overruns': 0, 'safe_ticks': 0}
-        self.t_valid = None            # realtime: monotonic time of the last valid command
         self.q_hold = None             # realtime: the posture held under the safe torque
         self.t0_wall = None
         self.t_sent = 0.0
@@ -262,13 +263,13 @@ class PlantNode(RunNode):
         self.pub_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'],
                                                 self.plant.tau_applied))
         self.pub_wrench.publish(wrench_msg(stamp, m['F_e']))
-        if self.pub_accel.get_subscription_count():
+        if self.wanted(self.pub_accel):
             self.pub_accel.publish(accel_msg(stamp, m['Xdd']))
-        if self.pub_motors.get_subscription_count():
+        if self.wanted(self.pub_motors):
             self.pub_motors.publish(joint_state_msg(stamp, MOTOR_NAMES, m['theta'], m['thetad']))
-        if self.pub_dist.get_subscription_count():
+        if self.wanted(self.pub_dist):
             self.pub_dist.publish(wrench_msg(stamp, m['disturbance'][:2]))
-        if self.pub_base.get_subscription_count():
+        if self.wanted(self.pub_base):
             self.pub_base.publish(accel_msg(stamp, m['disturbance'][2:]))
         self.t_sent = time.monotonic()
 
@@ -296,7 +297,6 @@ class PlantNode(RunNode):
                                f'awaited {self.k} and never answered before (out of order)',
                                'stamp_stale')
         self.touch()
-        self.t_valid = time.monotonic()
         self.cmd_seen[kc] = True
         if np.isnan(self.log['cmd_latency'][kc]):
             self.log['cmd_latency'][kc] = time.perf_counter() - self.t_pub[kc]
@@ -341,22 +341,24 @@ class PlantNode(RunNode):
             self.counts['on_time'] += 1
         else:
             self.counts['missing'] += 1
-        if now - self.t_valid > self.watchdog:
-            tau, kc = self._safe_torque(now), -1
+        # the age of the newest valid command in ticks (not in wall time since it came: a
+        # process stalled between its arrival and this period must not count it stale)
+        if self.k - kc > self.watchdog_ticks:
+            tau, kc = self._safe_torque(self.k - kc), -1
         elif self.q_hold is not None:
             self.get_logger().warning(f'tick {self.k}: valid commands again after '
                                       f'{self.counts["safe_ticks"]} ticks of safe torque (in all)')
             self.q_hold = None
         self._step_to_next(tau, kc)
 
-    def _safe_torque(self, now: float):
+    def _safe_torque(self, age: int):
         """The command watchdog expired: :func:`uam_sim.safety.safe_torque` for this tick."""
         m = self._m
         if self.q_hold is None:
             self.q_hold = m['q'].copy()
             self.get_logger().warning(
-                f'tick {self.k}: command watchdog: no valid command for '
-                f'{1e3 * (now - self.t_valid):.0f} ms (> {1e3 * self.watchdog:g} ms); applying the '
+                f'tick {self.k}: command watchdog: no valid command for {age} ticks '
+                f'({1e3 * age * self.dt:g} ms > {1e3 * self.watchdog:g} ms); applying the '
                 f'safe torque (gravity, hold of q = {np.round(self.q_hold, 4).tolist()} rad, motor '
                 'damping) until one comes')
         self.counts['safe_ticks'] += 1
