@@ -63,13 +63,20 @@ def _sig(x, beta):
     return np.sign(x) * np.abs(x) ** beta
 
 
-def _switch(s, phi):
-    """sign(s), or sat(s/phi) inside a boundary layer phi > 0."""
+def _switch(s, phi, layer=None):
+    """sign(s), or sat(s/phi) inside a boundary layer phi > 0. ``layer``: the result of
+    :func:`_switch_layer` for this ``phi``, computed once (the controller's phi is constant)."""
+    m, any_m, phi_safe = _switch_layer(phi) if layer is None else layer
     out = np.sign(s)
-    m = phi > 0
-    if np.any(m):
-        out = np.where(m, np.clip(s / np.where(m, phi, 1.0), -1.0, 1.0), out)
+    if any_m:
+        out = np.where(m, np.clip(s / phi_safe, -1.0, 1.0), out)
     return out
+
+
+def _switch_layer(phi):
+    """(mask phi > 0, whether any, phi with 1 where there is no layer) for :func:`_switch`."""
+    m = phi > 0
+    return m, bool(np.any(m)), np.where(m, phi, 1.0)
 
 
 class ImpedanceController:
@@ -159,6 +166,7 @@ class FONTSM(ImpedanceController):
         self.eta = np.array(p.eta)
         self.h = np.array(p.h)
         self.phi = np.array(p.boundary_layer)
+        self._layer = _switch_layer(self.phi)
         self.caputo = p.fractional_derivative == "caputo"
         # one operator per axis: the orders may differ between x and z
         self.frac = [FractionalIntegral(1.0 - r, self.dt) for r in self.r]
@@ -183,7 +191,7 @@ class FONTSM(ImpedanceController):
         s = ed + self.kf * I                                        # eq. (24)
         w_hat = self._disturbance(ev, phi_hat)
         a_eq = Xdd_r + self.kf * D + w_hat                          # eq. (26) / M_x
-        a_sw = self.eta * _switch(s, self.phi) + self.h * s         # eq. (27) / M_x
+        a_sw = self.eta * _switch(s, self.phi, self._layer) + self.h * s         # eq. (27) / M_x
         self.info.update(s=s, e=e, w_hat=w_hat, phi_hat=ev["Lam"] @ w_hat)
         return a_eq + a_sw
 

@@ -15,6 +15,8 @@ report Phi_hat = M_x w_hat.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import expm
 
@@ -119,7 +121,7 @@ class DisturbanceObserver:
         """
         q = np.asarray(q, dtype=float)
         qd = np.asarray(qd, dtype=float)
-        if q.shape != (3,) or qd.shape != (3,) or not (np.all(np.isfinite(q)) and np.all(np.isfinite(qd))):
+        if q.shape != (3,) or qd.shape != (3,) or not all(map(math.isfinite, q.tolist() + qd.tolist())):
             raise ValueError(f"observer: q and qd must be 3 finite numbers, got {q.tolist()}, {qd.tolist()}")
         if self.form == "paper" and self._a_prev is not None:
             if Xdd is None or np.shape(Xdd) != (2,) or not np.all(np.isfinite(Xdd)):
@@ -143,7 +145,7 @@ class DisturbanceObserver:
     def command(self, tau_cmd) -> None:
         """Record the torque commanded for the period that starts now (at the last state)."""
         tau_cmd = np.asarray(tau_cmd, dtype=float)
-        if tau_cmd.shape != (3,) or not np.all(np.isfinite(tau_cmd)):
+        if tau_cmd.shape != (3,) or not all(map(math.isfinite, tau_cmd.tolist())):
             raise ValueError(f"observer: tau must be 3 finite numbers, got {tau_cmd.tolist()}")
         ev = self._ev
         self._a_prev = ev["JMinv"] @ self.saturate(tau_cmd)

@@ -98,7 +98,7 @@ class Plant:
 
     # ------------------------------------------------------------------ dynamics
     def _rhs(self, x, ua, d):
-        """State derivative as a list of 16 floats, plus (Xdd, F_e) as float pairs.
+        """State derivative as a list of 16 floats, plus (Xdd, F_e, X, Xd) as float pairs.
 
         ``d`` = [F_x, F_z, a_x, a_z] of the disturbance at this instant. Pure-float code
         (FastArm): this is the innermost loop of every simulation.
@@ -124,12 +124,12 @@ class Plant:
               (Fx - self.K_e * (px - self._ax) - self.B_e * vx) / self.m_e,
               (Fz - self.K_e * (pz - self._az) - self.B_e * vz) / self.m_e]
         Xdd = (jx0 * a0 + jx1 * a1 + jx2 * a2 + Jdqd[0], jz0 * a0 + jz1 * a1 + jz2 * a2 + Jdqd[1])
-        return dx, Xdd, (Fx, Fz)
+        return dx, Xdd, (Fx, Fz), X, Xd
 
     def derivatives(self, t: float, x, tau_applied):
         """State derivative (16,) and (qdd (3,), Xdd (2,), F_e (2,)) at time t, numpy arrays."""
-        dx, Xdd, F = self._rhs([float(v) for v in x], [float(v) for v in tau_applied],
-                               [float(v) for v in self.dist.evaluate(t)])
+        dx, Xdd, F, _, _ = self._rhs([float(v) for v in x], [float(v) for v in tau_applied],
+                                     [float(v) for v in self.dist.evaluate(t)])
         return np.array(dx), np.array(dx[3:6]), np.array(Xdd), np.array(F)
 
     def step(self, tau_cmd) -> None:
@@ -170,10 +170,10 @@ class Plant:
         (wrist force sensor), Xdd (2,) the gripper acceleration under the torque last applied
         (an accelerometer; the left limit at this tick), disturbance (4,) and t.
         """
-        x = [float(v) for v in self.x]
         d = self.dist.evaluate(self.t)
-        _, Xdd, F_e = self._rhs(x, [float(v) for v in self.tau_applied], [float(v) for v in d])
-        X, Xd = self._fast.terms(*x[:6], 0.0, 0.0)[2:4]
+        # X and Xd do not depend on gravity: the ones of the model evaluation in _rhs
+        _, Xdd, F_e, X, Xd = self._rhs(self.x.tolist(), np.asarray(self.tau_applied, dtype=float).tolist(),
+                                       d.tolist())
         xa = self.x
         return {
             "t": self.t, "k": self.k,
