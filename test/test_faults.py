@@ -223,6 +223,38 @@ def test_controller_rejects_bad_measurements_logs_once_and_holds_its_command(pro
     assert 'Traceback' not in err
 
 
+@pytest.mark.slow
+def test_realtime_controller_catches_up_after_a_stall(procs, peer):
+    """Real time: a controller that was starved finds the run thousands of ticks ahead;
+    that is not a fault (the soak found the lockstep rule deadlocking it): it computes the
+    newest tick at once."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from uam_control.ros import common as c
+
+    procs.start('controller', node_argv('controller', default_files(), case='case2',
+                                        mode='realtime', lockstep_timeout=60.0,
+                                        **{'controller.algorithm': 'pd_leso'}))
+    p = peer('fake_plant')
+    joints = p.publisher(JointState, c.TOPICS['joint_states'])
+    wrench = p.publisher(WrenchStamped, c.TOPICS['contact_wrench'])
+    ref = p.publisher(JointTrajectory, c.TOPICS['reference'])
+    p.listen(JointState, c.TOPICS['effort_command'])
+    p.wait_matched(procs, 'controller')
+    q0 = _plan().q_start
+    for k in (0, 5000, 12000):
+        st = c.tick_stamp(k, DT_NS)
+        ref.publish(c.reference_msg(st, _plan_row(k)[1]))
+        wrench.publish(c.wrench_msg(st, [0.0, 0.0]))
+        joints.publish(c.joint_state_msg(st, c.JOINT_NAMES, q0, np.zeros(3)))
+        p.wait_tick(c.TOPICS['effort_command'], k)
+    assert _sigint_and_wait(procs, 'controller') == 0
+    err = procs.stderr('controller')
+    assert 'rejected a message' not in err, err
+
+
 # ----------------------------------------------------------------------------- plant, lockstep
 
 @pytest.mark.slow

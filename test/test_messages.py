@@ -59,19 +59,23 @@ def test_stamp_off_the_grid_is_rejected(k, off):
 
 
 @settings(max_examples=300, deadline=None)
-@given(k=st.integers(min_value=-5, max_value=5000), last=st.integers(min_value=-1, max_value=3000))
-def test_check_order(k, last):
+@given(k=st.integers(min_value=-5, max_value=5000), last=st.integers(min_value=-1, max_value=3000),
+       realtime=st.booleans())
+def test_check_order(k, last, realtime):
+    """Stale is refused in both modes; far ahead only in lockstep (in real time a node
+    starved of CPU finds the run far ahead and must catch up: the soak found it)."""
+    max_ahead = None if realtime else c.MAX_AHEAD
     if k < last:
         kind = 'stamp_stale'
-    elif last >= 0 and k > last + c.MAX_AHEAD:
+    elif not realtime and last >= 0 and k > last + c.MAX_AHEAD:
         kind = 'stamp_future'
     else:
         kind = None
     if kind is None:
-        c.check_order(k, last, '/t')
+        c.check_order(k, last, '/t', max_ahead)
     else:
         with pytest.raises(c.MessageError) as e:
-            c.check_order(k, last, '/t')
+            c.check_order(k, last, '/t', max_ahead)
         assert e.value.kind == kind
 
 

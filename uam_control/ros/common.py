@@ -60,8 +60,10 @@ sets it) nothing of a run is lost or doubled:
 Not ready within ``startup_timeout`` ends the node with exit code 3 and a message naming
 what is missing (``the recorder does not record /clock, ... yet``, ``no 'ready' from
 observer``). At the end every node waits until its publishers' last samples are
-acknowledged by every subscriber (``wait_for_all_acked``, up to 1 s: Fast DDS acknowledges
-at its next heartbeat, up to 3 s later, while the samples themselves arrived at once), and
+acknowledged by every subscriber (``wait_for_all_acked``, up to 5 s with
+``wait_for_recorder``, else 1 s: a recorder behind under load still gets them; Fast DDS
+acknowledges at its next heartbeat, up to 3 s later, while the samples themselves arrived
+at once), and
 logs ``published {topic: count, ...}`` (its stack publications), which ``uam-case``
 compares with what the recorder recorded.
 
@@ -112,8 +114,9 @@ each node logs ``rejected {topic kind: count}``. The kinds: ``non_finite`` (NaN,
 ``wrong_length``, ``not_numbers``, ``names`` (joint names other than the expected ones, in
 that order), ``layout`` (a Float64MultiArray of other columns), ``stamp_off_grid`` (a stamp
 between two ticks), ``stamp_stale`` (a tick older than the one a node has already
-computed: out of order), ``stamp_future`` (more than ``MAX_AHEAD`` ticks ahead of the
-node's last one). A message of the tick a node computed last is a re-send (above), not a
+computed: out of order), ``stamp_future`` (in lockstep, more than ``MAX_AHEAD`` ticks ahead
+of the node's last one; in real time there is no such limit: a node starved of CPU for a
+second legitimately finds the run that far ahead). A message of the tick a node computed last is a re-send (above), not a
 fault. What a node does instead of the rejected message (a safe command, a held
 estimate, the plant's command watchdog) is in each node's docstring.
 """
@@ -307,14 +310,16 @@ def stamp_tick(stamp: TimeMsg, dt_ns: int, topic: str = 'message') -> int:
     return int(k)
 
 
-def check_order(k: int, last_k: int, topic: str, max_ahead: int = MAX_AHEAD) -> None:
+def check_order(k: int, last_k: int, topic: str, max_ahead: int | None = MAX_AHEAD) -> None:
     """Refuse tick ``k`` on ``topic`` after ``last_k`` (the tick a node computed last, -1
     before the first): older is ``stamp_stale``, more than ``max_ahead`` ahead is
-    ``stamp_future``. ``k == last_k`` (a re-send) is the caller's to handle."""
+    ``stamp_future`` (``None``: no limit, for real time, where a node that was starved of
+    CPU for a while legitimately finds the run far ahead and must catch up).
+    ``k == last_k`` (a re-send) is the caller's to handle."""
     if k < last_k:
         raise MessageError(f'{topic}: stamp of tick {k} after tick {last_k} was computed '
                            '(stale or out of order)', 'stamp_stale')
-    if last_k >= 0 and k > last_k + max_ahead:
+    if max_ahead is not None and last_k >= 0 and k > last_k + max_ahead:
         raise MessageError(f'{topic}: stamp of tick {k}, more than {max_ahead} ticks ahead '
                            f'of tick {last_k} (a clock of another run?)', 'stamp_future')
 
@@ -1108,7 +1113,11 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     try:
         nodes = make_nodes(args) if add_arguments is not None else make_nodes()
         code = spin_nodes(nodes)
-        _end_publications(nodes, 1.0)
+        # recorded: up to 5 s for the recorder to acknowledge the last samples (a recorder
+        # that fell behind under load still gets them; Fast DDS acknowledges at its next
+        # heartbeat, so this often takes a second or two); else 1 s
+        recorded = any(n.run.get('wait_for_recorder') for n in nodes)
+        _end_publications(nodes, 5.0 if recorded else 1.0)
         # nodes that only relayed another's failure first: the last line names the culprit
         failed = sorted((n for n in nodes if n.exit_code not in (None, EXIT_OK)),
                         key=lambda n: n.exit_code != EXIT_ABORTED)

@@ -61,7 +61,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from uam_control.controllers import Reference, make_controller
 from uam_control.config import ConfigError
-from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
+from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, MAX_AHEAD, NODE_SECTIONS,
                                     QOS_STREAM, TOPICS, MessageError, RunNode, TickBuffer,
                                     check_order, declare, declare_config, dt_nanoseconds,
                                     joint_state_arrays, joint_state_msg, labelled_msg,
@@ -117,7 +117,7 @@ class ControllerNode(RunNode):
         k = stamp_tick(stamp, self.dt_ns, topic)
         if not self.lockstep and k < self.last_k:
             return None   # real time: a late message of a tick skipped or done; normal
-        check_order(k, self.last_k, topic)
+        check_order(k, self.last_k, topic, MAX_AHEAD if self.lockstep else None)
         return None if k == self.last_k else k
 
     def _on_joints(self, msg: JointState) -> None:

@@ -73,7 +73,7 @@ class ObserverNode(RunNode):
         k = stamp_tick(stamp, self.dt_ns, topic)
         if not self.lockstep and k < self.last_k:
             return None
-        check_order(k, self.last_k, topic)
+        check_order(k, self.last_k, topic, MAX_AHEAD if self.lockstep else None)
         return None if k == self.last_k else k
 
     def _on_joints(self, msg: JointState) -> None:
@@ -123,7 +123,7 @@ class ObserverNode(RunNode):
         k = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['effort_command'])
         if k <= self.last_cmd or k in self.commands:
             return
-        if self.last_k >= 0 and k > self.last_k + MAX_AHEAD:   # (older ones: see above)
+        if self.lockstep and self.last_k >= 0 and k > self.last_k + MAX_AHEAD:   # (older: above)
             check_order(k, self.last_k, TOPICS['effort_command'])
         self.commands[k] = joint_state_arrays(msg, JOINT_NAMES, ('effort',),
                                               TOPICS['effort_command'])['effort']

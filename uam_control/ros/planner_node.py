@@ -34,7 +34,7 @@ import sys
 from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
-from uam_control.ros.common import (BODY_FRAME, NODE_SECTIONS, QOS_LATCHED,
+from uam_control.ros.common import (BODY_FRAME, MAX_AHEAD, NODE_SECTIONS, QOS_LATCHED,
                                     REFERENCE_NAMES, TOPICS, RunNode, check_order,
                                     declare_config, dt_nanoseconds, reference_msg,
                                     reference_point, run_main, stamp_tick)
@@ -78,7 +78,8 @@ class PlannerNode(RunNode):
         if self.exit_code is not None:
             return
         k = stamp_tick(msg.clock, self.dt_ns, TOPICS['clock'])
-        check_order(k, self.last_k, TOPICS['clock'])
+        check_order(k, self.last_k, TOPICS['clock'],
+                    MAX_AHEAD if self.run['mode'] == 'lockstep' else None)
         self.touch()
         if k == self.last_k:       # the plant re-sent a tick: answer again
             if self.last_msg is not None:

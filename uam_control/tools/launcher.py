@@ -522,7 +522,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
                 break
             if codes.get(main_name) == 0:
                 done_at = done_at or time.monotonic()
-                if len(exits) == len(procs) or time.monotonic() - done_at > 5.0:
+                # (the others end by themselves once the recorder has their last samples)
+                if len(exits) == len(procs) or time.monotonic() - done_at > 10.0:
                     break
             if rec.poll() is not None:
                 exits.append(('recorder', rec.returncode if rec.returncode != 0 else 1))
