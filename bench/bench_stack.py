@@ -6,14 +6,15 @@
 
 Variants, each one run of the case (default: the default case, case2 with FONTSM-DOB, 5 s):
 
-* lockstep, separate processes and composed, without recorder: the nodes started here
+* lockstep, separate processes and composed, without recorder (composed also with
+  ``--no-intra-process``: every message between its nodes over DDS): the nodes started here
   (``python -m <module> --ros-args --params-file config/uam.yaml --params-file
   config/profile_tuned.yaml -p ...``, as test/test_nodes.py does), the plant writing its
   log (``log_npz``): speed = simulated s / wall s of ticks 1..N-1 (the plant's meta);
 * lockstep, separate and composed, with the recorder: :func:`uam_control.tools.launcher.
   run_case` (what ``uam-case`` runs): speed from the recording, messages published and
   recorded per topic;
-* realtime (1 kHz), separate and composed, without recorder (started here, plant log):
+* realtime (1 kHz), separate and composed (also over DDS), without recorder (started here, plant log):
   share of ticks stepped with the command of that very tick (``on_time``), share of
   commands back within 1 ms of their state, command latency (state k published -> command
   k received by the plant) p50, p99, max;
@@ -182,12 +183,9 @@ class CpuSampler:
             return None
         t = np.array([a for a, _ in s])
         c = np.array([b for _, b in s])
-        if t[0] > t0 + 0.2 or t[-1] < t1 - 0.2:   # not sampled over the window
-            c0 = np.interp(t0, t, c)
-            c1 = np.interp(t1, t, c)
-        else:
-            c0, c1 = np.interp(t0, t, c), np.interp(t1, t, c)
-        return float((c1 - c0) / (t1 - t0))
+        # linear between samples; clamped at the ends (a process sampled from its start to
+        # its end covers any window of the run)
+        return float((np.interp(t1, t, c) - np.interp(t0, t, c)) / (t1 - t0))
 
     def total(self, name: str) -> float | None:
         s = self.samples.get(name)
@@ -222,11 +220,12 @@ def node_ros_args(case: str, controller: str, mode: str, duration: float, log_np
 
 
 def run_own(case: str, controller: str, mode: str, processes: str, duration: float,
-            work: Path, timeout: float) -> dict:
-    """Start the nodes here (no recorder), wait for the plant, read its log."""
+            work: Path, timeout: float, dds: bool = False) -> dict:
+    """Start the nodes here (no recorder), wait for the plant, read its log. ``dds``
+    (composed only): ``--no-intra-process``, every message between the hosted nodes over DDS."""
     from uam_control.controllers import ALGORITHMS
     from uam_control.ros.common import load_run_log
-    tag = f"{mode}_{processes}_norec"
+    tag = f"{mode}_{processes}{'_dds' if dds else ''}_norec"
     d = work / tag
     d.mkdir(parents=True, exist_ok=True)
     npz = d / "run.npz"
@@ -244,7 +243,8 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
         with CpuSampler() as cpu:
             for n in names:
                 with open(d / f"{n}.err", "wb") as fe:
-                    procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], "--ros-args", *args],
+                    flags = ["--no-intra-process"] if dds and n == "composed" else []
+                    procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], *flags, "--ros-args", *args],
                                                 env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                                 stderr=fe, start_new_session=True)
             rc = procs[main].wait(timeout)
@@ -258,7 +258,8 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
         raise RuntimeError(f"{tag}: {main} exited {rc}: {err.strip().splitlines()[-3:]}")
     _, extras, meta = load_run_log(npz)
     t_tick0, t_run, t_end = plant_window(err)
-    row = {"variant": tag, "mode": mode, "processes": processes, "recorder": False,
+    row = {"variant": tag, "mode": mode, "processes": processes + (" (all over DDS)" if dds else ""),
+           "recorder": False,
            "speed": meta["speed"], "wall_time": meta["wall_time"], "sim_time": meta["sim_time"],
            "ticks": meta["ticks"], "startup_s": (t_run - t_launch) if t_run else None}
     if t_run and t_end:
@@ -325,7 +326,8 @@ def run_recorded(case: str, controller: str, mode: str, processes: str, duration
                 "lost": lost, "lost_total": int(sum(max(v, 0) for v in lost.values())),
                 "published_total": int(sum(published.values()))})
     if mode == "realtime":
-        steps = round(run.get("sim_time", duration) / 1e-3)
+        from uam_control.config import load_config
+        steps = round(run.get("sim_time", duration) / load_config().simulation.dt)
         row.update({k: run.get(k) for k in ("on_time", "missing", "late", "overruns", "within_1ms")})
         row["on_time_share"] = run["on_time"] / steps if run.get("on_time") is not None and steps else None
         for k in ("latency_p50", "latency_p99"):
@@ -371,6 +373,14 @@ def run_startup(case: str, controller: str, processes: str, work: Path, timeout:
             "to_running_s": (t_run - t0) if t_run else None, "uam_case_total_s": t_done - t0}
 
 
+def composed_has_dds_flag() -> bool:
+    """Whether the composed process has ``--no-intra-process`` (in-process hand-over)."""
+    try:
+        return "--no-intra-process" in (ROOT / "uam_control" / "ros" / "composed.py").read_text()
+    except OSError:
+        return False
+
+
 def _fmt(v, f="{:.2f}"):
     return "-" if v is None else f.format(v)
 
@@ -405,14 +415,15 @@ def main(argv=None) -> int:
 
     c, k, T = args.case, args.controller, args.duration
     try:
-        if "lockstep" in parts:
+        for mode in ("lockstep", "realtime"):
+            if mode not in parts:
+                continue
             for p in ("separate", "composed"):
-                attempt(f"lockstep {p}", run_own, c, k, "lockstep", p, T, work, timeout)
-                attempt(f"lockstep {p} recorded", run_recorded, c, k, "lockstep", p, T, work)
-        if "realtime" in parts:
-            for p in ("separate", "composed"):
-                attempt(f"realtime {p}", run_own, c, k, "realtime", p, T, work, timeout)
-                attempt(f"realtime {p} recorded", run_recorded, c, k, "realtime", p, T, work)
+                attempt(f"{mode} {p}", run_own, c, k, mode, p, T, work, timeout)
+                attempt(f"{mode} {p} recorded", run_recorded, c, k, mode, p, T, work)
+            if composed_has_dds_flag():
+                attempt(f"{mode} composed, all over DDS", run_own, c, k, mode, "composed", T, work,
+                        timeout, True)
         if "startup" in parts:
             for p in ("separate", "composed"):
                 attempt(f"start-up {p}", run_startup, c, k, p, work, timeout)
@@ -422,13 +433,13 @@ def main(argv=None) -> int:
         else:
             subprocess.run(["rm", "-rf", str(work)], check=False)
 
-    print(f"\n{'variant':24s} {'x real time':>11s} {'on time':>8s} {'<=1 ms':>7s} {'p50 ms':>7s} "
+    print(f"\n{'variant':28s} {'x real time':>11s} {'on time':>8s} {'<=1 ms':>7s} {'p50 ms':>7s} "
           f"{'p99 ms':>7s} {'max ms':>7s} {'lost':>6s} {'recorder CPU':>12s}")
     for r in rows:
         if r["variant"].startswith("startup"):
             continue
         rc = (r.get("cpu_share") or {}).get("recorder")
-        print(f"{r['variant']:24s} {_fmt(r.get('speed')):>11s} {_fmt(r.get('on_time_share'), '{:.1%}'):>8s} "
+        print(f"{r['variant']:28s} {_fmt(r.get('speed')):>11s} {_fmt(r.get('on_time_share'), '{:.1%}'):>8s} "
               f"{_fmt(r.get('within_1ms'), '{:.1%}'):>7s} {_fmt(r.get('latency_p50_ms')):>7s} "
               f"{_fmt(r.get('latency_p99_ms')):>7s} {_fmt(r.get('latency_max_ms')):>7s} "
               f"{_fmt(r.get('lost_total'), '{:d}'):>6s} {_fmt(rc, '{:.0%}'):>12s}")

@@ -9,7 +9,8 @@
   same in a process of its own: the split by part and the functions by own and by
   inclusive time (simulate_pyspy.txt);
 * ``composed``: py-spy sampling (200 Hz, native frames off) the composed lockstep process of
-  case2 fontsm_dob, 5 s, no recorder; folded stacks aggregated here into the functions by
+  case2 fontsm_dob, 5 s, no recorder (and again with ``--no-intra-process``, every message
+  over DDS, when the composed process has that option); folded stacks aggregated here into the functions by
   own time and by inclusive time (percent of samples), plus the split by layer (rclpy
   executor and messaging, the numpy core, message conversion).
 """
@@ -166,11 +167,13 @@ def _summarise(raw: Path, anchor: str, what: str, layers_def, innermost_first: b
     return "".join(lines)
 
 
-def profile_composed(out: Path, duration: float = 5.0) -> Path:
+def profile_composed(out: Path, duration: float = 5.0, dds: bool = False) -> Path:
+    """``dds``: ``--no-intra-process`` (every message between the hosted nodes over DDS)."""
     from bench_stack import node_ros_args, ros_env
     work = Path(tempfile.mkdtemp(prefix="uam_profile_"))
     env = ros_env(random.randrange(160, 230), work / "ros_log")
-    argv = [sys.executable, "-m", "uam_control.ros.composed", "--ros-args",
+    argv = [sys.executable, "-m", "uam_control.ros.composed", *(["--no-intra-process"] if dds else []),
+            "--ros-args",
             *node_ros_args("case2", "fontsm_dob", "lockstep", duration, work / "run.npz")]
     raw = _pyspy(work, argv, env, 120 + 40 * duration)
     err = (work / "profiled.err").read_text(errors="replace")
@@ -180,8 +183,10 @@ def profile_composed(out: Path, duration: float = 5.0) -> Path:
                       innermost_first=True,
                       native_label="rclpy EventsExecutor, native (wait, take, deserialise, dispatch)")
     shutil.rmtree(work, ignore_errors=True)
-    path = out / "composed_lockstep_pyspy.txt"
-    path.write_text(_header(f"py-spy (200 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, no recorder")
+    path = out / ("composed_lockstep_dds_pyspy.txt" if dds else "composed_lockstep_pyspy.txt")
+    how = "every message over DDS (--no-intra-process)" if dds else "in-process hand-over between the nodes"
+    path.write_text(_header(f"py-spy (200 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, "
+                            f"no recorder, {how}")
                     + f"plant: {speed[-1].split(']: ')[-1].split('; wrote')[0] if speed else '(no speed line)'}\n"
                     + text)
     print(f"wrote {path}")
@@ -200,6 +205,9 @@ def main(argv=None) -> int:
         profile_simulate(args.out)
     if "composed" in parts:
         profile_composed(args.out)
+        from bench_stack import composed_has_dds_flag
+        if composed_has_dds_flag():
+            profile_composed(args.out, dds=True)
     print(f"profiles done in {time.time() - t0:.0f} s")
     return 0
 

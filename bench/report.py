@@ -182,10 +182,12 @@ def main(argv=None) -> int:
           f"{stack['machine']['cores']}).\n")
         w("| processes | recorder | x real time | CPU share per process | messages published |")
         w("|---|---|---:|---|---:|")
-        for v in ("lockstep_separate_norec", "lockstep_separate_rec", "lockstep_composed_norec", "lockstep_composed_rec"):
+        for v in ("lockstep_separate_norec", "lockstep_separate_rec", "lockstep_composed_norec",
+                  "lockstep_composed_rec", "lockstep_composed_dds_norec"):
             r = srow(v)
             if not r:
-                w(f"| {v} | | (failed or not run) | | |")
+                if "_dds_" not in v:
+                    w(f"| {v} | | (failed or not run) | | |")
                 continue
             cpu = ", ".join(f"{n} {_f(x, '{:.0%}')}" for n, x in (r.get("cpu_share") or {}).items())
             w(f"| {r['processes']} | {'yes' if r['recorder'] else 'no'} | {_f(r.get('speed'))} | {cpu} | "
@@ -205,10 +207,12 @@ def main(argv=None) -> int:
           "of /clock k, so without the delivery back to the plant; no max there.\n")
         w("| processes | recorder | on time | missing | overruns | within 1 ms | p50 ms | p99 ms | max ms |")
         w("|---|---|---:|---:|---:|---:|---:|---:|---:|")
-        for v in ("realtime_separate_norec", "realtime_separate_rec", "realtime_composed_norec", "realtime_composed_rec"):
+        for v in ("realtime_separate_norec", "realtime_separate_rec", "realtime_composed_norec",
+                  "realtime_composed_rec", "realtime_composed_dds_norec"):
             r = srow(v)
             if not r:
-                w(f"| {v} | | (failed or not run) | | | | | | |")
+                if "_dds_" not in v:
+                    w(f"| {v} | | (failed or not run) | | | | | | |")
                 continue
             w(f"| {r['processes']} | {'yes' if r['recorder'] else 'no'} | {_f(r.get('on_time_share'), '{:.1%}')} | "
               f"{_f(r.get('missing'), '{:d}')} | {_f(r.get('overruns'), '{:d}')} | {_f(r.get('within_1ms'), '{:.1%}')} | "
@@ -284,8 +288,14 @@ def main(argv=None) -> int:
     w("In-process `simulate(case2, fontsm_dob)` (py-spy, 1 kHz sampling):\n")
     w(_profile_part(ROOT / "docs" / "profiles" / "simulate_pyspy.txt"))
     w("Composed lockstep run (py-spy, 200 Hz, samples of the spin loop; a sample counts for the "
-      "innermost frame of a known layer):\n")
+      "innermost frame of a known layer), messages between the nodes handed over in-process "
+      "(the default):\n")
     w(_profile_part(ROOT / "docs" / "profiles" / "composed_lockstep_pyspy.txt"))
+    dds = ROOT / "docs" / "profiles" / "composed_lockstep_dds_pyspy.txt"
+    if dds.is_file():
+        w("The same with `--no-intra-process` (every message between the nodes over DDS, "
+          "[full text](profiles/composed_lockstep_dds_pyspy.txt)):\n")
+        w(_profile_part(dds))
 
     notes = ROOT / "bench" / "benchmarks_notes.md"
     if notes.is_file():
