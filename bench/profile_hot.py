@@ -8,7 +8,7 @@
   the call tree in percent of the run (simulate_pyinstrument.txt); py-spy (1 kHz) of the
   same in a process of its own: the split by part and the functions by own and by
   inclusive time (simulate_pyspy.txt);
-* ``composed``: py-spy sampling (200 Hz, native frames off) the composed lockstep process of
+* ``composed``: py-spy sampling (500 Hz, native frames off) the composed lockstep process of
   case2 fontsm_dob, 5 s, no recorder (and again with ``--no-intra-process``, every message
   over DDS, when the composed process has that option); folded stacks aggregated here into the functions by
   own time and by inclusive time (percent of samples), plus the split by layer (rclpy
@@ -132,8 +132,8 @@ def _summarise(raw: Path, anchor: str, what: str, layers_def, innermost_first: b
     total = run_total = 0
     for line in raw.read_text().splitlines():
         stack, _, n = line.rpartition(" ")
-        if not stack:
-            continue
+        if not stack or not n.isdigit():
+            continue        # not a folded-stack line
         n = int(n)
         # one entry per function (py-spy gives "name (file:line)"): drop the line number
         frames = [re.sub(r":\d+\)$", ")", f) for f in stack.split(";")]
@@ -175,7 +175,7 @@ def profile_composed(out: Path, duration: float = 5.0, dds: bool = False) -> Pat
     argv = [sys.executable, "-m", "uam_control.ros.composed", *(["--no-intra-process"] if dds else []),
             "--ros-args",
             *node_ros_args("case2", "fontsm_dob", "lockstep", duration, work / "run.npz")]
-    raw = _pyspy(work, argv, env, 120 + 40 * duration)
+    raw = _pyspy(work, argv, env, 120 + 40 * duration, rate=500)
     err = (work / "profiled.err").read_text(errors="replace")
     speed = [ln for ln in err.splitlines() if "x real time" in ln]
     text = _summarise(raw, "spin_nodes (uam_control/ros/common.py)",
@@ -185,7 +185,7 @@ def profile_composed(out: Path, duration: float = 5.0, dds: bool = False) -> Pat
     shutil.rmtree(work, ignore_errors=True)
     path = out / ("composed_lockstep_dds_pyspy.txt" if dds else "composed_lockstep_pyspy.txt")
     how = "every message over DDS (--no-intra-process)" if dds else "in-process hand-over between the nodes"
-    path.write_text(_header(f"py-spy (200 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, "
+    path.write_text(_header(f"py-spy (500 Hz): composed lockstep, case2 fontsm_dob, {duration:g} s, "
                             f"no recorder, {how}")
                     + f"plant: {speed[-1].split(']: ')[-1].split('; wrote')[0] if speed else '(no speed line)'}\n"
                     + text)

@@ -287,7 +287,7 @@ def main(argv=None) -> int:
       "[composed lockstep run, py-spy](profiles/composed_lockstep_pyspy.txt).\n")
     w("In-process `simulate(case2, fontsm_dob)` (py-spy, 1 kHz sampling):\n")
     w(_profile_part(ROOT / "docs" / "profiles" / "simulate_pyspy.txt"))
-    w("Composed lockstep run (py-spy, 200 Hz, samples of the spin loop; a sample counts for the "
+    w("Composed lockstep run (py-spy, 500 Hz, samples of the spin loop; a sample counts for the "
       "innermost frame of a known layer), messages between the nodes handed over in-process "
       "(the default):\n")
     w(_profile_part(ROOT / "docs" / "profiles" / "composed_lockstep_pyspy.txt"))
