@@ -279,6 +279,43 @@ def main(argv=None) -> int:
             w(f"- {e.splitlines()[0]}")
         w("")
 
+    # ----------------------------------------------------------------- soak
+    soaks = [(n, _load(args.results, n)) for n in ("soak", "soak_separate_loaded")]
+    soaks = [(n, d) for n, d in soaks if d]
+    if soaks:
+        w("## Soak (issue 5)\n")
+        w("`bench/soak.py` (not in `make bench`: it takes the minutes it says): `uam-case --mode "
+          "realtime`, case2 fontsm_dob, recorded, with the resident memory (VmRSS) and CPU time of "
+          "every process sampled from /proc; growth = least-squares slope of RSS over the samples "
+          "after the first minute. Then the streaming fractional operator stepped as many times "
+          "in-process, its held memory before and after.\n")
+        for name, d in soaks:
+            run = d.get("run") or {}
+            w(f"**{d['processes']} processes, {d['minutes']:g} min requested"
+              + (", machine loaded by a parallel benchmark" if name.endswith("loaded") else "")
+              + f"**: `uam-case` exit {d['launcher_exit']} after {d['wall_s']:.0f} s.\n")
+            w("| process | RSS after 1 min | RSS end | RSS max | growth | CPU share |")
+            w("|---|---:|---:|---:|---:|---:|")
+            for p_, r in d["per_process"].items():
+                w(f"| {p_} | {r['rss_mb_start']:.1f} MB | {r['rss_mb_end']:.1f} MB | "
+                  f"{r['rss_mb_max']:.1f} MB | {r['rss_mb_per_min']:+.3f} MB/min | "
+                  f"{100 * r['cpu_share']:.1f} % |")
+            w("")
+            if run:
+                ticks = run.get("ticks") or 0
+                keys = [k for k in ("on_time", "missing", "late", "overruns", "safe_ticks") if k in run]
+                w("Run (from the recording): " + ", ".join(
+                    f"{k} {run[k]}" for k in ["ticks"] + keys if run.get(k) is not None)
+                  + (f"; on time {100 * run['on_time'] / max(1, ticks - 1):.2f} %" if ticks and 'on_time' in run else "")
+                  + (f"; messages published {sum(run['published'].values())}, recorded "
+                     f"{sum(run['recorded'].get(t, 0) for t in run['published'])}"
+                     if run.get("published") and run.get("recorded") else "") + ".\n")
+            fr = d.get("fractional")
+            if fr:
+                w(f"Streaming fractional operator, {fr['steps']:,} steps: holds {fr['held_bytes_start']:,} B "
+                  f"at the start and {fr['held_bytes_end']:,} B at the end (net allocation over the steps "
+                  f"{fr['net_allocated_bytes']:,} B, tracemalloc, the first-call caches included).\n")
+
     # ----------------------------------------------------------------- profiles
     w("## Profiles\n")
     w("`bench/profile_hot.py` (pyinstrument and py-spy from PyPI; `make bench` installs them). "

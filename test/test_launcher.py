@@ -147,6 +147,7 @@ def test_killed_node_stops_the_run_within_2_s_naming_it(procs, tmp_path, victim)
                 ended[n] = time.monotonic() - t0
         time.sleep(0.01)
     assert procs.wait('uam-case', 60) == 1
+    print(f'SIGKILL to {victim}: ended after (s) ' + ', '.join(f'{n} {t:.2f}' for n, t in ended.items()))
     assert max(ended.values()) <= 2.0, ended
     err = procs.stderr('uam-case')
     assert f"node '{victim}' was killed by SIGKILL" in err, err

@@ -627,8 +627,24 @@ class RunNode(Node):
         self._not_ready: list[str] = ['not checked yet']
         #: 'topic kind' -> messages rejected (see the module docstring, "Bad messages")
         self.rejected: dict[str, int] = {}
+        if self.bus is not None:
+            self._clock_from_bus()
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
+
+    def _clock_from_bus(self) -> None:
+        """Composed: feed the node's TimeSource (use_sim_time) from the bus instead of its own
+        DDS subscription to /clock. Every node of the process would otherwise get every
+        /clock over DDS, and the executor, turned by the bus loop, fell behind on those
+        events: its queue grew by 15 MB a minute in a 10-minute realtime soak and held back
+        /run_status at the end."""
+        ts = getattr(self, '_time_source', None)
+        sub = getattr(ts, '_clock_sub', None)
+        if sub is None:
+            return
+        self.destroy_subscription(sub)
+        ts._clock_sub = None
+        self.bus.add(TOPICS['clock'], ts.clock_callback, newest_only=True)
 
     # -- bad messages ----------------------------------------------------------------------
     def subscribe(self, msg_type, topic: str, callback, qos_profile):

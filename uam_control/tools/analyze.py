@@ -288,7 +288,8 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     common = set.intersection(*have) if have else set()
     if realtime and v['/effort_command']:
         # the command applied at a tick is the newest stamped <= it: none before the first
-        common = {j for j in common if j >= min(v['/effort_command'])}
+        first_cmd = min(v['/effort_command'])
+        common = {j for j in common if j >= first_cmd}
     elif realtime:
         common = set()
     lacking = [t for t in need if not v[t]]
