@@ -115,9 +115,18 @@ def main(argv=None) -> int:
         for v, label in (("realtime_composed_rec", "realtime 1 kHz, composed, recorded"),
                          ("realtime_composed_norec", "realtime 1 kHz, composed, no recorder")):
             r = srow(v)
-            share = r.get("on_time_share")
-            summary.append((label + ": ticks stepped with their own command", f">= {100 * t['realtime_composed_on_time']:g} %",
-                            _f(share, "{:.1%}"), None if share is None else share >= t["realtime_composed_on_time"]))
+            # On time = the command back within the 1 ms period of its tick (state published ->
+            # command at the plant, `within_1ms`) with the periods kept (x real time ~1: after an
+            # overrun the plant restarts its schedule, and a tick stepped with its own command in
+            # a stretched period is not on time). The plant's `on_time` alone (the command of the
+            # tick was there when it stepped) says 100 % even when every period overran.
+            w1, spd, share = r.get("within_1ms"), r.get("speed"), r.get("on_time_share")
+            ok = None if w1 is None or spd is None else (w1 >= t["realtime_composed_on_time"] and spd >= 0.99)
+            summary.append((label + ": commands within the 1 ms period, at 1 kHz",
+                            f">= {100 * t['realtime_composed_on_time']:g} %",
+                            f"{_f(w1, '{:.1%}')} within 1 ms at {_f(spd)}x real time "
+                            f"({_f(r.get('overruns'), '{:d}')} overruns; stepped with their own command "
+                            f"{_f(share, '{:.1%}')})", ok))
     if frac:
         s1 = [r for r in frac["rows"] if r["operator"] == "streaming" and r["channels"] == 1]
         summary.append(("streaming fractional operator, us per step (worst of 5 k, 360 k, 3.6 M samples); "
@@ -205,16 +214,20 @@ def main(argv=None) -> int:
           "log: state k published -> command k received by the plant. With the recorder, from the "
           "recording (as `uam-analyze`): publication time of /effort_command k - publication time "
           "of /clock k, so without the delivery back to the plant; no max there.\n")
-        w("| processes | recorder | on time | missing | overruns | within 1 ms | p50 ms | p99 ms | max ms |")
-        w("|---|---|---:|---:|---:|---:|---:|---:|---:|")
+        w("*x real time*: simulated s / wall s; below 1, periods overran (the plant restarts its "
+          "schedule after an overrun), and *on time* then overstates: the target is judged on "
+          "*within 1 ms* at about 1x.\n")
+        w("| processes | recorder | x real time | on time | missing | overruns | within 1 ms | p50 ms | p99 ms | max ms |")
+        w("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|")
         for v in ("realtime_separate_norec", "realtime_separate_rec", "realtime_composed_norec",
                   "realtime_composed_rec", "realtime_composed_dds_norec"):
             r = srow(v)
             if not r:
                 if "_dds_" not in v:
-                    w(f"| {v} | | (failed or not run) | | | | | | |")
+                    w(f"| {v} | | | (failed or not run) | | | | | | |")
                 continue
-            w(f"| {r['processes']} | {'yes' if r['recorder'] else 'no'} | {_f(r.get('on_time_share'), '{:.1%}')} | "
+            w(f"| {r['processes']} | {'yes' if r['recorder'] else 'no'} | {_f(r.get('speed'))} | "
+              f"{_f(r.get('on_time_share'), '{:.1%}')} | "
               f"{_f(r.get('missing'), '{:d}')} | {_f(r.get('overruns'), '{:d}')} | {_f(r.get('within_1ms'), '{:.1%}')} | "
               f"{_f(r.get('latency_p50_ms'))} | {_f(r.get('latency_p99_ms'))} | {_f(r.get('latency_max_ms'))} |")
         w("")

@@ -113,10 +113,12 @@ def main(argv=None) -> int:
         try:
             next_sample = time.monotonic()
             last_print = 0.0
+            expected = 2 if args.processes == 'composed' else 5   # with the recorder
             while proc.poll() is None:
-                text = err_path.read_text(errors='replace')
-                for name, pid in re.findall(r'started (\w+) \(pid (\d+)\)', text):
-                    pids.setdefault(name, int(pid))
+                if len(pids) < expected:   # (the log grows all run long: read it only until then)
+                    text = err_path.read_text(errors='replace')
+                    for name, pid in re.findall(r'started (\w+) \(pid (\d+)\)', text):
+                        pids.setdefault(name, int(pid))
                 now = time.monotonic()
                 if now >= next_sample:
                     next_sample += args.every
