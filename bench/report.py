@@ -319,10 +319,16 @@ def main(argv=None) -> int:
                 keys = [k for k in ("on_time", "missing", "late", "overruns", "safe_ticks") if k in run]
                 w("Run (from the recording): " + ", ".join(
                     f"{k} {run[k]}" for k in ["ticks"] + keys if run.get(k) is not None)
-                  + (f"; on time {100 * run['on_time'] / max(1, ticks - 1):.2f} %" if ticks and 'on_time' in run else "")
+                  + (f"; stepped with their own command {100 * run['on_time'] / max(1, ticks - 1):.2f} %" if ticks and 'on_time' in run else "")
+                  + (f"; commands within 1 ms {100 * run['within_1ms']:.1f} %" if run.get('within_1ms') is not None else "")
+                  + (f"; {run['speed']:.2f}x real time" if run.get('speed') else "")
                   + (f"; messages published {sum(run['published'].values())}, recorded "
                      f"{sum(run['recorded'].get(t, 0) for t in run['published'])}"
                      if run.get("published") and run.get("recorded") else "") + ".\n")
+            if name == "soak":
+                hist = ROOT / "bench" / "soak_notes.md"
+                if hist.is_file():
+                    w(hist.read_text())
             fr = d.get("fractional")
             if fr:
                 w(f"Streaming fractional operator, {fr['steps']:,} steps: holds {fr['held_bytes_start']:,} B "
