@@ -127,6 +127,23 @@ def _plan_row(k: int):
     return plan, plan.sample(k * load_config().simulation.dt).as_dict()
 
 
+def _fake_plant_of_controller(peer, procs):
+    """A peer publishing the controller's inputs and listening to its commands, matched:
+    (peer, /joint_states, /contact_wrench, /reference publishers)."""
+    from geometry_msgs.msg import WrenchStamped
+    from sensor_msgs.msg import JointState
+    from trajectory_msgs.msg import JointTrajectory
+
+    from uam_control.ros import common as c
+    p = peer('fake_plant')
+    joints = p.publisher(JointState, c.TOPICS['joint_states'])
+    wrench = p.publisher(WrenchStamped, c.TOPICS['contact_wrench'])
+    ref = p.publisher(JointTrajectory, c.TOPICS['reference'])
+    p.listen(JointState, c.TOPICS['effort_command'])
+    p.wait_matched(procs, 'controller')
+    return p, joints, wrench, ref
+
+
 def _warnings(text: str, kind: str, topic: str) -> int:
     return sum(1 for line in text.splitlines()
                if f'rejected a message ({kind})' in line and topic in line)
@@ -141,21 +158,12 @@ def _sigint_and_wait(procs, name: str) -> int:
 
 @pytest.mark.slow
 def test_controller_rejects_bad_measurements_logs_once_and_holds_its_command(procs, peer):
-    from geometry_msgs.msg import WrenchStamped
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import JointTrajectory
-
     from uam_control.ros import common as c
 
     procs.start('controller', node_argv('controller', default_files(), case='case2',
                                         **{'controller.algorithm': 'fontsm'},
                                         hold_limit=0.02, lockstep_timeout=60.0))
-    p = peer('fake_plant')
-    joints = p.publisher(JointState, c.TOPICS['joint_states'])
-    wrench = p.publisher(WrenchStamped, c.TOPICS['contact_wrench'])
-    ref = p.publisher(JointTrajectory, c.TOPICS['reference'])
-    p.listen(JointState, c.TOPICS['effort_command'])
-    p.wait_matched(procs, 'controller')
+    p, joints, wrench, ref = _fake_plant_of_controller(peer, procs)
     plan, row = _plan_row(0)
     q0 = plan.q_start
 
@@ -228,21 +236,12 @@ def test_realtime_controller_catches_up_after_a_stall(procs, peer):
     """Real time: a controller that was starved finds the run thousands of ticks ahead;
     that is not a fault (the soak found the lockstep rule deadlocking it): it computes the
     newest tick at once."""
-    from geometry_msgs.msg import WrenchStamped
-    from sensor_msgs.msg import JointState
-    from trajectory_msgs.msg import JointTrajectory
-
     from uam_control.ros import common as c
 
     procs.start('controller', node_argv('controller', default_files(), case='case2',
                                         mode='realtime', lockstep_timeout=60.0,
                                         **{'controller.algorithm': 'pd_leso'}))
-    p = peer('fake_plant')
-    joints = p.publisher(JointState, c.TOPICS['joint_states'])
-    wrench = p.publisher(WrenchStamped, c.TOPICS['contact_wrench'])
-    ref = p.publisher(JointTrajectory, c.TOPICS['reference'])
-    p.listen(JointState, c.TOPICS['effort_command'])
-    p.wait_matched(procs, 'controller')
+    p, joints, wrench, ref = _fake_plant_of_controller(peer, procs)
     q0 = _plan().q_start
     for k in (0, 5000, 12000):
         st = c.tick_stamp(k, DT_NS)

@@ -665,6 +665,18 @@ class RunNode(Node):
             return None
         return self.create_subscription(msg_type, topic, guarded, qos_profile)
 
+    def new_tick(self, stamp, topic: str, last_k: int) -> int | None:
+        """The tick of a message on ``topic`` that a node whose last computed tick is
+        ``last_k`` should take; None for a re-send of ``last_k`` or, in real time, an older
+        tick (late, normal there). Off the grid, stale in lockstep or, in lockstep, far
+        ahead: MessageError (rejected). Needs ``self.dt_ns``."""
+        k = stamp_tick(stamp, self.dt_ns, topic)
+        lockstep = self.run['mode'] == 'lockstep'
+        if not lockstep and k < last_k:
+            return None
+        check_order(k, last_k, topic, MAX_AHEAD if lockstep else None)
+        return None if k == last_k else k
+
     def wanted(self, pub) -> bool:
         """Whether anyone subscribes to ``pub``'s topic (on DDS or in this process)."""
         return bool(pub.get_subscription_count()) or (

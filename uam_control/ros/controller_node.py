@@ -61,12 +61,11 @@ from trajectory_msgs.msg import JointTrajectory
 
 from uam_control.controllers import Reference, make_controller
 from uam_control.config import ConfigError
-from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, MAX_AHEAD, NODE_SECTIONS,
+from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
                                     QOS_STREAM, TOPICS, MessageError, RunNode, TickBuffer,
-                                    check_order, declare, declare_config, dt_nanoseconds,
+                                    declare, declare_config, dt_nanoseconds,
                                     joint_state_arrays, joint_state_msg, labelled_msg,
-                                    reference_arrays, run_main, stamp_tick, tick_stamp,
-                                    wrench_xz)
+                                    reference_arrays, run_main, tick_stamp, wrench_xz)
 
 _SOURCES = {'q': '/joint_states from the plant', 'F_e': '/contact_wrench from the plant',
             'ref': '/reference from the planner', 'phi_hat': '/disturbance_estimate from the observer'}
@@ -112,13 +111,7 @@ class ControllerNode(RunNode):
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
-        """The tick of a message, None for one of the tick computed last (a re-send); a
-        stamp off the grid, stale or far ahead raises MessageError (rejected)."""
-        k = stamp_tick(stamp, self.dt_ns, topic)
-        if not self.lockstep and k < self.last_k:
-            return None   # real time: a late message of a tick skipped or done; normal
-        check_order(k, self.last_k, topic, MAX_AHEAD if self.lockstep else None)
-        return None if k == self.last_k else k
+        return self.new_tick(stamp, topic, self.last_k)   # (common.py, "Bad messages")
 
     def _on_joints(self, msg: JointState) -> None:
         topic = TOPICS['joint_states']

@@ -68,13 +68,7 @@ class ObserverNode(RunNode):
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
-        """The tick of a measurement; None for one of the tick computed last (a re-send) or,
-        in real time, an older one; off the grid, stale or far ahead: MessageError."""
-        k = stamp_tick(stamp, self.dt_ns, topic)
-        if not self.lockstep and k < self.last_k:
-            return None
-        check_order(k, self.last_k, topic, MAX_AHEAD if self.lockstep else None)
-        return None if k == self.last_k else k
+        return self.new_tick(stamp, topic, self.last_k)   # (common.py, "Bad messages")
 
     def _on_joints(self, msg: JointState) -> None:
         topic = TOPICS['joint_states']
