@@ -471,3 +471,33 @@ def test_every_node_shuts_down_cleanly_on_a_signal_mid_run(procs, tmp_path, sig)
     for n in names:
         assert 'Traceback' not in procs.stderr(n), n
     assert 'interrupted at tick' in procs.stderr('plant')
+
+
+class _Ctx:
+    def __init__(self, down_after=None):
+        self.t_down = None if down_after is None else time.monotonic() + down_after
+
+    def ok(self):
+        return self.t_down is None or time.monotonic() < self.t_down
+
+
+class _Node:
+    def __init__(self, ctx):
+        self.context = ctx
+
+
+def test_a_failure_while_a_signal_is_shutting_the_context_down_counts_as_the_signal():
+    """rclpy shuts the context down on a thread of its own a moment after SIGINT wakes the
+    executor (a CI run: a callback torn by the signal raised while the context still read
+    ok, and the node exited 1). A context that goes down within the grace is a shutdown; one
+    that stays up is a real failure, and a context already down needs no wait."""
+    from uam_control.ros.common import _shutting_down
+    t0 = time.monotonic()
+    assert _shutting_down([_Node(_Ctx()), _Node(_Ctx(down_after=0.05))], grace=0.5)
+    assert 0.04 < time.monotonic() - t0 < 0.45
+    t0 = time.monotonic()
+    assert not _shutting_down([_Node(_Ctx())], grace=0.1)
+    assert time.monotonic() - t0 >= 0.1
+    t0 = time.monotonic()
+    assert _shutting_down([_Node(_Ctx(down_after=-1.0))], grace=5.0)
+    assert time.monotonic() - t0 < 0.05

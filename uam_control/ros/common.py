@@ -1016,12 +1016,17 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
         except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
             raise
         except Exception as exc:  # noqa: BLE001 - a callback raised: end the run loudly
-            if not all(n.context.ok() for n in nodes):
+            if _shutting_down(nodes):
                 # a signal shut the context down in the middle of a callback (rclpy's
                 # handler, SIGINT or SIGTERM): the end of the run, not a node's failure
                 raise rclpy.executors.ExternalShutdownException() from exc
             culprit = _culprit(nodes, exc)
-            culprit.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
+            try:
+                culprit.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
+            except Exception as exc2:  # noqa: BLE001 - the context went down meanwhile
+                if _shutting_down(nodes, grace=0.0):
+                    raise rclpy.executors.ExternalShutdownException() from exc2
+                raise
         now = time.monotonic()
         if now >= next_check:
             next_check = now + poll
@@ -1047,6 +1052,24 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     return EXIT_OK if all(n.exit_code == EXIT_OK for n in nodes) else EXIT_ERROR
 
 
+def _shutting_down(nodes: Sequence[RunNode], grace: float = 0.25) -> bool:
+    """Whether a context of ``nodes`` is shut down, or goes down within ``grace`` s.
+
+    rclpy handles SIGINT on a thread of its own: it wakes the executor first and shuts the
+    contexts down a moment later, so a callback torn by the signal can raise while the
+    context still reads as ok (seen in CI: the executor's "Unable to convert call argument"
+    with every context ok, and the context invalid a few microseconds later). The grace
+    is paid only when a callback really failed.
+    """
+    end = time.monotonic() + grace
+    while True:
+        if not all(n.context.ok() for n in nodes):
+            return True
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.01)
+
+
 def _deliver(bus: LocalBus, budget: float) -> None:
     """Deliver the bus's queued messages, in order, for up to ``budget`` s (then the
     executor gets its turn: DDS traffic, /run_status, the time limits)."""
@@ -1068,7 +1091,7 @@ def _guarded(node: RunNode, fn, now: float, nodes) -> None:
     except (KeyboardInterrupt, SystemExit):
         raise
     except Exception as exc:  # noqa: BLE001
-        if not node.context.ok():
+        if _shutting_down([node]):
             import rclpy
             raise rclpy.executors.ExternalShutdownException() from exc
         node.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
