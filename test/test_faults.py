@@ -469,7 +469,12 @@ def test_every_node_shuts_down_cleanly_on_a_signal_mid_run(procs, tmp_path, sig)
         assert procs.wait(n, 10) == 0, (n, procs.describe())
     assert time.monotonic() - t0 < 5
     for n in names:
-        assert 'Traceback' not in procs.stderr(n), n
+        err = procs.stderr(n)
+        assert 'Traceback' not in err, n
+        # the context stays up for the clean shutdown (run_main handles the signal, not
+        # rclpy): the last lines still reach /rosout and the published counts are logged
+        assert 'Failed to publish' not in err, (n, err)
+        assert ']: published {' in err, (n, err)
     assert 'interrupted at tick' in procs.stderr('plant')
 
 

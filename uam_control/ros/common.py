@@ -867,21 +867,24 @@ class RunNode(Node):
         if self.exit_code is None:
             self.get_logger().info('interrupted')
 
-    def flush_publishers(self, timeout: float = 2.0) -> bool:
+    def flush_publishers(self, timeout: float = 2.0, interrupted: bool = False) -> bool:
         """Wait until every subscriber acknowledged this node's stack publications (so the
-        recorder has the last ones); True when all were, within ``timeout`` s in all."""
+        recorder has the last ones); True when all were, within ``timeout`` s in all. A
+        stop request ends the wait, unless it is what the process is ending on
+        (``interrupted``: then the short ``timeout`` is the whole wait)."""
         from rclpy.duration import Duration
         deadline = time.monotonic() + timeout
-        ok = True
         for p in self.stack_publishers():
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return False
-            try:
-                ok = bool(p.wait_for_all_acked(Duration(seconds=left))) and ok
-            except Exception:  # noqa: BLE001 - best effort at shutdown (context gone ...)
-                return False
-        return ok
+            while True:   # in slices: a signal (STOP) ends the wait within 0.1 s
+                left = deadline - time.monotonic()
+                if left <= 0 or (STOP.signal is not None and not interrupted):
+                    return False
+                try:
+                    if p.wait_for_all_acked(Duration(seconds=min(left, 0.1))):
+                        break
+                except Exception:  # noqa: BLE001 - best effort at shutdown (context gone ...)
+                    return False
+        return True
 
     def flush_status(self, timeout: float = 2.0) -> None:
         """Give /run_status time to reach the others before the process exits."""
@@ -976,6 +979,36 @@ def make_executor(context=None):
         return SingleThreadedExecutor(context=context)
 
 
+class StopRequest:
+    """SIGINT/SIGTERM of a node process, handled here instead of by rclpy.
+
+    rclpy's own handler shuts the context down from a thread of its own the moment the
+    signal comes, in the middle of whatever the node is doing: a callback torn by it raised
+    while the context still read as ok (a CI run: exit 1 instead of a clean end), and
+    nothing can be published or logged to /rosout afterwards (the last status, the
+    ``published`` line, the wait for the recorder's acknowledgements). This handler only
+    takes note; the spin loop ends after the callback in progress, with the context still
+    up for the clean shutdown. A second signal is ignored.
+    """
+
+    def __init__(self):
+        self.signal: str | None = None
+
+    def __call__(self, signum, frame) -> None:
+        import signal
+        if self.signal is None:
+            self.signal = signal.Signals(signum).name
+
+    def install(self) -> None:
+        import signal
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, self)
+
+
+#: the process's stop request (installed by :func:`run_main`)
+STOP = StopRequest()
+
+
 def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                linger: float = 2.0) -> int:
     """Spin ``nodes`` on one executor until they have all ended; return the exit code.
@@ -996,6 +1029,8 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     timed = [n for n in nodes if type(n).deadline is not RunNode.deadline]
     bus = next((n.bus for n in nodes if n.bus is not None), None)
     while True:
+        if STOP.signal is not None:
+            raise rclpy.executors.ExternalShutdownException(STOP.signal)
         timeout = poll
         if timed:
             now = time.monotonic()
@@ -1055,9 +1090,10 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
 def _shutting_down(nodes: Sequence[RunNode], grace: float = 0.25) -> bool:
     """Whether a context of ``nodes`` is shut down, or goes down within ``grace`` s.
 
-    rclpy handles SIGINT on a thread of its own: it wakes the executor first and shuts the
-    contexts down a moment later, so a callback torn by the signal can raise while the
-    context still reads as ok (seen in CI: the executor's "Unable to convert call argument"
+    Where rclpy's signal handlers are installed (not under :func:`run_main`, see
+    :class:`StopRequest`), rclpy handles SIGINT on a thread of its own: it wakes the
+    executor first and shuts the contexts down a moment later, so a callback torn by the
+    signal can raise while the context still reads as ok (seen in CI: the executor's "Unable to convert call argument"
     with every context ok, and the context invalid a few microseconds later). The grace
     is paid only when a callback really failed.
     """
@@ -1109,13 +1145,14 @@ def _culprit(nodes: Sequence[RunNode], exc: BaseException) -> RunNode:
     return found or nodes[0]
 
 
-def _end_publications(nodes: Sequence[RunNode], timeout: float) -> None:
+def _end_publications(nodes: Sequence[RunNode], timeout: float,
+                      interrupted: bool = False) -> None:
     """Before the nodes go: their last samples acknowledged (the recorder has them), and
     a ``published {...}`` line per node (its stack publications, for the launcher)."""
     import json
     deadline = time.monotonic() + timeout
     for n in nodes:
-        acked = n.flush_publishers(max(0.0, deadline - time.monotonic()))
+        acked = n.flush_publishers(max(0.0, deadline - time.monotonic()), interrupted)
         try:
             n.get_logger().info(f'published {json.dumps(n.publish_counts, sort_keys=True)}'
                                 + ('' if acked else ' (not all acknowledged)'))
@@ -1158,7 +1195,9 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         add_arguments(parser)
     args = parser.parse_args(plain[1:])
 
-    rclpy.init(args=argv)
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    STOP.install()
     nodes = []
     code = EXIT_ERROR
     try:
@@ -1178,13 +1217,15 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     except (KeyboardInterrupt, ExternalShutdownException):
         # SIGINT is how the launcher ends a node that outlived the run: not a failure.
         # A second signal must not cut the clean shutdown short (the recorder's last
-        # samples, the log line of what was published).
+        # samples, the log line of what was published): STOP takes no further note.
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, signal.SIG_IGN)
         code = EXIT_OK
         for n in nodes:
             n.interrupted()
-        _end_publications(nodes, 0.5)
+        # briefly: a peer killed mid-run is still matched and never acknowledges, and the
+        # launcher ends the rest within 2 s of a fault
+        _end_publications(nodes, 0.1, interrupted=True)
     except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         code = EXIT_ERROR
