@@ -2,7 +2,7 @@
 """Profiles of the hottest paths, as text under docs/profiles/ (pyinstrument and py-spy, dev tools:
 ``.venv/bin/pip install pyinstrument py-spy``; ``make bench`` installs them).
 
-    .venv/bin/python bench/profile_hot.py [--only simulate,composed] [--out docs/profiles]
+    .venv/bin/python bench/profile_hot.py [--only simulate,composed,separate] [--out docs/profiles]
 
 * ``simulate``: pyinstrument around ``simulate(case2, fontsm_dob)`` (imports excluded):
   the call tree in percent of the run (simulate_pyinstrument.txt); py-spy (1 kHz) of the
@@ -12,7 +12,10 @@
   case2 fontsm_dob, 5 s, no recorder (and again with ``--no-intra-process``, every message
   over DDS, when the composed process has that option); folded stacks aggregated here into the functions by
   own time and by inclusive time (percent of samples), plus the split by layer (rclpy
-  executor and messaging, the numpy core, message conversion).
+  executor and messaging, the numpy core, message conversion);
+* ``separate``: py-spy (200 Hz) on each of the four node processes of a lockstep run at once,
+  no recorder: how busy each process is and where its time goes
+  (separate_lockstep_pyspy.txt).
 """
 from __future__ import annotations
 
@@ -193,9 +196,71 @@ def profile_composed(out: Path, duration: float = 5.0, dds: bool = False) -> Pat
     return path
 
 
+def profile_separate(out: Path, duration: float = 12.0, window: float = 5.0, rate: int = 200) -> Path:
+    """py-spy on each of the four node processes of a lockstep run (no recorder), all at
+    once for ``window`` s well into the run. py-spy leaves idle samples out, so a node's
+    sample count over ``rate * window`` is the share of a core it was busy."""
+    from bench_stack import MODULES, node_ros_args, ros_env, stop_pids
+    work = Path(tempfile.mkdtemp(prefix="uam_profile_"))
+    env = ros_env(random.randrange(160, 230), work / "ros_log")
+    args = node_ros_args("case2", "fontsm_dob", "lockstep", duration, work / "run.npz")
+    spy = shutil.which("py-spy") or str(Path(sys.executable).parent / "py-spy")
+    names = ("planner", "observer", "controller", "plant")
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for n in names:
+            with open(work / f"{n}.err", "wb") as fe:
+                procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], "--ros-args", *args],
+                                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                            stderr=fe, start_new_session=True)
+        deadline = time.monotonic() + 120
+        while "running" not in (work / "plant.err").read_text(errors="replace"):
+            if time.monotonic() > deadline or procs["plant"].poll() is not None:
+                raise RuntimeError("separate: the run did not start: "
+                                   + (work / "plant.err").read_text(errors="replace")[-800:])
+            time.sleep(0.05)
+        time.sleep(1.0)
+        spies = {n: subprocess.Popen([spy, "record", "--nonblocking", "--format", "raw", "--rate", str(rate),
+                                      "--duration", str(int(window)), "--output", str(work / f"{n}.folded"),
+                                      "--pid", str(procs[n].pid)],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=subprocess.DEVNULL, start_new_session=True)
+                 for n in names}
+        for p in spies.values():
+            p.wait(60 + window)
+        rc = procs["plant"].wait(120 + 10 * duration)
+    finally:
+        stop_pids(procs)
+    err = (work / "plant.err").read_text(errors="replace")
+    speed = [ln for ln in err.splitlines() if "x real time" in ln]
+    if rc != 0:
+        raise RuntimeError(f"separate: plant exited {rc}: {err[-800:]}")
+    parts = []
+    for n in names:
+        raw = work / f"{n}.folded"
+        if not raw.is_file():
+            parts.append(f"\n# {n}: no profile (py-spy failed)\n")
+            continue
+        samples = sum(int(ln.rpartition(" ")[2]) for ln in raw.read_text().splitlines()
+                      if ln.rpartition(" ")[2].isdigit())
+        text = _summarise(raw, "spin_nodes (uam_control/ros/common.py)", "the spin loop", _LAYERS,
+                          innermost_first=True,
+                          native_label="rclpy EventsExecutor, native (wait, take, deserialise, dispatch)")
+        parts.append(f"\n# {n}: busy {100 * samples / (rate * window):.0f} % of a core "
+                     f"({samples} samples in {window:g} s at {rate} Hz)\n\n" + text)
+    shutil.rmtree(work, ignore_errors=True)
+    path = out / "separate_lockstep_pyspy.txt"
+    path.write_text(_header(f"py-spy ({rate} Hz, each node process, {window:g} s at once): lockstep, "
+                            f"separate processes, case2 fontsm_dob, {duration:g} s, no recorder")
+                    + f"plant: {speed[-1].split(']: ')[-1].split('; wrote')[0] if speed else '(no speed line)'}"
+                    + " (slowed by the four profilers)\n" + "".join(parts))
+    print(f"wrote {path}")
+    return path
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--only", default="simulate,composed")
+    ap.add_argument("--only", default="simulate,composed,separate")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "profiles")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -208,6 +273,8 @@ def main(argv=None) -> int:
         from bench_stack import composed_has_dds_flag
         if composed_has_dds_flag():
             profile_composed(args.out, dds=True)
+    if "separate" in parts:
+        profile_separate(args.out)
     print(f"profiles done in {time.time() - t0:.0f} s")
     return 0
 

@@ -55,6 +55,35 @@ def _profile_part(path: Path, header: str = "## by part") -> str:
     return "```\n" + out + "\n```\n"
 
 
+def _separate_part(path: Path) -> str:
+    """The per-node table of separate_lockstep_pyspy.txt: busy share and the split by part."""
+    try:
+        text = path.read_text()
+    except OSError:
+        return f"(no profile: {path.relative_to(ROOT)} is missing; run bench/profile_hot.py)\n"
+    cols = (("rclpy EventsExecutor, native", "rclpy executor, native (take, deserialise, dispatch)"),
+            ("rclpy executor / messaging", "rclpy in Python (publish, ...)"),
+            ("node glue", "node glue, messages"),
+            ("numpy core", "numpy core"))
+    rows = ["| node | busy (share of a core) | " + " | ".join(c[1] for c in cols) + " |",
+            "|---|---:|" + "---:|" * len(cols)]
+    for sec in re.split(r"\n(?=# \w+: busy)", text)[1:]:
+        head = re.match(r"# (\w+): busy (\d+) %", sec)
+        part = re.search(r"## by part\n\n(.*?)\n\n", sec, re.S)
+        if not head or not part:
+            continue
+        shares = {c[0]: 0.0 for c in cols}
+        for ln in part.group(1).splitlines():
+            v, _, name = ln.strip().partition("%  ")
+            for key, _ in cols:
+                if name.startswith(key):
+                    shares[key] += float(v)
+        rows.append(f"| {head.group(1)} | {head.group(2)} % | "
+                    + " | ".join(f"{shares[k]:.0f} %" for k, _ in cols) + " |")
+    speed = next((ln for ln in text.splitlines() if ln.startswith("plant:")), "")
+    return "\n".join(rows) + ("\n\n" + speed.replace("plant: ", "Plant: ") if speed else "") + "\n"
+
+
 def machine_section(sources: dict) -> str:
     m = next((s["machine"] for s in sources.values() if s and "machine" in s), None)
     if m is None:
@@ -340,7 +369,8 @@ def main(argv=None) -> int:
     w("`bench/profile_hot.py` (pyinstrument and py-spy from PyPI; `make bench` installs them). "
       "Full text: [simulate, pyinstrument call tree](profiles/simulate_pyinstrument.txt), "
       "[simulate, py-spy](profiles/simulate_pyspy.txt), "
-      "[composed lockstep run, py-spy](profiles/composed_lockstep_pyspy.txt).\n")
+      "[composed lockstep run, py-spy](profiles/composed_lockstep_pyspy.txt), "
+      "[separate processes, py-spy per node](profiles/separate_lockstep_pyspy.txt).\n")
     w("In-process `simulate(case2, fontsm_dob)` (py-spy, 1 kHz sampling):\n")
     w(_profile_part(ROOT / "docs" / "profiles" / "simulate_pyspy.txt"))
     w("Composed lockstep run (py-spy, 500 Hz, samples of the spin loop; a sample counts for the "
@@ -352,6 +382,12 @@ def main(argv=None) -> int:
         w("The same with `--no-intra-process` (every message between the nodes over DDS, "
           "[full text](profiles/composed_lockstep_dds_pyspy.txt)):\n")
         w(_profile_part(dds))
+
+    w("Lockstep with separate processes, no recorder (py-spy, 200 Hz, on the four node processes "
+      "at once; py-spy leaves idle samples out, so the samples give how busy each process was; "
+      "the parts are shares of its busy time, "
+      "[full text](profiles/separate_lockstep_pyspy.txt)):\n")
+    w(_separate_part(ROOT / "docs" / "profiles" / "separate_lockstep_pyspy.txt"))
 
     notes = ROOT / "bench" / "benchmarks_notes.md"
     if notes.is_file():
