@@ -449,7 +449,7 @@ def test_planner_and_observer_reject_bad_input_and_stay_up(procs, peer):
 # ----------------------------------------------------------------------------- signals
 
 @pytest.mark.slow
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
 def test_every_node_shuts_down_cleanly_on_a_signal_mid_run(procs, tmp_path, sig):
     """A lockstep run of all nodes; the signal to every one of them mid-run: each exits
     0 within 5 s with no traceback, the plant saying it was interrupted."""

@@ -980,7 +980,7 @@ def make_executor(context=None):
 
 
 class StopRequest:
-    """SIGINT/SIGTERM of a node process, handled here instead of by rclpy.
+    """SIGINT, SIGTERM (and SIGHUP) of a node process, handled here instead of by rclpy.
 
     rclpy's own handler shuts the context down from a thread of its own the moment the
     signal comes, in the middle of whatever the node is doing: a callback torn by it raised
@@ -1001,7 +1001,7 @@ class StopRequest:
 
     def install(self) -> None:
         import signal
-        for s in (signal.SIGINT, signal.SIGTERM):
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # SIGHUP: terminal closed
             signal.signal(s, self)
 
 
@@ -1218,7 +1218,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         # SIGINT is how the launcher ends a node that outlived the run: not a failure.
         # A second signal must not cut the clean shutdown short (the recorder's last
         # samples, the log line of what was published): STOP takes no further note.
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_IGN)
         code = EXIT_OK
         for n in nodes:
