@@ -1007,6 +1007,9 @@ class StopRequest:
 
 #: the process's stop request (installed by :func:`run_main`)
 STOP = StopRequest()
+#: s an interrupted node waits for its last samples to be acknowledged (a peer killed
+#: mid-run is still matched and never acknowledges; the launcher ends the rest within 2 s)
+INTERRUPTED_ACK_WAIT = 0.1
 
 
 def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
@@ -1093,9 +1096,9 @@ def _shutting_down(nodes: Sequence[RunNode], grace: float = 0.25) -> bool:
     Where rclpy's signal handlers are installed (not under :func:`run_main`, see
     :class:`StopRequest`), rclpy handles SIGINT on a thread of its own: it wakes the
     executor first and shuts the contexts down a moment later, so a callback torn by the
-    signal can raise while the context still reads as ok (seen in CI: the executor's "Unable to convert call argument"
-    with every context ok, and the context invalid a few microseconds later). The grace
-    is paid only when a callback really failed.
+    signal can raise while the context still reads as ok (seen in CI: the executor's
+    "Unable to convert call argument" with every context ok, and the context invalid a few
+    microseconds later). The grace is paid only when a callback really failed.
     """
     end = time.monotonic() + grace
     while True:
@@ -1153,9 +1156,15 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float,
     deadline = time.monotonic() + timeout
     for n in nodes:
         acked = n.flush_publishers(max(0.0, deadline - time.monotonic()), interrupted)
+        if acked:
+            note = ''
+        elif interrupted:
+            note = f' (interrupted: acknowledgements awaited {timeout:g} s only)'
+        else:
+            note = ' (not all acknowledged)'
         try:
             n.get_logger().info(f'published {json.dumps(n.publish_counts, sort_keys=True)}'
-                                + ('' if acked else ' (not all acknowledged)'))
+                                + note)
             if n.rejected:
                 n.get_logger().warning(f'rejected {json.dumps(n.rejected, sort_keys=True)}')
         except Exception:  # noqa: BLE001 - logging after shutdown
@@ -1225,7 +1234,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             n.interrupted()
         # briefly: a peer killed mid-run is still matched and never acknowledges, and the
         # launcher ends the rest within 2 s of a fault
-        _end_publications(nodes, 0.1, interrupted=True)
+        _end_publications(nodes, INTERRUPTED_ACK_WAIT, interrupted=True)
     except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         code = EXIT_ERROR
