@@ -30,6 +30,8 @@ BAD_FILES = {
                       ('controller.fontsm.k', '-1', '> 0')),
     'array_length': ('arm: {link_lengths: [0.12, 0.12]}',
                      ('arm.link_lengths', '[0.12, 0.12]', 'must have 3 elements, got 2')),
+    'negative_seed': ('disturbance: {seed: -3}',
+                      ('disturbance.seed', '-3', 'an integer >= 0')),
     'unreachable_goal': ('case2: {goal: [1.5, 0.0]}',
                          ('case2.goal', '[1.5, 0.0]', "beyond the arm's reach",
                           'reachable distances: 0.0000 to 0.4600 m')),

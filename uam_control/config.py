@@ -46,7 +46,7 @@ _CHECKS = {
     "unit_open": (lambda v: 0 < v < 1, "in the open interval (0, 1)"),
     "any": (lambda v: True, "finite"),
     "int_pos": (lambda v: v >= 1, "an integer >= 1"),
-    "int_any": (lambda v: True, "an integer"),
+    "int_nonneg": (lambda v: v >= 0, "an integer >= 0"),
 }
 
 
@@ -106,7 +106,8 @@ class TargetParams:
 class DisturbanceParams:
     """Seeded lumped disturbance (Fig. 4): a force at the gripper and the hover perturbation."""
 
-    seed: int = _f("1", "random seed of the realisation", check="int_any")
+    seed: int = _f("1", "random seed of the realisation (numpy's default_rng takes no negative seed)",
+                   check="int_nonneg")
     force_amplitude: tuple = _f("N", "RMS of the disturbance force [x, z]", check="nonneg", length=2)
     base_accel_amplitude: tuple = _f("m/s^2", "RMS of the quadrotor hover acceleration [x, z]", check="nonneg", length=2)
     frequency_min: float = _f("Hz", "lowest component frequency", check="pos")
