@@ -124,6 +124,15 @@ def test_a_node_alone_refuses_a_bad_params_file(tmp_path, ros_env, name):
 
 @pytest.mark.cli
 @pytest.mark.ros
+def test_a_node_alone_refuses_a_bad_value_of_an_rclpy_parameter(ros_env):
+    """use_sim_time is declared by rclpy, not by our validation: a wrong type is still one
+    line, not rclpy's traceback."""
+    p = _run(CONTROLLER_NODE + ['--ros-args', '-p', 'use_sim_time:=maybe'], ros_env)
+    _assert_clean(p, 1, ('controller: invalid parameter', "'use_sim_time'", "'maybe'", 'BOOL'))
+
+
+@pytest.mark.cli
+@pytest.mark.ros
 def test_the_planner_alone_refuses_an_unreachable_goal(tmp_path, ros_env):
     p = _run(PLANNER_NODE + ['--ros-args', '--params-file', str(_params_file(tmp_path, 'unreachable_goal')),
                              '-p', 'case:=case2'], ros_env)

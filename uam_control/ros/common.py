@@ -1184,6 +1184,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     import sys
 
     import rclpy
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
     from rclpy.executors import ExternalShutdownException
     from rclpy.utilities import remove_ros_args
 
@@ -1237,6 +1238,11 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         _end_publications(nodes, INTERRUPTED_ACK_WAIT, interrupted=True)
     except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
+        code = EXIT_ERROR
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        # a parameter rclpy itself declares (use_sim_time ...) given a wrong value: as plain
+        # a user mistake as one of ours
+        print(f'{prog}: invalid parameter: {exc}', file=sys.stderr)
         code = EXIT_ERROR
     finally:
         for n in nodes:
