@@ -187,8 +187,8 @@ def test_controller_rejects_bad_measurements_logs_once_and_holds_its_command(pro
     for k in range(1, 16):
         send(k, position=[q0[0], math.nan, q0[2]])
         p.spin(0.01)
-    # tick 16 wrong names, 17 a position too few, 18 Inf
-    send(16, names=['joint_1', 'joint_3', 'joint_2'])
+    # tick 16 an unknown joint name, 17 a position too few, 18 Inf
+    send(16, names=['joint_1', 'joint_2', 'joint_9'])
     send(17, position=[0.1, 0.2])
     send(18, position=[q0[0], q0[1], math.inf])
     p.wait_for(c.TOPICS['effort_command'], 19)

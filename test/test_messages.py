@@ -80,21 +80,26 @@ def test_check_order(k, last, realtime):
 
 
 @settings(max_examples=300, deadline=None)
-@given(pos=vectors(), vel=vectors(), names=st.sampled_from(
-    [c.JOINT_NAMES, c.JOINT_NAMES[::-1], c.JOINT_NAMES[:2], c.MOTOR_NAMES, ()]))
+@given(pos=vectors(), vel=vectors(), names=st.one_of(
+    st.permutations(c.JOINT_NAMES),
+    st.sampled_from([c.JOINT_NAMES[:2], c.MOTOR_NAMES, (), c.JOINT_NAMES[:2] + c.JOINT_NAMES[:1],
+                     c.JOINT_NAMES + ('joint_4',)])))
 def test_joint_state_arrays(pos, vel, names):
+    """Valid input comes back exactly, in the expected joint order whatever the order of the
+    message (ROS consumers match by name); other names, too few, repeated: 'names'."""
     msg = c.joint_state_msg(c.tick_stamp(3, DT_NS), c.JOINT_NAMES)
     msg.name = list(names)
     msg.position = pos
     msg.velocity = vel
-    if list(names) != list(c.JOINT_NAMES):
+    if sorted(names) != sorted(c.JOINT_NAMES):
         kind = 'names'
     else:
         kind = expected_kind(pos, 3) or expected_kind(vel, 3)
     if kind is None:
         got = c.joint_state_arrays(msg, c.JOINT_NAMES, ('position', 'velocity'), '/js')
-        _same(got['position'], pos)
-        _same(got['velocity'], vel)
+        where = [list(names).index(j) for j in c.JOINT_NAMES]
+        _same(got['position'], [pos[i] for i in where])
+        _same(got['velocity'], [vel[i] for i in where])
         assert got['position'].dtype == np.float64
     else:
         with pytest.raises(c.MessageError) as e:

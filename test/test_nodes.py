@@ -104,9 +104,14 @@ def test_message_helpers_reject_nan_inf_and_wrong_length():
     msg.position[1] = math.nan
     with pytest.raises(c.MessageError, match=r'/joint_states\.position: values must be finite'):
         c.joint_state_arrays(msg, c.JOINT_NAMES, ('position',), '/joint_states')
-    msg.name = ['joint_1', 'joint_3', 'joint_2']
+    msg.name = ['joint_1', 'joint_3', 'joint_9']
     with pytest.raises(c.MessageError, match='joint names'):
         c.joint_state_arrays(msg, c.JOINT_NAMES, ('position',), '/joint_states')
+    # the joints in another order: matched by name
+    msg.name = ['joint_1', 'joint_3', 'joint_2']
+    msg.position = [0.1, 0.3, 0.2]
+    got = c.joint_state_arrays(msg, c.JOINT_NAMES, ('position',), '/joint_states')
+    assert got['position'].tolist() == [0.1, 0.2, 0.3]
     w = c.wrench_msg(stamp, [1.5, -2.5])
     assert c.wrench_xz(w, '/w').tolist() == [1.5, -2.5]
     w.wrench.force.z = math.inf

@@ -377,12 +377,20 @@ def joint_state_msg(stamp: TimeMsg, names: Sequence[str], position=None, velocit
 
 def joint_state_arrays(msg: JointState, names: Sequence[str], fields: Iterable[str],
                        topic: str) -> dict[str, np.ndarray]:
-    """The requested fields ('position', 'velocity', 'effort') of a JointState whose names
-    must be exactly ``names`` in that order."""
-    if list(msg.name) != list(names):
-        raise MessageError(f'{topic}: joint names {list(msg.name)} != expected {list(names)}',
+    """The requested fields ('position', 'velocity', 'effort') of a JointState, in the order
+    of ``names``. The message may list the joints in any order (a ROS consumer matches them
+    by name, as robot_state_publisher does); a missing, unknown or repeated name is a
+    MessageError of kind 'names'."""
+    got = list(msg.name)
+    want = list(names)
+    n = len(want)
+    if got == want:
+        return {f: _vec(getattr(msg, f), n, f'{topic}.{f}') for f in fields}
+    if len(got) != n or set(got) != set(want) or len(set(got)) != n:
+        raise MessageError(f'{topic}: joint names {got} are not {want} (in any order)',
                            'names')
-    return {f: _vec(getattr(msg, f), len(names), f'{topic}.{f}') for f in fields}
+    order = [got.index(name) for name in want]
+    return {f: _vec(getattr(msg, f), n, f'{topic}.{f}')[order] for f in fields}
 
 
 def wrench_msg(stamp: TimeMsg, force_xz, frame: str = BODY_FRAME) -> WrenchStamped:
