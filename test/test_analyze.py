@@ -200,13 +200,31 @@ def test_bad_input_exits_2_with_one_message(tmp_path, capsys):
     bare = tmp_path / 'bare.mcap'
     with mcap_io.SessionWriter(bare):
         pass
+    empty = tmp_path / 'empty'
+    empty.mkdir()
     for f, message in ((tmp_path / 'missing.mcap', 'no such file'), (junk, 'not an MCAP file'),
                        (foreign, 'not a session of this stack'),
-                       (bare, 'not a session of this stack'), (tmp_path, 'no such file')):
+                       (bare, 'not a session of this stack'),
+                       (empty, 'a folder without any .mcap recording')):
         assert main([str(f), '--out', str(tmp_path / 'out')]) == 2
         err = capsys.readouterr().err
         assert message in err and str(f) in err and 'Traceback' not in err, err
     assert not (tmp_path / 'out').exists()
+
+
+@pytest.mark.cli
+@pytest.mark.slow
+@pytest.mark.ros
+def test_a_folder_is_analysed_as_the_sessions_in_it(recorded, tmp_path, capsys):
+    """uam-case's output folder given instead of its files: the same report as the file."""
+    from uam_control.tools.analyze import main, session_files
+    out, path, _, _ = recorded
+    assert session_files([out]) == [path]
+    assert main([str(path), '--out', str(tmp_path / 'file'), '--no-plots']) == 0
+    by_file = capsys.readouterr().out
+    assert main([str(out), '--out', str(tmp_path / 'folder'), '--no-plots']) == 0
+    by_folder = capsys.readouterr().out
+    assert by_folder == by_file and CTRL.replace('_', '-').upper()[:5] in by_folder.upper()
 
 
 @pytest.mark.cli

@@ -615,18 +615,41 @@ def describe(a: SessionAnalysis) -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='uam-analyze', description=__doc__.splitlines()[0],
                                 epilog='See the module uam_control.tools.analyze for details.')
-    p.add_argument('files', nargs='+', metavar='FILE', help='session recordings (.mcap)')
+    p.add_argument('files', nargs='+', metavar='FILE',
+                   help='session recordings (.mcap), or folders holding them (the output '
+                        'folder of uam-case: every */session.mcap in it)')
     p.add_argument('--out', default='results/uam-analyze', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--no-plots', action='store_true', help='skip the figures')
     return p
 
 
+def session_files(paths: Sequence[str | os.PathLike]) -> list[Path]:
+    """``paths`` with each folder replaced by the recordings under it: its session.mcap
+    files (uam-case writes one per run folder), else any .mcap file, sorted. A folder with
+    none is an AnalysisError."""
+    files = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(p.rglob('session.mcap')) or sorted(p.rglob('*.mcap'))
+            if not found:
+                raise AnalysisError(f'{p}: a folder without any .mcap recording')
+            files.extend(found)
+        else:
+            files.append(p)
+    return files
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     t0 = time.perf_counter()
     analyses, bad = [], []
-    for f in args.files:
+    try:
+        files = session_files(args.files)
+    except AnalysisError as exc:
+        print(f'uam-analyze: {exc}', file=sys.stderr)
+        return 2
+    for f in files:
         try:
             analyses.append(load_session(f))
         except AnalysisError as exc:
