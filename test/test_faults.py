@@ -506,3 +506,14 @@ def test_a_failure_while_a_signal_is_shutting_the_context_down_counts_as_the_sig
     t0 = time.monotonic()
     assert _shutting_down([_Node(_Ctx(down_after=-1.0))], grace=5.0)
     assert time.monotonic() - t0 < 0.05
+
+
+@pytest.mark.ros
+def test_a_node_main_called_in_process_gives_the_signal_handlers_back():
+    """run_main takes SIGINT, SIGTERM and SIGHUP for the node's run (StopRequest) and puts
+    back what the calling program had: here pytest's own SIGINT handler."""
+    from uam_control.ros import controller_node
+    sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    before = {s: signal.getsignal(s) for s in sigs}
+    assert controller_node.main(['controller', '--ros-args', '-p', 'hold_limit:=-1']) == 1
+    assert {s: signal.getsignal(s) for s in sigs} == before

@@ -1007,10 +1007,18 @@ class StopRequest:
         if self.signal is None:
             self.signal = signal.Signals(signum).name
 
-    def install(self) -> None:
+    def install(self) -> dict:
+        """Take SIGINT, SIGTERM and SIGHUP (a closed terminal) from now on, with no note
+        of an earlier signal; the handlers they had (for :meth:`restore`)."""
         import signal
-        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):   # SIGHUP: terminal closed
-            signal.signal(s, self)
+        self.signal = None
+        return {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+
+    @staticmethod
+    def restore(saved: dict) -> None:
+        import signal
+        for s, handler in saved.items():
+            signal.signal(s, handler)
 
 
 #: the process's stop request (installed by :func:`run_main`)
@@ -1215,7 +1223,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
 
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    STOP.install()
+    saved = STOP.install()     # restored at the end (main() called from a Python program)
     nodes = []
     code = EXIT_ERROR
     try:
@@ -1256,4 +1264,5 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+        STOP.restore(saved)
     return code

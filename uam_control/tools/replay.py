@@ -86,9 +86,14 @@ class StopRequest:
     def __call__(self, signum, frame):
         self.signal = signal.Signals(signum).name
 
-    def install(self):
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, self)
+    def install(self) -> dict:
+        """Handle SIGINT and SIGTERM; the handlers they had (for :meth:`restore`)."""
+        return {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    @staticmethod
+    def restore(saved: dict) -> None:
+        for s, handler in saved.items():
+            signal.signal(s, handler)
 
 
 def replay_qos(profiles: Sequence[dict], depth: int):
@@ -236,7 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               f'replaying its {total} messages', file=sys.stderr)
 
     stop = StopRequest()
-    stop.install()
+    saved = stop.install()   # restored at the end (main() called from a Python program)
     import rclpy
     from rclpy.node import Node
     from rclpy.signals import SignalHandlerOptions
@@ -254,6 +259,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore(saved)
     if not args.quiet:
         how = f' (stopped by {stop.signal})' if stop.signal else ''
         print(f'uam-replay: published {sum(counts.values())} messages on {len(counts)} topics '
