@@ -206,6 +206,49 @@ def test_signal_to_uam_case_ends_every_process_and_finishes_the_recording(procs,
     assert info.message_counts['/joint_states'] > 100
 
 
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_killed_uam_case_takes_its_children_with_it(procs, tmp_path):
+    """SIGKILL to uam-case itself (no chance to clean up): every node and the recorder get
+    SIGTERM from the kernel (PR_SET_PDEATHSIG) and end within 5 s; the recording is finished
+    and marked cut short. (Before: the recorder ran on for ever.)"""
+    from uam_control import mcap_io
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'fontsm',
+                                        '--duration', '30', '--no-plots', '--out', str(out)])
+    run = out / 'case2_fontsm'
+    plant_log = run / 'logs' / 'plant.err'
+    names = ('recorder', 'planner', 'controller', 'plant')
+    deadline = time.monotonic() + RUN_TIMEOUT
+    pids = {}
+    while time.monotonic() < deadline:
+        pids = {n: _pid_of(procs.stderr('uam-case'), n) for n in names}
+        if all(pids.values()) and plant_log.is_file() and 'running' in plant_log.read_text():
+            break
+        assert procs.procs['uam-case'].poll() is None, procs.describe()
+        time.sleep(0.05)
+    else:
+        pytest.fail('the run did not start\n' + procs.describe())
+    time.sleep(0.5)
+    try:
+        os.kill(procs.procs['uam-case'].pid, signal.SIGKILL)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 10 and any(_alive(p) for p in pids.values()):
+            time.sleep(0.02)
+        left = {n: p for n, p in pids.items() if _alive(p)}
+        assert not left and time.monotonic() - t0 < 5, left
+    finally:   # they are not this test's children: end any left over here
+        for p in pids.values():
+            if _alive(p):
+                os.kill(p, signal.SIGKILL)
+    info = mcap_io.scan(run / 'session.mcap')
+    assert info.complete and info.cut_short
+    end = mcap_io.decode_values(info.metadata['uam_recording'])
+    assert end['end_reason'] == 'SIGTERM'
+    assert info.message_counts['/joint_states'] > 100
+
+
 @pytest.mark.unit
 def test_run_environment_isolates_unless_told_otherwise():
     from uam_control.tools.launcher import ros_arguments, run_environment

@@ -54,6 +54,28 @@ NODE_MODULES = {
     'controller': 'uam_control.ros.controller_node',
     'composed': 'uam_control.ros.composed',
 }
+def _die_with_launcher():
+    """A preexec_fn: the child gets SIGTERM when the launcher dies, however it dies (Linux
+    PR_SET_PDEATHSIG). Without it a SIGKILLed uam-case left its recorder running for ever
+    (the nodes end with their run). SIGTERM ends a node cleanly and makes the recorder
+    finish its file. Elsewhere: None (no such guard)."""
+    if not sys.platform.startswith('linux'):
+        return None
+    import ctypes
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl   # looked up here, not in the child
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+    PR_SET_PDEATHSIG = 1
+
+    def setup():
+        prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        if os.getppid() != parent:     # the launcher died before the prctl
+            os.kill(os.getpid(), signal.SIGTERM)
+    return setup
+
+
 EXIT_MEANING = {1: 'failed (exit 1: an error)', 3: 'timed out (exit 3: a peer is missing)',
                 4: 'aborted (exit 4: another node failed)'}
 
@@ -482,10 +504,12 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     t_start = time.monotonic()
     completed = False
 
+    guard = _die_with_launcher()
+
     def popen(name, argv):
         with open(log_dir / f'{name}.out', 'wb') as fo, open(log_dir / f'{name}.err', 'wb') as fe:
             proc = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, stdout=fo,
-                                    stderr=fe, start_new_session=True)
+                                    stderr=fe, start_new_session=True, preexec_fn=guard)
         if progress:
             print(f'uam-case: started {name} (pid {proc.pid})', file=sys.stderr)
         return proc
