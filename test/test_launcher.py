@@ -237,6 +237,7 @@ def test_a_killed_uam_case_takes_its_children_with_it(procs, tmp_path):
         while time.monotonic() - t0 < 10 and any(_alive(p) for p in pids.values()):
             time.sleep(0.02)
         left = {n: p for n, p in pids.items() if _alive(p)}
+        print(f'SIGKILL to uam-case: its children all gone after {time.monotonic() - t0:.2f} s')
         assert not left and time.monotonic() - t0 < 5, left
     finally:   # they are not this test's children: end any left over here
         for p in pids.values():
