@@ -306,3 +306,65 @@ def test_killed_peer_ends_the_run_with_a_timeout(procs, tmp_path):
     assert 'lockstep timeout: no /effort_command stamped tick' in err and 'within 1 s' in err
     assert procs.wait('planner', 30) in (3, 4)   # told by /run_status, or its own timeout
     assert not (tmp_path / 'x.npz').exists()
+
+
+class _OkContext:
+    def ok(self):
+        return True
+
+
+class _Periodic:
+    """A stand-in for the real-time plant of a composed process: a deadline every
+    ``period`` s; each step posts a message whose delivery (the rest of the loop) takes
+    ``work`` s."""
+
+    def __init__(self, bus, period, work, steps):
+        self.bus, self.period, self.work, self.steps = bus, period, work, steps
+        self.context = _OkContext()
+        self.exit_code = None
+        self.t_next = time.monotonic() + period
+        self.late = []
+        bus.add('/loop', lambda msg: time.sleep(self.work))
+
+    def deadline(self):
+        return self.t_next if self.exit_code is None else None
+
+    def on_deadline(self, now):
+        self.late.append(now - self.t_next)
+        self.t_next += self.period
+        self.bus.post('/loop', None)
+        if len(self.late) >= self.steps:
+            self.exit_code = 0
+
+    def check(self, now):
+        pass
+
+
+class _SleepingExecutor:
+    def add_node(self, node):
+        pass
+
+    def spin_once(self, timeout_sec):
+        time.sleep(timeout_sec)
+
+
+@pytest.mark.ros
+def test_spin_loop_wakes_at_the_deadline_after_in_process_deliveries():
+    """Composed real time: the wait after delivering a tick's messages ends at the next
+    deadline. (It used to wait a full period computed before the deliveries: every tick
+    started late by the loop's own work, 0.5 ms of 1 ms composed, and the schedule slipped
+    into overruns.)"""
+    import rclpy
+    from uam_control.ros.common import LocalBus, spin_nodes
+    started = not rclpy.ok()
+    if started:
+        rclpy.init()
+    try:
+        node = _Periodic(LocalBus(), period=0.02, work=0.012, steps=25)
+        assert spin_nodes([node], executor=_SleepingExecutor()) == 0
+    finally:
+        if started:
+            rclpy.shutdown()
+    late = sorted(node.late)
+    # before the fix each step came about `work` (12 ms) after its deadline
+    assert late[len(late) // 2] < 0.004, late

@@ -1066,6 +1066,10 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                 _deliver(bus, budget=0.002)
                 if bus.pending:
                     timeout = 0.0
+                elif timed:
+                    # the deliveries took their time (the whole loop of a tick, composed):
+                    # the wait ends at the next deadline, not a full period after this one
+                    timeout = _time_to_deadline(timed, timeout)
             executor.spin_once(timeout_sec=timeout)
         except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
             raise
@@ -1104,6 +1108,17 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     if any(n.exit_code == EXIT_ABORTED for n in nodes):
         return EXIT_ABORTED
     return EXIT_OK if all(n.exit_code == EXIT_OK for n in nodes) else EXIT_ERROR
+
+
+def _time_to_deadline(timed: Sequence[RunNode], limit: float) -> float:
+    """Seconds from now to the earliest deadline of ``timed`` (0 when one is due), at most
+    ``limit``."""
+    now = time.monotonic()
+    for n in timed:
+        d = n.deadline()
+        if d is not None:
+            limit = min(limit, max(0.0, d - now))
+    return limit
 
 
 def _shutting_down(nodes: Sequence[RunNode], grace: float = 0.25) -> bool:
