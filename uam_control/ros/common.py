@@ -142,6 +142,7 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from uam_control.config import (ConfigError, describe_parameters, flatten, from_dict,
                                 load_config, to_dict, unflatten)
+from uam_control.stop import StopRequest
 
 # ----------------------------------------------------------------------------- names, QoS
 
@@ -987,41 +988,13 @@ def make_executor(context=None):
         return SingleThreadedExecutor(context=context)
 
 
-class StopRequest:
-    """SIGINT, SIGTERM (and SIGHUP) of a node process, handled here instead of by rclpy.
-
-    rclpy's own handler shuts the context down from a thread of its own the moment the
-    signal comes, in the middle of whatever the node is doing: a callback torn by it raised
-    while the context still read as ok (a CI run: exit 1 instead of a clean end), and
-    nothing can be published or logged to /rosout afterwards (the last status, the
-    ``published`` line, the wait for the recorder's acknowledgements). This handler only
-    takes note; the spin loop ends after the callback in progress, with the context still
-    up for the clean shutdown. A second signal is ignored.
-    """
-
-    def __init__(self):
-        self.signal: str | None = None
-
-    def __call__(self, signum, frame) -> None:
-        import signal
-        if self.signal is None:
-            self.signal = signal.Signals(signum).name
-
-    def install(self) -> dict:
-        """Take SIGINT, SIGTERM and SIGHUP (a closed terminal) from now on, with no note
-        of an earlier signal; the handlers they had (for :meth:`restore`)."""
-        import signal
-        self.signal = None
-        return {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-
-    @staticmethod
-    def restore(saved: dict) -> None:
-        import signal
-        for s, handler in saved.items():
-            signal.signal(s, handler)
-
-
-#: the process's stop request (installed by :func:`run_main`)
+#: the process's stop request, installed by :func:`run_main` in place of rclpy's signal
+#: handlers. rclpy's own handler shuts the context down from a thread of its own the moment
+#: the signal comes, in the middle of whatever the node is doing: a callback torn by it
+#: raised while the context still read as ok (a CI run: exit 1 instead of a clean end), and
+#: nothing could be published or logged to /rosout afterwards (the last status, the
+#: ``published`` line, the wait for the recorder's acknowledgements). STOP only takes note;
+#: the spin loop ends after the callback in progress, with the context still up.
 STOP = StopRequest()
 #: s an interrupted node waits for its last samples to be acknowledged (a peer killed
 #: mid-run is still matched and never acknowledges; the launcher ends the rest within 2 s)
@@ -1125,7 +1098,7 @@ def _shutting_down(nodes: Sequence[RunNode], grace: float = 0.25) -> bool:
     """Whether a context of ``nodes`` is shut down, or goes down within ``grace`` s.
 
     Where rclpy's signal handlers are installed (not under :func:`run_main`, see
-    :class:`StopRequest`), rclpy handles SIGINT on a thread of its own: it wakes the
+    :data:`STOP`), rclpy handles SIGINT on a thread of its own: it wakes the
     executor first and shuts the contexts down a moment later, so a callback torn by the
     signal can raise while the context still reads as ok (seen in CI: the executor's
     "Unable to convert call argument" with every context ok, and the context invalid a few

@@ -77,7 +77,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import struct
 import subprocess
 import sys
@@ -87,6 +86,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from uam_control import mcap_io
+from uam_control.stop import StopRequest
 
 #: The stack's topics and their types (uam_control.ros.common.TOPICS names them).
 STACK_TYPES = {
@@ -235,21 +235,6 @@ class _Topic:
     channel_id: int | None = None
     received: int = 0
     publishers: int = -1         # publisher count at the last QoS check
-
-
-class StopRequest:
-    """Set by the signal handlers; read by the recording loop."""
-
-    def __init__(self):
-        self.signal: str | None = None
-
-    def __call__(self, signum, frame):
-        if self.signal is None:
-            self.signal = signal.Signals(signum).name
-
-    def install(self):
-        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-            signal.signal(s, self)
 
 
 class Recorder:

@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import signal
 import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Sequence
 
 from uam_control import mcap_io
+from uam_control.stop import StopRequest
 
 CLOCK_TOPIC = '/clock'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
@@ -77,23 +77,6 @@ class _Out:
     type: str
     pub: Any
     count: int = 0
-
-
-class StopRequest:
-    def __init__(self):
-        self.signal: str | None = None
-
-    def __call__(self, signum, frame):
-        self.signal = signal.Signals(signum).name
-
-    def install(self) -> dict:
-        """Handle SIGINT and SIGTERM; the handlers they had (for :meth:`restore`)."""
-        return {s: signal.signal(s, self) for s in (signal.SIGINT, signal.SIGTERM)}
-
-    @staticmethod
-    def restore(saved: dict) -> None:
-        for s, handler in saved.items():
-            signal.signal(s, handler)
 
 
 def replay_qos(profiles: Sequence[dict], depth: int):
