@@ -1237,8 +1237,6 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         code = EXIT_OK
         for n in nodes:
             n.interrupted()
-        # briefly: a peer killed mid-run is still matched and never acknowledges, and the
-        # launcher ends the rest within 2 s of a fault
         _end_publications(nodes, INTERRUPTED_ACK_WAIT, interrupted=True)
     except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
