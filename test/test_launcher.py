@@ -29,6 +29,19 @@ def _pid_of(text: str, node: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
+def _wait_running(procs, plant_log, names=()) -> dict:
+    """Wait until the plant of uam-case's run logs ``running``, and the launcher has named
+    the pid of each of ``names``; those pids."""
+    deadline = time.monotonic() + RUN_TIMEOUT
+    while time.monotonic() < deadline:
+        pids = {n: _pid_of(procs.stderr('uam-case'), n) for n in names}
+        if all(pids.values()) and plant_log.is_file() and 'running' in plant_log.read_text():
+            return pids
+        assert procs.procs['uam-case'].poll() is None, procs.describe()
+        time.sleep(0.05)
+    pytest.fail('the run did not start\n' + procs.describe())
+
+
 @pytest.mark.cli
 @pytest.mark.ros
 @pytest.mark.slow
@@ -125,17 +138,7 @@ def test_killed_node_stops_the_run_within_2_s_naming_it(procs, tmp_path, victim)
     run = out / 'case1_fontsm'
     plant_log = run / 'logs' / 'plant.err'
     names = ('recorder', 'planner', 'controller', 'plant')
-    deadline = time.monotonic() + RUN_TIMEOUT
-    pids = {}
-    while time.monotonic() < deadline:
-        err = procs.stderr('uam-case')
-        pids = {n: _pid_of(err, n) for n in names}
-        if all(pids.values()) and plant_log.is_file() and 'running' in plant_log.read_text():
-            break
-        assert procs.procs['uam-case'].poll() is None, procs.describe()
-        time.sleep(0.05)
-    else:
-        pytest.fail('the run did not start\n' + procs.describe())
+    pids = _wait_running(procs, plant_log, names)
     time.sleep(1.0)          # well into the run
     os.kill(pids[victim], signal.SIGKILL)
     t0 = time.monotonic()
@@ -181,14 +184,7 @@ def test_signal_to_uam_case_ends_every_process_and_finishes_the_recording(procs,
                                         '--duration', '30', '--no-plots', '--out', str(out)])
     run = out / 'case2_fontsm'
     plant_log = run / 'logs' / 'plant.err'
-    deadline = time.monotonic() + RUN_TIMEOUT
-    while time.monotonic() < deadline:
-        if plant_log.is_file() and 'running' in plant_log.read_text():
-            break
-        assert procs.procs['uam-case'].poll() is None, procs.describe()
-        time.sleep(0.05)
-    else:
-        pytest.fail('the run did not start\n' + procs.describe())
+    _wait_running(procs, plant_log)
     time.sleep(0.5)
     os.kill(procs.procs['uam-case'].pid, sig)
     assert procs.wait('uam-case', 60) == 130
@@ -220,16 +216,7 @@ def test_a_killed_uam_case_takes_its_children_with_it(procs, tmp_path):
     run = out / 'case2_fontsm'
     plant_log = run / 'logs' / 'plant.err'
     names = ('recorder', 'planner', 'controller', 'plant')
-    deadline = time.monotonic() + RUN_TIMEOUT
-    pids = {}
-    while time.monotonic() < deadline:
-        pids = {n: _pid_of(procs.stderr('uam-case'), n) for n in names}
-        if all(pids.values()) and plant_log.is_file() and 'running' in plant_log.read_text():
-            break
-        assert procs.procs['uam-case'].poll() is None, procs.describe()
-        time.sleep(0.05)
-    else:
-        pytest.fail('the run did not start\n' + procs.describe())
+    pids = _wait_running(procs, plant_log, names)
     time.sleep(0.5)
     try:
         os.kill(procs.procs['uam-case'].pid, signal.SIGKILL)
