@@ -48,6 +48,8 @@ INSTALL_REQUIRES = [
     'mcap>=1.1',
     'mcap-ros2-support>=0.5',
     'matplotlib>=3.6',
+    'numba>=0.60',               # compiled per-tick kernels (docs/decisions.md)
+    'dask[distributed]>=2024.1', # uam-study on a LocalCluster or an existing cluster
     'ros-jazzy-rclpy[fastrtps]>=7.1',
     'ros-jazzy-common-interfaces>=5.3',
 ]
