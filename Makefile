@@ -51,9 +51,12 @@ $(DEPS_STAMP): setup.py | $(VPY)
 
 venv: $(DEPS_STAMP)
 
+# After the package: compile every numba kernel into its on-disk cache (uam_sim/warmup.py;
+# seconds the first time, well under one once cached), so that nodes and tests start warm.
 install: $(DEPS_STAMP)
 	$(VPY) -m pip install --disable-pip-version-check --quiet --no-index --no-deps \
 	    --no-build-isolation --force-reinstall .
+	cd $(VENV) && ./bin/python -m uam_sim.warmup
 
 test: install
 	$(VENV)/bin/pytest $(PYTEST_ARGS)

@@ -31,7 +31,7 @@ NODES = {
     'planner': 'uam_control.ros.planner_node:main',
     'observer': 'uam_control.ros.observer_node:main',
     'controller': 'uam_control.ros.controller_node:main',
-    'composed': 'uam_control.ros.composed:main',
+    'composed': 'uam_sim.ros.composed:main',
     'recorder': 'uam_control.ros.recorder:main',
 }
 # Command-line tools (on PATH after pip install; in lib/uam_impedance under colcon).

@@ -60,7 +60,7 @@ VENV = Path(sys.executable).resolve().parent.parent if (Path(sys.prefix) / "pyve
 MODULES = {
     "plant": "uam_sim.ros.plant_node", "planner": "uam_control.ros.planner_node",
     "observer": "uam_control.ros.observer_node", "controller": "uam_control.ros.controller_node",
-    "composed": "uam_control.ros.composed", "recorder": "uam_control.ros.recorder",
+    "composed": "uam_sim.ros.composed", "recorder": "uam_control.ros.recorder",
 }
 TARGETS = {"lockstep_separate": 1.0, "lockstep_composed": 5.0, "realtime_composed_on_time": 0.995}
 _DOMAINS = list(range(160, 230))

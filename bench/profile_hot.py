@@ -175,7 +175,7 @@ def profile_composed(out: Path, duration: float = 5.0, dds: bool = False) -> Pat
     from bench_stack import node_ros_args, ros_env
     work = Path(tempfile.mkdtemp(prefix="uam_profile_"))
     env = ros_env(random.randrange(160, 230), work / "ros_log")
-    argv = [sys.executable, "-m", "uam_control.ros.composed", *(["--no-intra-process"] if dds else []),
+    argv = [sys.executable, "-m", "uam_sim.ros.composed", *(["--no-intra-process"] if dds else []),
             "--ros-args",
             *node_ros_args("case2", "fontsm_dob", "lockstep", duration, work / "run.npz")]
     raw = _pyspy(work, argv, env, 120 + 40 * duration, rate=500)

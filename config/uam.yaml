@@ -55,6 +55,7 @@
         h: [300.0, 300.0]
         boundary_layer: [0.0, 0.0]
         fractional_derivative: caputo
+        fractional_difference: backward          # docs/decisions.md §17
       fontsm_dob:
         k: [30.0, 30.0]
         r: [0.5, 0.5]
@@ -63,6 +64,7 @@
         h: [300.0, 300.0]
         boundary_layer: [0.0, 0.0]
         fractional_derivative: caputo
+        fractional_difference: backward          # docs/decisions.md §17
       dob:
         gain: [200.0, 200.0]                     # l (1/s), Table 2
         form: auxiliary
@@ -72,6 +74,23 @@
       nullspace:
         stiffness: [0.5, 0.5, 0.5]
         damping: [0.05, 0.05, 0.05]
+    # Realism (docs/decisions.md §18): all off here, as in the paper's simulation; the
+    # typical values of a real arm are in config/realistic.yaml.
+    sensing:
+      joint_encoder_bits: 0                      # 0 = exact q
+      joint_encoder_noise: 0.0                   # rad RMS
+      motor_encoder_bits: 0
+      motor_encoder_noise: 0.0
+      velocity_cutoff: 0.0                       # 0 = exact qdot; else Hz of the differentiator's low-pass
+      force_noise: [0.0, 0.0]                    # N RMS
+      force_bias: [0.0, 0.0]                     # N, std of a per-run bias
+      accel_noise: [0.0, 0.0]                    # m/s^2 RMS
+    actuation:
+      delay: 0                                   # ticks
+      torque_constant_error: 0.0                 # relative std, per joint and run
+    model_error:
+      inertial: 0.0                              # uniform +-a on masses, inertias, COMs, motor inertias
+      compliance: 0.0                            # uniform +-a on cable K, D_c and the tether stiffness
     case1:
       kind: step
       duration: 5.0

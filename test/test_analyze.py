@@ -355,7 +355,7 @@ def test_realtime_session_rebuilds_what_the_plant_applied(procs, tmp_path):
                 + recorder_arguments(path, session=session, use_sim_time=True, expect_done=True,
                                      exclude=['/parameter_events']))
     procs.wait_for_output('recorder', 'recording to', STARTUP)
-    argv = [sys.executable, '-m', 'uam_control.ros.composed', '--ros-args']
+    argv = [sys.executable, '-m', 'uam_sim.ros.composed', '--ros-args']
     for f in (config_dir() / 'uam.yaml', config_dir() / 'profile_tuned.yaml'):
         argv += ['--params-file', str(f)]
     for p in ('case:=case2', 'mode:=realtime', f'duration:={DURATION}', 'use_sim_time:=true',
@@ -407,3 +407,33 @@ def test_children_import_the_copy_under_test(procs):
     procs.start('file', [sys.executable, '-c', 'import uam_control; print(uam_control.__file__)'])
     assert procs.wait('where', 60) == 0 and procs.wait('file', 60) == 0
     assert Path(procs.stdout('file').strip()).resolve().parents[1] == CODE_DIR
+
+
+@pytest.mark.ros
+@pytest.mark.cli
+@pytest.mark.slow
+def test_a_realistic_session_is_analysed_on_the_truth(tmp_path, procs):
+    """config/realistic.yaml (model error, sensors, actuators): the plant publishes the truth
+    on /ground_truth/*, and the analysis rebuilds the run on it, equal to simulate() (every
+    true signal; the applied torque of the last tick, not observable, excepted), with what
+    the sensors said as q_meas, qdot_meas, F_e_meas."""
+    from uam_control.config import config_dir, load_config
+    from uam_control.tools.analyze import load_session
+    from uam_sim.simulate import simulate
+
+    realistic = config_dir() / 'realistic.yaml'
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', CASE, '--controller', CTRL, '--duration', '0.2',
+                                        '--params-file', str(realistic), '--no-plots', '--out', str(out)])
+    assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
+    info = mcap_io.scan(out / f'{CASE}_{CTRL}' / 'session.mcap')
+    assert info.message_counts['/ground_truth/joint_states'] == 201
+    assert info.message_counts['/ground_truth/contact_wrench'] == 201
+    a = load_session(out / f'{CASE}_{CTRL}' / 'session.mcap')
+    ref = simulate(load_config(realistic), case=CASE, controller=CTRL, duration=0.2)
+    for f in ref.ARRAY_FIELDS + ref.MEASURED_FIELDS:
+        got, want = getattr(a.result, f), getattr(ref, f)
+        if f == 'tau_applied':
+            got, want = got[:-1], want[:-1]
+        assert np.max(np.abs(got - want)) <= 1e-12, f
+    assert not np.array_equal(a.result.q_meas, a.result.q)

@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from uam_control.config import load_config
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 
 pytestmark = pytest.mark.unit
 
@@ -119,19 +119,40 @@ def test_paper_targets_are_reachable():
         assert 0.35 < d < 0.9 * ARM.reach
 
 
+def _close(a, b, rel, atol=0.0):
+    """|a - b| <= rel * max|b| + atol (relative to the size of the quantity, as rigid-body
+    libraries state their tolerances: entries that vanish carry no relative precision)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    err = np.abs(a - b).max()
+    assert err <= rel * np.abs(b).max() + atol, (err, a, b)
+
+
 @given(angles, rates, st.lists(st.floats(-20, 20), min_size=2, max_size=2).map(np.array))
-@settings(max_examples=50, deadline=None)
-def test_fast_scalar_terms_equal_numpy_terms(q, qd, g):
-    from uam_sim.arm import FastArm, solve_sym3
+@settings(max_examples=200, deadline=None)
+def test_compiled_terms_equal_numpy_reference(q, qd, g):
+    # The compiled kernel (uam_control.kernels.arm_terms, the path every simulation and
+    # controller runs) against the independent numpy ArmModel, term by term: M, C qd (h at
+    # g = 0), G (h at qd = 0), J, X, Jdot qd, to 1e-12 of each quantity's size.
+    from uam_control.arm import FastArm
+    from uam_control.kernels import solve_spd3
     for model in (ARM, ARM_M):
-        M, h, X, Xd, J, Jdqd = model.terms(q, qd, g)
-        Mv, hf, Xf, Xdf, Jf, Jdf = FastArm(model).terms(*q, *qd, *g)
+        fast = FastArm(model)
+        Mv, h, Xf, Xdf, Jf, Jdf = fast.terms(*q, *qd, *g)
         Mf = np.array([[Mv[0], Mv[1], Mv[2]], [Mv[1], Mv[3], Mv[4]], [Mv[2], Mv[4], Mv[5]]])
-        np.testing.assert_allclose(Mf, M, rtol=1e-13, atol=1e-15)
-        np.testing.assert_allclose(hf, h, rtol=1e-12, atol=1e-13)
-        np.testing.assert_allclose(Xf, X, atol=1e-15)
-        np.testing.assert_allclose(Xdf, Xd, atol=1e-13)
-        np.testing.assert_allclose(np.reshape(Jf, (2, 3)), J, atol=1e-15)
-        np.testing.assert_allclose(Jdf, Jdqd, rtol=1e-12, atol=1e-13)
+        _close(Mf, model.mass_matrix(q), 1e-12)
+        # C qd vanishes for some motions (one joint turning alone): its rounding is that of
+        # the centripetal terms, about eps * M * |qd|^2, hence the absolute floor
+        cq_floor = 1e-15 * (1.0 + float(qd @ qd))
+        _close(fast.terms(*q, *qd, 0.0, 0.0)[1], model.coriolis_matrix(q, qd) @ qd, 1e-12, cq_floor)
+        _close(fast.terms(*q, 0.0, 0.0, 0.0, *g)[1], model.gravity(q, g), 1e-12, 1e-16 * (1.0 + np.abs(g).max()))
+        _close(h, model.coriolis_matrix(q, qd) @ qd + model.gravity(q, g), 1e-12, cq_floor)
+        _close(np.reshape(Jf, (2, 3)), model.jacobian(q), 1e-12)
+        _close(Xf, model.fk(q), 1e-12)
+        _close(Xdf, model.jacobian(q) @ qd, 1e-12, 1e-16 * (1.0 + np.abs(qd).max()))
+        _close(Jdf, model.jacobian_dot(q, qd) @ qd, 1e-12, 1e-16 * (1.0 + float(qd @ qd)))
         b = np.array([0.3, -1.2, 2.0])
-        np.testing.assert_allclose(solve_sym3(Mv, *b), np.linalg.solve(M, b), rtol=1e-10)
+        _close(solve_spd3(Mv, *b), np.linalg.solve(model.mass_matrix(q), b), 1e-10)
+        # the kernel's M equals Newton-Euler's joint torque for a unit acceleration
+        for j in range(3):
+            e = np.eye(3)[j]
+            _close(Mf @ e, model.inverse_dynamics(q, np.zeros(3), e, g=np.zeros(2)), 1e-12)

@@ -112,13 +112,18 @@ def test_unknown_controller_is_refused():
         make_controller(CFG, "pid")
 
 
-def test_caputo_and_rl_differ_by_the_initial_value_term():
+@pytest.mark.parametrize("scheme", ["bdf2", "backward"])
+def test_caputo_and_rl_differ_by_the_initial_value_term(scheme):
     # With e(0) != 0 (a step), D^r_RL g - D^r_C g = g(0) t^-r / Gamma(1 - r); in discrete time,
-    # as we compute it, the difference at tick k is g0 (t_k^mu - t_{k-1}^mu) / (Gamma(1 + mu) dt),
-    # mu = 1 - r, the backward difference of I^mu applied to the constant g0. Feed both variants the
-    # same constant error and compare their accelerations a_cmd at each tick.
+    # as we compute it, the difference at tick k is the same difference (backward, or BDF2
+    # from k = 2) of I^mu applied to the constant g0, I^mu g0 = g0 t^mu / Gamma(1 + mu):
+    #   backward  g0 (t_k^mu - t_{k-1}^mu) / (Gamma(1 + mu) dt)
+    #   bdf2      g0 (3 t_k^mu - 4 t_{k-1}^mu + t_{k-2}^mu) / (2 Gamma(1 + mu) dt)
+    # mu = 1 - r. Feed both variants the same constant error and compare their accelerations
+    # a_cmd at each tick.
     def run(deriv):
-        cfg = CFG.with_overrides({"controller.fontsm.fractional_derivative": deriv})
+        cfg = CFG.with_overrides({"controller.fontsm.fractional_derivative": deriv,
+                                  "controller.fontsm.fractional_difference": scheme})
         c = FONTSM(cfg)
         c.reset()
         q = np.array([0.0, 0.9, 0.9])
@@ -139,9 +144,15 @@ def test_caputo_and_rl_differ_by_the_initial_value_term():
     g0 = np.sign([0.04, -0.01]) * np.abs([0.04, -0.01]) ** beta
     dt = CFG.simulation.dt
     k_gain = np.array(CFG.controller.fontsm.k)
+    gam = np.array([math.gamma(1 + m) for m in mu])
     for k in range(1, 6):
         t1, t0 = k * dt, (k - 1) * dt
-        expected = k_gain * g0 * (t1 ** mu - t0 ** mu) / (np.array([math.gamma(1 + m) for m in mu]) * dt)
+        if scheme == "bdf2" and k >= 2:
+            tm = (k - 2) * dt
+            diff = (3 * t1 ** mu - 4 * t0 ** mu + tm ** mu) / 2
+        else:
+            diff = t1 ** mu - t0 ** mu
+        expected = k_gain * g0 * diff / (gam * dt)
         np.testing.assert_allclose(a_rl[k] - a_c[k], expected, rtol=1e-6)
     # the term is large at the first tick: the reason Caputo is the default
     assert np.all(np.abs(a_rl[1] - a_c[1]) > 10 * np.abs(a_rl[5] - a_c[5]) / 3)

@@ -36,13 +36,7 @@ def _inputs(rng_seed=0):
 
 def _state(ctrl):
     """Everything that evolves inside a controller, as plain arrays, for comparison."""
-    out = [ctrl.impedance.state.copy(), np.array(ctrl.k)]
-    if hasattr(ctrl, "frac"):
-        for f in ctrl.frac:
-            out.append(np.atleast_1d(np.array(f.value, dtype=float)).copy())
-    if hasattr(ctrl, "leso"):
-        out.append(ctrl.leso.z.copy())
-    return out
+    return ctrl.state_snapshot()
 
 
 def _warm(alg):
@@ -109,7 +103,7 @@ def test_observer_refuses_bad_samples_without_changing(field, index, bad):
     for _ in range(3):
         obs.step(q, qd, np.zeros(2))
         obs.command(np.array([0.5, -0.2, 0.1]))
-    before = (obs.w_hat.copy(), obs.z.copy(), obs._a_prev.copy())
+    before = obs.state.copy()
     vals = {"q": q.copy(), "qd": qd.copy(), "tau": np.array([0.5, -0.2, 0.1])}
     vals[field][index] = bad
     with pytest.raises(ValueError):
@@ -117,5 +111,4 @@ def test_observer_refuses_bad_samples_without_changing(field, index, bad):
             obs.command(vals["tau"])
         else:
             obs.step(vals["q"], vals["qd"], np.zeros(2))
-    for a, b in zip(before, (obs.w_hat, obs.z, obs._a_prev)):
-        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(before, obs.state)

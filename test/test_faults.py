@@ -117,7 +117,7 @@ def peer():
 @functools.lru_cache(maxsize=None)
 def _plan():
     from uam_control.trajectory import plan_case
-    from uam_sim.arm import ArmModel
+    from uam_control.arm import ArmModel
     cfg = load_config()
     return plan_case(ArmModel(cfg.arm), cfg.case_params('case2'), name='case2')
 
@@ -324,7 +324,7 @@ def test_plant_watchdog_applies_the_documented_safe_torque(procs, peer, tmp_path
 
     from uam_control.ros import common as c
     from uam_control.ros.common import load_run_log
-    from uam_sim.arm import ArmModel
+    from uam_control.arm import ArmModel
     from uam_sim.plant import saturate
     from uam_sim.safety import safe_torque
 

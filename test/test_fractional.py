@@ -261,6 +261,48 @@ def test_caputo_and_rl_derivatives(mu, cls):
         assert cap[1] == rl[1]
 
 
+@pytest.mark.parametrize("mu", (0.3, 0.5, 0.8))
+def test_caputo_bdf2_is_second_order_at_tk(mu):
+    # D^r with controller.fontsm*.fractional_difference: bdf2 (docs/decisions.md §17). For
+    # g = c + t the product trapezoid integrates g exactly, so the only error is the
+    # difference's: Caputo D^a (c + t) = t^(1-a)/Gamma(2-a) (a = 1 - mu; the constant c is
+    # removed exactly). With y = I^mu t = t^(1+mu)/Gamma(2+mu), the BDF2 error at t_k is
+    # -dt^2/3 y3(xi) + O(dt^3), y3 = y''' = (1+mu) mu (mu-1) t^(mu-2)/Gamma(2+mu); at
+    # t >= 0.25 s it is at most dt^2/3 |y3(t - 2 dt)| (|y3| decreasing). The backward
+    # difference's error is about dt/2 |y''(t)|: first order, halving dt halves it.
+    a = 1.0 - mu
+    exact = lambda t: t ** (1 - a) / math.gamma(2 - a)                          # noqa: E731
+    y3 = lambda t: (1 + mu) * mu * (1 - mu) * t ** (mu - 2) / math.gamma(2 + mu)  # noqa: E731
+    errs = {}
+    for dt in (2e-3, 1e-3):
+        op = FractionalIntegral(mu, dt, channels=1, tol=1e-12)
+        e2, e1 = [], []
+        for k in range(int(round(1.0 / dt)) + 1):
+            t = k * dt
+            op.step([3.0 + t])
+            if t >= 0.25 and k % int(round(0.05 / dt)) == 0:
+                d2 = op.derivative_caputo(order=2)[0]
+                d1 = op.derivative_caputo(order=1)[0]
+                soe = 2e-12 * 4.0 * integral_of_power(0, mu, t) / dt   # kernel tolerance, 2 tol |g| / dt
+                assert abs(d2 - exact(t)) <= dt ** 2 / 3 * y3(t - 2 * dt) * 1.01 + soe
+                e2.append(abs(d2 - exact(t)))
+                e1.append(abs(d1 - exact(t)))
+        errs[dt] = (max(e2), max(e1))
+    # orders of convergence measured: 2 for BDF2, 1 for the backward difference
+    assert 3.6 < errs[2e-3][0] / errs[1e-3][0] < 4.4
+    assert 1.8 < errs[2e-3][1] / errs[1e-3][1] < 2.2
+    # and at t_k BDF2 is the better of the two by far
+    assert errs[1e-3][0] < 0.01 * errs[1e-3][1]
+
+
+def test_derivative_order_must_be_1_or_2():
+    op = FractionalIntegral(0.5, DT)
+    op.step([1.0])
+    op.step([1.0])
+    with pytest.raises(ValueError, match="order = 3"):
+        op.derivative_caputo(order=3)
+
+
 # --------------------------------------------------------------------------------------
 # state, memory, validation
 # --------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from uam_control.config import load_config
 from uam_control.kinematics import (UnreachableTargetError, inner_radius, solve_ik, solve_ik_info,
                                     workspace_monte_carlo)
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 
 pytestmark = pytest.mark.unit
 

@@ -20,14 +20,14 @@ import numpy as np
 import pytest
 
 from uam_control.config import config_dir, load_config
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 
 NODES = {
     'plant': 'uam_sim.ros.plant_node',
     'planner': 'uam_control.ros.planner_node',
     'observer': 'uam_control.ros.observer_node',
     'controller': 'uam_control.ros.controller_node',
-    'composed': 'uam_control.ros.composed',
+    'composed': 'uam_sim.ros.composed',
 }
 # Start-up of a node (interpreter re-exec, numpy/scipy/rclpy imports, DDS discovery) takes
 # seconds on a loaded two-core machine; the waits below are generous upper bounds.
@@ -50,8 +50,10 @@ def default_files(*extra):
     return [config_dir() / 'uam.yaml', config_dir() / 'profile_tuned.yaml', *extra]
 
 
-def assert_same_as_simulate(npz, cfg, case, controller, duration, tol=1e-9):
-    """Every SimResult field of the logged run equals simulate()'s (within ``tol``)."""
+def assert_same_as_simulate(npz, cfg, case, controller, duration, tol=0.0):
+    """Every SimResult field of the logged run equals simulate()'s: exactly (``tol`` 0), as
+    both run the same compiled kernels on the same float64 values; the measured signals
+    (sensing) too."""
     from uam_control.ros.common import load_run_log
     from uam_sim.simulate import simulate
     got, extras, meta = load_run_log(npz)
@@ -60,7 +62,7 @@ def assert_same_as_simulate(npz, cfg, case, controller, duration, tol=1e-9):
     assert meta['controller_state_missing'] == 0
     assert got.t.shape == ref.t.shape
     worst = {}
-    for f in ref.ARRAY_FIELDS:
+    for f in ref.ARRAY_FIELDS + ref.MEASURED_FIELDS:
         a, b = getattr(got, f), getattr(ref, f)
         assert a.shape == b.shape, f
         worst[f] = float(np.max(np.abs(a - b)))
@@ -225,6 +227,45 @@ def test_lockstep_separate_processes_equal_simulate(procs, tmp_path, override_fi
     assert meta['mode'] == 'lockstep'
     assert extras['cmd_tick'].tolist() == list(range(301))   # every tick had its own command
     assert 'run complete' in procs.stderr('controller')
+
+
+@pytest.fixture
+def realism_file(tmp_path):
+    """Every realism item switched on (docs/decisions.md §18), values of config/realistic.yaml."""
+    path = tmp_path / 'realism.yaml'
+    path.write_text(
+        '/**:\n'
+        '  ros__parameters:\n'
+        '    sensing: {joint_encoder_bits: 14, joint_encoder_noise: 1.0e-4, motor_encoder_bits: 14,\n'
+        '              motor_encoder_noise: 1.0e-4, velocity_cutoff: 100.0, force_noise: [0.01, 0.01],\n'
+        '              force_bias: [0.05, 0.05], accel_noise: [0.01, 0.01]}\n'
+        '    actuation: {delay: 2, torque_constant_error: 0.03}\n'
+        '    model_error: {inertial: 0.1, compliance: 0.2}\n'
+        '    controller:\n'
+        '      dob: {form: paper}\n')
+    return path
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_lockstep_separate_with_every_realism_item_equals_simulate(procs, tmp_path, realism_file):
+    """Model error, sensors (noise, quantisation, differentiated velocity, force bias,
+    accelerometer noise) and actuators (delay, torque-constant error) all on: the processes
+    give simulate()'s numbers exactly, the measured signals too, and the plant publishes the
+    truth on /ground_truth/*."""
+    case, ctrl, duration = 'case2', 'fontsm_dob', 0.3
+    files = default_files(realism_file)
+    npz = tmp_path / 'run.npz'
+    common = dict(case=case, mode='lockstep')
+    procs.start('planner', node_argv('planner', files, **common))
+    procs.start('observer', node_argv('observer', files, **common))
+    procs.start('controller', node_argv('controller', files, **{'controller.algorithm': ctrl}, **common))
+    procs.start('plant', node_argv('plant', files, duration=duration, log_npz=npz, **common))
+    codes = wait_all(procs, ['plant', 'planner', 'observer', 'controller'], RUN_TIMEOUT)
+    assert codes == dict.fromkeys(codes, 0), procs.describe()
+    cfg = load_config(realism_file)
+    got, _, _ = assert_same_as_simulate(npz, cfg, case, ctrl, duration)
+    assert not np.array_equal(got.q_meas, got.q) and not np.array_equal(got.F_e_meas, got.F_e)
 
 
 @pytest.mark.ros

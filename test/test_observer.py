@@ -21,7 +21,7 @@ from uam_control.controllers import Reference, make_controller
 from uam_control.observer import (DisturbanceObserver, ImpedanceFilter, LinearESO, NominalModel,
                                   task_inertia)
 from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 from uam_sim.plant import Plant, saturate
 from uam_sim.simulate import make_observer, simulate
 
@@ -32,7 +32,7 @@ DT = CFG.simulation.dt
 TAU_MAX = np.array(CFG.transmission.torque_limit)
 MODEL = NominalModel(CFG.arm, CFG.transmission.motor_inertia)
 # Independent numpy evaluation of the nominal model (ArmModel with the motor inertia on the
-# diagonal), not the FastArm path the observer uses.
+# diagonal), not the compiled path the observer uses.
 ARM_C = ArmModel(CFG.arm, extra_joint_inertia=CFG.transmission.motor_inertia)
 Q = plan_case(ArmModel(CFG.arm), CFG.case2).q_start      # a realistic fixed pose
 GAINS = np.array([50.0, 200.0])                            # a different rate per axis

@@ -40,7 +40,7 @@ NODES = {
     'planner': 'uam_control.ros.planner_node',
     'observer': 'uam_control.ros.observer_node',
     'controller': 'uam_control.ros.controller_node',
-    'composed': 'uam_control.ros.composed',
+    'composed': 'uam_sim.ros.composed',
     'recorder': 'uam_control.ros.recorder',
 }
 TOOLS = {
@@ -464,3 +464,43 @@ def test_process_group_sigint_ends_python_cleanly(tmp_path, ros_env):
     assert group.ended_by['sleeper'] == signal.SIGINT
     assert group.procs['sleeper'].returncode == 0
     assert 'bye' in group.stdout('sleeper')
+
+
+# -- layering: the robot side never builds on the simulated world ---------------------
+
+def _imports(path):
+    """Every module name imported anywhere in a file (top level or inside functions)."""
+    import ast
+    tree = ast.parse(path.read_text(), filename=str(path))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            yield node.module
+
+
+@pytest.mark.unit
+def test_uam_control_imports_nothing_from_uam_sim():
+    # uam_control is what would run on the robot (config, arm model, kinematics, planning,
+    # fractional operators, observers, controllers, metrics, its nodes and tools); uam_sim
+    # (plant, disturbances, safety, simulate, the plant node) builds on it, never the reverse.
+    files = sorted((REPO / 'uam_control').rglob('*.py'))
+    assert len(files) > 20
+    bad = {str(f.relative_to(REPO)): m for f in files for m in _imports(f)
+           if m == 'uam_sim' or m.startswith('uam_sim.')}
+    assert not bad, f'uam_control must not import uam_sim: {bad}'
+
+
+@pytest.mark.unit
+def test_uam_control_core_loads_no_uam_sim_module(ros_env, tmp_path):
+    # the same at run time, through every import chain of the core modules
+    mods = [m for m in CORE_MODULES if m.startswith('uam_control.')]
+    code = textwrap.dedent(f"""
+        import importlib, sys
+        for m in {mods!r}:
+            importlib.import_module(m)
+        bad = sorted(m for m in sys.modules if m == 'uam_sim' or m.startswith('uam_sim.'))
+        assert not bad, bad
+    """)
+    r = run([sys.executable, '-c', code], ros_env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr

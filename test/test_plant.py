@@ -9,7 +9,7 @@ Every expected value is derived from the documented equations (plant.py docstrin
     m_e v_o' = F_e - K_e (p_o - anchor) - B_e v_o,   F_e = k_g (X - p_o) + b_g (Xd - v_o)
     g_eff = g - a_base(t)
 
-computed here with ArmModel (numpy, independent of the plant's pure-float FastArm path).
+computed here with ArmModel (numpy, independent of the compiled path the plant runs).
 """
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from scipy.integrate import solve_ivp
 
 from uam_control.config import load_config
 from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 from uam_sim.disturbance import Disturbance
 from uam_sim.plant import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant, saturate
 

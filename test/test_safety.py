@@ -6,7 +6,7 @@ import pytest
 
 from uam_control.config import load_config
 from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 from uam_sim.plant import Plant
 from uam_sim.safety import SAFE_DAMPING, SAFE_STIFFNESS, safe_torque
 

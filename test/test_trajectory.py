@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 
 from uam_control.config import load_config
 from uam_control.trajectory import CartesianPlan, PlanSample, QuinticTrajectory, plan_case
-from uam_sim.arm import ArmModel
+from uam_control.arm import ArmModel
 
 pytestmark = pytest.mark.unit
 

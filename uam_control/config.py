@@ -14,7 +14,9 @@ flattened keys as ROS parameters), the launcher and the tests.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import math
 import os
 from dataclasses import dataclass, field, fields
@@ -47,6 +49,7 @@ _CHECKS = {
     "any": (lambda v: True, "finite"),
     "int_pos": (lambda v: v >= 1, "an integer >= 1"),
     "int_nonneg": (lambda v: v >= 0, "an integer >= 0"),
+    "unit_interval": (lambda v: 0 <= v < 1, "in [0, 1)"),
 }
 
 
@@ -141,6 +144,8 @@ class FontsmParams:
     h: tuple = _f("1/s", "h, proportional gain of the reaching law", check="nonneg", length=2)
     boundary_layer: tuple = _f("m/s", "phi: sign(s) is replaced by sat(s/phi); 0 = pure sign", check="nonneg", length=2)
     fractional_derivative: str = _f("", "D^r in u_eq", choices=("caputo", "riemann_liouville"))
+    fractional_difference: str = _f("", "D^r at t_k from the integral: bdf2 (second order at t_k) or "
+                                    "backward (first order; exact at t_k - dt/2)", choices=("bdf2", "backward"))
 
 
 @dataclass(frozen=True)
@@ -193,6 +198,49 @@ class CaseParams:
 
 
 @dataclass(frozen=True)
+class SensingParams:
+    """The sensors between the plant and the robot side: what the controller and the observer
+    see. Zero everywhere (the shipped default and the paper's simulation): exact measurements.
+    Noise is white and Gaussian, seeded from disturbance.seed (docs/decisions.md §18)."""
+
+    joint_encoder_bits: int = _f("bit", "link-side absolute encoder resolution, 2 pi / 2^bits rad; 0 = exact",
+                                 check="int_nonneg")
+    joint_encoder_noise: float = _f("rad", "RMS noise on the link angle q, before quantisation", check="nonneg")
+    motor_encoder_bits: int = _f("bit", "motor-side encoder resolution (theta, reflected to the joint); 0 = exact",
+                                 check="int_nonneg")
+    motor_encoder_noise: float = _f("rad", "RMS noise on the motor angle theta", check="nonneg")
+    velocity_cutoff: float = _f("Hz", "joint velocities from the measured angles: backward difference through a "
+                                "first-order low-pass at this cutoff; 0 = the plant's exact velocities",
+                                check="nonneg")
+    force_noise: tuple = _f("N", "RMS noise on the measured contact force [x, z]", check="nonneg", length=2)
+    force_bias: tuple = _f("N", "standard deviation of a constant force-sensor bias drawn per run [x, z]",
+                           check="nonneg", length=2)
+    accel_noise: tuple = _f("m/s^2", "RMS noise on the measured gripper acceleration (paper-form observer)",
+                            check="nonneg", length=2)
+
+
+@dataclass(frozen=True)
+class ActuationParams:
+    """Between the command and the motor torque. Zero: the command acts at once, exactly."""
+
+    delay: int = _f("tick", "transport delay of the torque command, whole control periods", check="int_nonneg")
+    torque_constant_error: float = _f("1", "standard deviation of a per-joint relative torque-constant error "
+                                      "drawn per run: applied = (1 + e_j) delta(tau_j)", check="nonneg")
+
+
+@dataclass(frozen=True)
+class ModelErrorParams:
+    """The plant's true parameters against the nominal ones of the config (which the controller
+    and the observer use): each true value is nominal * (1 + e), e uniform in [-a, a], drawn
+    per run and parameter. Zero: the plant is the nominal model."""
+
+    inertial: float = _f("1", "a for link masses, link inertias, centres of mass, gripper mass, motor inertias",
+                         check="unit_interval")
+    compliance: float = _f("1", "a for cable stiffness and damping and the target's tether stiffness",
+                           check="unit_interval")
+
+
+@dataclass(frozen=True)
 class Config:
     arm: ArmParams = _f("", "arm")
     transmission: TransmissionParams = _f("", "transmission")
@@ -201,6 +249,9 @@ class Config:
     simulation: SimulationParams = _f("", "simulation")
     impedance: ImpedanceParams = _f("", "impedance")
     controller: ControllerParams = _f("", "controller")
+    sensing: SensingParams = _f("", "sensors (what the robot side measures)")
+    actuation: ActuationParams = _f("", "command delay and torque-constant error")
+    model_error: ModelErrorParams = _f("", "the plant's true parameters against the nominal ones")
     case1: CaseParams = _f("", "Case 1, step")
     case2: CaseParams = _f("", "Case 2, harmonic (quintic) trajectory")
     case: str = _f("", "the case a node runs", choices=CASES)
@@ -398,10 +449,18 @@ def config_dir() -> Path:
 
 def read_params_file(path: str | os.PathLike) -> dict[str, dict]:
     """Read a ROS 2 params file into {node_name: parameters}. Fails with a ConfigError on a
-    missing or malformed file."""
+    missing or malformed file. A file unchanged since it was last read (same size and
+    modification time) is not parsed again: a study loads the same files thousands of times."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"config file {str(p)!r} does not exist")
+    st = p.stat()
+    return copy.deepcopy(_read_params_file(str(p.resolve()), st.st_mtime_ns, st.st_size))
+
+
+@functools.lru_cache(maxsize=64)
+def _read_params_file(path: str, mtime_ns: int, size: int) -> dict[str, dict]:
+    p = Path(path)
     try:
         data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:

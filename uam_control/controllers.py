@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uam_control import kernels as kn
 from uam_control.config import Config
 from uam_control.fractional import FractionalIntegral
 from uam_control.observer import ImpedanceFilter, LinearESO, NominalModel
@@ -48,7 +49,9 @@ def _checked(items) -> list[np.ndarray]:
     runs at 1 kHz)."""
     arrs = []
     for name, v, n in items:
-        a = np.asarray(v, dtype=float)
+        # a fresh, writable, contiguous float64 copy: the compiled kernel sees one array type
+        # whatever the caller holds (a read-only message buffer would compile another variant)
+        a = np.array(v, dtype=float)
         if a.shape != (n,):
             raise ValueError(f"{name} must have {n} elements, got shape {a.shape}")
         arrs.append(a)
@@ -59,35 +62,18 @@ def _checked(items) -> list[np.ndarray]:
     return arrs
 
 
-def _sig(x, beta):
-    return np.sign(x) * np.abs(x) ** beta
-
-
-def _switch(s, phi, layer=None):
-    """sign(s), or sat(s/phi) inside a boundary layer phi > 0. ``layer``: the result of
-    :func:`_switch_layer` for this ``phi``, computed once (the controller's phi is constant)."""
-    m, any_m, phi_safe = _switch_layer(phi) if layer is None else layer
-    out = np.sign(s)
-    if any_m:
-        out = np.where(m, np.clip(s / phi_safe, -1.0, 1.0), out)
-    return out
-
-
-def _switch_layer(phi):
-    """(mask phi > 0, whether any, phi with 1 where there is no layer) for :func:`_switch`."""
-    m = phi > 0
-    return m, bool(np.any(m)), np.where(m, phi, 1.0)
-
-
 class ImpedanceController:
     """Common part: nominal model, impedance filter, redundancy resolution, outputs.
 
     ``step(q, qd, F_e, ref, phi_hat=None)`` returns the motor torque command (3,) and keeps the
-    last internals in ``self.info`` (X_r, u, a_cmd, s, phi_hat ...).
+    last internals in ``self.info`` (X_r, u, a_cmd, s, phi_hat ...). The control law is the
+    compiled :func:`uam_control.kernels.controller_step`; this class validates the inputs,
+    builds the parameter arrays once and holds the state arrays (:meth:`kernel_args`).
     """
 
     name = "base"
     uses_observer = False
+    ALG = -1
 
     def __init__(self, cfg: Config):
         self.cfg = cfg
@@ -99,17 +85,68 @@ class ImpedanceController:
         self.Kn = np.array(ns.stiffness)
         self.Dn = np.array(ns.damping)
         self.tau_max = np.array(cfg.transmission.torque_limit)
-        self.info: dict = {}
-        self.k = 0
+        cp = np.zeros(kn.CP_SIZE)
+        cp[kn.CP_KN:kn.CP_KN + 3] = self.Kn
+        cp[kn.CP_DN:kn.CP_DN + 3] = self.Dn
+        cp[kn.CP_TAUMAX:kn.CP_TAUMAX + 3] = self.tau_max
+        cp[kn.CP_DT] = self.dt
+        cp[kn.CP_IMP_M:kn.CP_IMP_M + 2] = self.impedance.m
+        cp[kn.CP_IMP_B:kn.CP_IMP_B + 2] = self.impedance.b
+        cp[kn.CP_IMP_K:kn.CP_IMP_K + 2] = self.impedance.k
+        cp[kn.CP_DORDER] = 1
+        self.cp = cp
+        self.cs = np.zeros(kn.CS_SIZE)
+        # arrays of the inner loops a controller does not have keep their shapes (one
+        # compiled kernel for all three)
+        self.fr = dict(E=np.zeros((2, 1)), F=np.zeros((2, 1)), B=np.zeros((2, 1)), wss=np.zeros((2, 3)),
+                       wst=np.zeros((2, 1, 3)), L=1, X=np.zeros((2, 3, 1)), hist=np.zeros((2, 4)))
+        self.leso_arrays = (np.zeros((2, 3, 3)), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)))
+        self.leso_z = np.zeros((2, 3))
+        self.leso_y = np.zeros(2)
+        self._ev = np.empty(32)
+        self._work = np.empty(8)
+        self._info = np.zeros(32)
+        self._tau = np.empty(3)
+        self._nophi = np.zeros(2)
+
+    def _prime(self) -> None:
+        """One step on scratch copies of the state: numba loads (or compiles) the control law
+        now, at start-up, not in the first tick of a run. Called by each controller's
+        constructor once its arrays are built."""
+        args = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self.kernel_args())
+        q = np.array([0.0, 0.9, 0.9])
+        z2, z3 = np.zeros(2), np.zeros(3)
+        kn.controller_step(self.ALG, *args, q, z3, z2, z2, z2, z2, q, z2, np.empty(32), np.empty(8),
+                           np.empty(32), np.empty(3))
+
+    @property
+    def k(self) -> int:
+        """Ticks computed since the last reset."""
+        return int(self.cs[kn.CS_K])
 
     def reset(self) -> None:
         self.impedance.reset()
-        self.k = 0
-        self.info = {}
-        self._reset_inner()
+        self.cs[:] = 0.0
+        self.fr["X"][:] = 0.0
+        self.fr["hist"][:] = 0.0
+        self.leso_z[:] = 0.0
+        self.leso_y[:] = 0.0
+        self._info[:] = 0.0
 
-    def _reset_inner(self) -> None:  # pragma: no cover - overridden
-        pass
+    def kernel_args(self) -> tuple:
+        """Parameters and state in the order of :func:`uam_control.kernels.controller_step`
+        (after ``alg``, up to the inputs). The state arrays are this controller's own: a
+        kernel call with them advances this controller."""
+        fr, imp = self.fr, self.impedance
+        return (self.model.vector, self.cp, imp.Ad, imp.Bd, fr["E"], fr["F"], fr["B"], fr["wss"],
+                fr["wst"], fr["L"], *self.leso_arrays,
+                self.cs, imp.state, imp.F_prev, fr["X"], fr["hist"], self.leso_z, self.leso_y)
+
+    def state_snapshot(self) -> list[np.ndarray]:
+        """Copies of every array that evolves inside the controller (for tests)."""
+        imp = self.impedance
+        return [a.copy() for a in (self.cs, imp.state, imp.F_prev, self.fr["X"],
+                                   self.fr["hist"], self.leso_z, self.leso_y)]
 
     def step(self, q, qd, F_e, ref: Reference, phi_hat=None) -> np.ndarray:
         """One control period. Every input is checked before any state changes: a bad input
@@ -119,35 +156,27 @@ class ImpedanceController:
                  ("Xd_d", ref.Xd_d, 2), ("Xdd_d", ref.Xdd_d, 2), ("q_d", ref.q_d, 3)]
         if phi_hat is not None:
             items.append(("phi_hat", phi_hat, 2))
+        elif self.uses_observer:
+            raise ValueError(f"{self.name}: needs the observer's estimate phi_hat")
         arrs = _checked(items)
-        q, qd, F_e = arrs[:3]
-        ref = Reference(*arrs[3:7])
-        if phi_hat is not None:
-            phi_hat = arrs[7]
-        ev = self.model.evaluate(q, qd)
-        if not np.all(np.isfinite(ev["Lam"])):
-            raise ValueError(f"singular arm configuration q = {q.tolist()}: M_x is not finite")
-        J, Lam = ev["J"], ev["Lam"]
-        X, Xd = ev["X"], ev["Xd"]
-        dX, dXd, dXdd = self.impedance.step(F_e)
-        X_r = ref.X_d - dX
-        Xd_r = ref.Xd_d - dXd
-        Xdd_r = ref.Xdd_d - dXdd
-        a_cmd = self._inner(X, Xd, X_r, Xd_r, Xdd_r, ev, phi_hat)
-        u = Lam @ a_cmd
-        JbarT = Lam @ ev["JMinv"]                       # Jbar^T = M_x J M_c^-1, (2, 3)
-        tau0 = self.Kn * (ref.q_d - q) - self.Dn * qd
-        tau = J.T @ u + tau0 - J.T @ (JbarT @ tau0)
-        self.info.update(X=X, Xd=Xd, X_r=X_r, Xd_r=Xd_r, u=u, a_cmd=a_cmd, tau=tau)
-        self._after(q, tau, ev)
-        self.k += 1
-        return tau
+        phi = arrs[7] if phi_hat is not None else self._nophi
+        status = kn.controller_step(self.ALG, *self.kernel_args(), *arrs[:7], phi, self._ev, self._work,
+                                    self._info, self._tau)
+        if status != 0:
+            raise ValueError(f"singular arm configuration q = {arrs[0].tolist()}: M_x is not finite")
+        return self._tau.copy()
 
-    def _after(self, q, tau, ev) -> None:
-        pass
-
-    def _inner(self, X, Xd, X_r, Xd_r, Xdd_r, ev, phi_hat):  # pragma: no cover
-        raise NotImplementedError
+    @property
+    def info(self) -> dict:
+        """The internals of the last step: X, Xd, X_r, Xd_r, u, a_cmd, s, e, w_hat, phi_hat (2,),
+        tau (3,)."""
+        i = self._info
+        if self.k == 0:
+            return {}
+        names = (("X", kn.IN_X, 2), ("Xd", kn.IN_XD, 2), ("X_r", kn.IN_XR, 2), ("Xd_r", kn.IN_XDR, 2),
+                 ("u", kn.IN_U, 2), ("a_cmd", kn.IN_ACMD, 2), ("tau", kn.IN_TAU, 3), ("s", kn.IN_S, 2),
+                 ("e", kn.IN_E, 2), ("w_hat", kn.IN_WHAT, 2), ("phi_hat", kn.IN_PHIHAT, 2))
+        return {n: i[o:o + m].copy() for n, o, m in names}
 
 
 class FONTSM(ImpedanceController):
@@ -155,6 +184,7 @@ class FONTSM(ImpedanceController):
 
     name = "fontsm"
     section = "fontsm"
+    ALG = kn.ALG_FONTSM
 
     def __init__(self, cfg: Config):
         super().__init__(cfg)
@@ -166,34 +196,27 @@ class FONTSM(ImpedanceController):
         self.eta = np.array(p.eta)
         self.h = np.array(p.h)
         self.phi = np.array(p.boundary_layer)
-        self._layer = _switch_layer(self.phi)
         self.caputo = p.fractional_derivative == "caputo"
-        # one operator per axis: the orders may differ between x and z
+        # one operator per axis: the orders may differ between x and z; the compiled step
+        # runs on one state layout for both (the shorter exponential sum padded with zeros)
         self.frac = [FractionalIntegral(1.0 - r, self.dt) for r in self.r]
-        self._reset_inner()
-
-    def _reset_inner(self) -> None:
-        for f in self.frac:
-            f.reset()
-
-    def _disturbance(self, ev, phi_hat):
-        return np.zeros(2)
-
-    def _inner(self, X, Xd, X_r, Xd_r, Xdd_r, ev, phi_hat):
-        e = X_r - X
-        ed = Xd_r - Xd
-        g = _sig(e, self.beta)
-        I = np.empty(2)
-        D = np.empty(2)
-        for i, f in enumerate(self.frac):
-            I[i] = f.step(g[i:i + 1])[0]          # shape (1,): the operator's own shape
-            D[i] = f.derivative_caputo()[0] if self.caputo else f.derivative_rl()[0]
-        s = ed + self.kf * I                                        # eq. (24)
-        w_hat = self._disturbance(ev, phi_hat)
-        a_eq = Xdd_r + self.kf * D + w_hat                          # eq. (26) / M_x
-        a_sw = self.eta * _switch(s, self.phi, self._layer) + self.h * s         # eq. (27) / M_x
-        self.info.update(s=s, e=e, w_hat=w_hat, phi_hat=ev["Lam"] @ w_hat)
-        return a_eq + a_sw
+        K = max(f.n_terms for f in self.frac)
+        parts = [f.kernel_arrays(K) for f in self.frac]
+        E, F, B, wss, wst = (np.ascontiguousarray(np.stack(a)) for a in zip(*parts))
+        L = self.frac[0].window_steps
+        self.fr = dict(E=E, F=F, B=B, wss=wss, wst=wst, L=L, X=np.zeros((2, wss.shape[1], 1)),
+                       hist=np.zeros((2, 4)))
+        cp = self.cp
+        cp[kn.CP_K:kn.CP_K + 2] = self.kf
+        cp[kn.CP_BETA:kn.CP_BETA + 2] = self.beta
+        cp[kn.CP_ETA:kn.CP_ETA + 2] = self.eta
+        cp[kn.CP_H:kn.CP_H + 2] = self.h
+        cp[kn.CP_PHI:kn.CP_PHI + 2] = self.phi
+        cp[kn.CP_CAPUTO] = 1.0 if self.caputo else 0.0
+        cp[kn.CP_DORDER] = 2 if p.fractional_difference == "bdf2" else 1
+        self._prime()
+        cp[kn.CP_MU:kn.CP_MU + 2] = [f.order for f in self.frac]
+        cp[kn.CP_CAPSCALE:kn.CP_CAPSCALE + 2] = [f._cap_scale for f in self.frac]
 
 
 class FONTSM_DOB(FONTSM):
@@ -202,46 +225,26 @@ class FONTSM_DOB(FONTSM):
     name = "fontsm_dob"
     section = "fontsm_dob"
     uses_observer = True
-
-    def _disturbance(self, ev, phi_hat):
-        if phi_hat is None:
-            raise ValueError("FONTSM-DOB needs the observer's estimate phi_hat")
-        # Phi_hat arrives in force units (N); the inner loop works in accelerations.
-        return np.linalg.solve(ev["Lam"], np.asarray(phi_hat, dtype=float))
+    ALG = kn.ALG_FONTSM_DOB
 
 
 class PDLESO(ImpedanceController):
     """PD control on LESO states with disturbance cancellation (bandwidth parametrisation)."""
 
     name = "pd_leso"
+    ALG = kn.ALG_PD_LESO
 
     def __init__(self, cfg: Config):
         super().__init__(cfg)
         p = cfg.controller.pd_leso
         self.wc = np.array(p.omega_c)
         self.leso = LinearESO(p.omega_o, self.dt)
-        self._reset_inner()
-
-    def _reset_inner(self) -> None:
-        self._a_prev = np.zeros(2)
-        self._started = False
-
-    def _inner(self, X, Xd, X_r, Xd_r, Xdd_r, ev, phi_hat):
-        if not self._started:
-            self.leso.reset(X)
-            z = self.leso.z.copy()
-            self._started = True
-        else:
-            z = self.leso.step(X, self._a_prev)
-        kp, kd = self.wc ** 2, 2 * self.wc
-        a = Xdd_r + kp * (X_r - z[:, 0]) + kd * (Xd_r - z[:, 1]) - z[:, 2]
-        w_hat = -z[:, 2]
-        self.info.update(s=np.zeros(2), e=X_r - X, w_hat=w_hat, phi_hat=ev["Lam"] @ w_hat)
-        return a
-
-    def _after(self, q, tau, ev) -> None:
-        sat = self.tau_max * np.tanh(tau / self.tau_max)
-        self._a_prev = ev["JMinv"] @ sat
+        self.leso_arrays = (self.leso.Phi, self.leso.G_a, self.leso.G_y0, self.leso.G_dy)
+        # the controller's LESO state is the LinearESO's own
+        self.leso_z = self.leso.z
+        self.leso_y = self.leso._y_prev
+        self.cp[kn.CP_WC:kn.CP_WC + 2] = self.wc
+        self._prime()
 
 
 ALGORITHMS = {"fontsm_dob": FONTSM_DOB, "fontsm": FONTSM, "pd_leso": PDLESO}

@@ -54,6 +54,8 @@ from numbers import Real
 
 import numpy as np
 
+from uam_control import kernels as kn
+
 __all__ = [
     "FractionalIntegral",
     "FullMemoryIntegral",
@@ -236,13 +238,6 @@ def _weights_a(mu, n):
     return out
 
 
-def _power_step(mu, k):
-    """``k^mu - (k-1)^mu`` for integer ``k >= 1`` without cancellation."""
-    if k <= 1:
-        return 1.0 if k == 1 else 0.0
-    return -(k ** mu) * math.expm1(mu * math.log1p(-1.0 / k))
-
-
 # ----------------------------------------------------------------------------
 # sum-of-exponentials approximation of the kernel
 # ----------------------------------------------------------------------------
@@ -334,6 +329,7 @@ class _FractionalBase:
         self._g0 = np.zeros(self.channels)
         self._value = np.zeros(self.channels)
         self._previous = np.zeros(self.channels)
+        self._previous2 = np.zeros(self.channels)
 
     def _reshape(self, g, x):
         if x.size != self.channels:
@@ -368,8 +364,24 @@ class _FractionalBase:
         """ndarray (channels,) : the result before it, ``I_{k-1}`` (zeros if k < 1)."""
         return self._previous.copy()
 
-    def derivative_rl(self):
-        """Backward difference ``(I_k - I_{k-1}) / dt``: the RL derivative of order ``1 - order``.
+    def _derivative(self, caputo, order):
+        if order not in (1, 2):
+            raise ValueError(f"order = {order!r}: must be 1 (backward difference) or 2 (BDF2)")
+        if self._k < 1:
+            return self._zero.copy()
+        return np.array([kn.frac_derivative(self._value[c], self._previous[c], self._previous2[c],
+                                            self._g0[c], self.order, self.dt, self._cap_scale, self._k,
+                                            caputo, order) for c in range(self.channels)])
+
+    def derivative_rl(self, order=1):
+        """The RL derivative of order ``1 - order`` at t_k, from the integral's samples.
+
+        Parameters
+        ----------
+        order : 1 or 2
+            1: the backward difference ``(I_k - I_{k-1}) / dt``; 2: the second-order backward
+            difference ``(3 I_k - 4 I_{k-1} + I_{k-2}) / (2 dt)`` (from k = 2; first order at
+            k = 1). The compiled :func:`uam_control.kernels.frac_derivative`.
 
         Returns
         -------
@@ -380,21 +392,20 @@ class _FractionalBase:
 
         Notes
         -----
-        It is the exact mean of ``d/dt I^mu g`` over ``[t_{k-1}, t_k]``
-        (for the piecewise-linear ``g``), hence lies between the extreme
-        values of the derivative on that interval: a first-order
+        The backward difference is the exact mean of ``d/dt I^mu g`` over
+        ``[t_{k-1}, t_k]`` (for the piecewise-linear ``g``): a first-order
         approximation of the derivative at ``t_k`` (error about
-        ``dt/2 * |d^2/dt^2 I^mu g|``) and second-order at ``t_k - dt/2``.
+        ``dt/2 * |d^2/dt^2 I^mu g|``) and second-order at ``t_k - dt/2``. The
+        BDF2 difference is second order at ``t_k`` itself for smooth ``I^mu g``
+        (error about ``dt^2/3 * |d^3/dt^3 I^mu g|``).
         """
-        if self._k < 1:
-            return self._zero.copy()
-        return (self._value - self._previous) / self.dt
+        return self._derivative(False, order)
 
-    def derivative_caputo(self):
-        """Caputo derivative of order ``1 - order``: backward difference of ``I^mu (g - g_0)``.
+    def derivative_caputo(self, order=1):
+        """Caputo derivative of order ``1 - order``: the difference of ``I^mu (g - g_0)``.
 
-        Equals :meth:`derivative_rl` minus the exact discrete difference of
-        ``I^mu`` applied to the constant ``g_0``:
+        Equals :meth:`derivative_rl` minus the same difference applied exactly to
+        ``I^mu g_0 = g_0 t^mu / Gamma(1 + mu)``; for ``order = 1`` that is
         ``g_0 (t_k^mu - t_{k-1}^mu) / (Gamma(1 + mu) dt)``.
 
         Returns
@@ -404,10 +415,7 @@ class _FractionalBase:
             the first step).  Same approximation properties as
             :meth:`derivative_rl` (the constant part is removed exactly).
         """
-        if self._k < 1:
-            return self._zero.copy()
-        corr = self._cap_scale * _power_step(self.order, self._k)
-        return (self._value - self._previous) / self.dt - self._g0 * corr
+        return self._derivative(True, order)
 
 
 class FractionalIntegral(_FractionalBase):
@@ -519,6 +527,7 @@ class FractionalIntegral(_FractionalBase):
         M[np.arange(K, N - 1), np.arange(K + 1, N)] = 1.0
         self._M = M
         self._Bcol = B[:, None].copy()
+        self._E, self._F, self._B = E.copy(), F.copy(), B.copy()
 
         # output weights over X (units of g * s^mu)
         sc = self._scale
@@ -538,7 +547,6 @@ class FractionalIntegral(_FractionalBase):
 
         self._K, self._L = K, L
         self._X = np.zeros((N, self.channels))
-        self._Xn = np.zeros((N, self.channels))
         self._horizon_steps = int(math.floor(hz / dt + 1e-9))
         self.reset()
 
@@ -556,7 +564,6 @@ class FractionalIntegral(_FractionalBase):
         """Forget all samples (state to zero; the next sample is ``t = 0``)."""
         self._reset_common()
         self._X.fill(0.0)
-        self._Xn.fill(0.0)
         self._warned = False
 
     def step(self, g):
@@ -579,30 +586,41 @@ class FractionalIntegral(_FractionalBase):
             Wrong shape, or a non-finite sample / result; the state is then
             left unchanged (the step is not taken).
         """
-        x = np.asarray(g, dtype=float)
+        x = np.array(g, dtype=float)
         if x.shape != self._shape:
             x = self._reshape(g, x)
         n = self._k + 1
-        Xn = self._Xn
-        np.dot(self._M, self._X, out=Xn)
-        Xn[-1] = x
-        if n >= self._L:
-            if n == self._L:  # history starts: shifted state at m = 0 is -B g_0
-                np.multiply(self._Bcol, -self._g0, out=Xn[:self._K])
-            out = np.dot(self._wss, Xn)
-            if n > self._horizon_steps and not self._warned:
-                self._warn_horizon(n)
-        else:
-            out = np.dot(self._wst[n], Xn)
-        if not all(map(math.isfinite, out.tolist())):
-            raise ValueError(f"g = {g!r} gives a non-finite result; the step was not taken")
         if n == 0:
-            self._g0 = x.copy()
-        self._X, self._Xn = Xn, self._X
+            g0 = x.copy()
+        else:
+            g0 = self._g0
+        saved = self._X.copy()
+        out = np.empty(self.channels)
+        kn.frac_step(self._X, self._E, self._F, self._B, self._wss, self._wst, self._L, n, x, g0, out)
+        if not all(map(math.isfinite, out.tolist())):
+            self._X[:] = saved
+            raise ValueError(f"g = {g!r} gives a non-finite result; the step was not taken")
+        if n >= self._L and n > self._horizon_steps and not self._warned:
+            self._warn_horizon(n)
+        self._g0 = g0
+        self._previous2 = self._previous
         self._previous = self._value
         self._value = out
         self._k = n
         return out.copy()
+
+    def kernel_arrays(self, n_terms: int):
+        """(E, F, B, wss, wst) of the compiled step, with the exponential part padded at the
+        front to ``n_terms >= self.n_terms`` terms of weight zero (operators of different
+        orders then share one state layout; the padding rows stay exactly zero)."""
+        pad = int(n_terms) - self._K
+        if pad < 0:
+            raise ValueError(f"n_terms = {n_terms} < {self._K} terms of this operator")
+        z = np.zeros(pad)
+        E, F, B = (np.concatenate([z, a]) for a in (self._E, self._F, self._B))
+        wss = np.concatenate([z, self._wss])
+        wst = np.concatenate([np.zeros((self._L, pad)), self._wst], axis=1)
+        return E, F, B, wss, np.ascontiguousarray(wst)
 
     def _warn_horizon(self, n):
         self._warned = True
@@ -617,7 +635,7 @@ class FractionalIntegral(_FractionalBase):
         -------
         int
         """
-        arrs = (self._X, self._Xn, self._M, self._Bcol, self._wss, self._wst, self._s, self._w,
+        arrs = (self._X, self._E, self._F, self._B, self._Bcol, self._wss, self._wst, self._s, self._w,
                 self._g0, self._value, self._previous, self._zero)
         return int(sum(a.nbytes for a in arrs))
 
@@ -679,6 +697,7 @@ class FullMemoryIntegral(_FractionalBase):
             out = cr @ self._g[1:n + 1]
             out += self._a[n] * self._g[0]
             out *= self._scale
+        self._previous2 = self._previous
         self._previous = self._value
         self._value = out
         self._k = n

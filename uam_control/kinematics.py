@@ -5,7 +5,7 @@ inverse solution is taken with the right pseudo-inverse ``J^+ = J^T (J J^T)^-1``
 null-space term ``(I - J^+ J) P``. Section 4, eq. (35): the workspace by Monte Carlo sampling
 of the joint angles.
 
-Everything here works on a :class:`uam_sim.arm.ArmModel` (``fk``, ``jacobian``, ``base``,
+Everything here works on a :class:`uam_control.arm.ArmModel` (``fk``, ``jacobian``, ``base``,
 ``reach``, ``q_lower``, ``q_upper``) in SI units: positions [x, z] in m in the body frame
 (x forward, z down), joint angles in rad.
 """
@@ -50,7 +50,7 @@ def _fmt(v) -> str:
 def _effective_lengths(model) -> np.ndarray:
     """Lengths of the three segments from joint to joint and joint 3 to the gripper point.
 
-    The tool lies along link 3 (see :mod:`uam_sim.arm`), so the last segment is a3 + tool.
+    The tool lies along link 3 (see :mod:`uam_control.arm`), so the last segment is a3 + tool.
     """
     a = np.asarray(model.a, dtype=float).copy()
     a[-1] += float(model.tool)
@@ -284,7 +284,7 @@ def solve_ik(model, target, q_seed, *, q_rest=None, tol: float = 1e-10, max_iter
 
     Parameters
     ----------
-    model : uam_sim.arm.ArmModel
+    model : uam_control.arm.ArmModel
         The arm (``fk``, ``jacobian``, ``base``, ``reach``, ``q_lower``, ``q_upper``).
     target : array_like (2,)
         Gripper point [x, z] in the body frame (m).
@@ -337,7 +337,7 @@ def workspace_monte_carlo(model, n: int = 1000, seed: int = 0):
 
     Parameters
     ----------
-    model : uam_sim.arm.ArmModel
+    model : uam_control.arm.ArmModel
     n : int
         Number of samples (the paper uses 1000).
     seed : int

@@ -20,7 +20,8 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from uam_sim.arm import ArmModel, FastArm, solve_sym3
+from uam_control import kernels as kn
+from uam_control.arm import ArmModel, arm_vector
 
 
 def task_inertia(M: np.ndarray, J: np.ndarray) -> np.ndarray:
@@ -33,31 +34,20 @@ class NominalModel:
 
     def __init__(self, arm_params, motor_inertia):
         self.arm = ArmModel(arm_params, extra_joint_inertia=motor_inertia)
-        self._fast = FastArm(self.arm)
-        self._last = (None, None)
+        self.vector = arm_vector(self.arm)
 
     def evaluate(self, q, qd) -> dict:
-        """Everything a controller or observer needs at (q, qd), one pass: M (3, 3), J (2, 3),
-        Lam = M_x (2, 2), JMinv = J M^-1 (2, 3), X (2,), Xd (2,).
-
-        The last evaluation is kept: an observer and a controller that share this model
-        (in-process simulation) evaluate the same (q, qd) once per tick. The arrays of the
-        returned dict are shared with the next caller at the same (q, qd): read them only."""
-        q0, q1, q2 = (float(v) for v in q)
-        w0, w1, w2 = (float(v) for v in qd)
-        key = (q0, q1, q2, w0, w1, w2)
-        if self._last[0] == key:
-            return self._last[1]
-        Mv, _, X, Xd, Jv, _ = self._fast.terms(q0, q1, q2, w0, w1, w2, 0.0, 0.0)
-        M = np.array([[Mv[0], Mv[1], Mv[2]], [Mv[1], Mv[3], Mv[4]], [Mv[2], Mv[4], Mv[5]]])
-        J = np.array([Jv[:3], Jv[3:]])
-        JMinv = np.array([solve_sym3(Mv, *Jv[:3]), solve_sym3(Mv, *Jv[3:])])  # rows of J M^-1
-        A = JMinv @ J.T                                  # J M^-1 J^T, symmetric 2x2
-        det = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
-        Lam = np.array([[A[1, 1], -A[0, 1]], [-A[1, 0], A[0, 0]]]) / det
-        ev = {"M": M, "J": J, "Lam": Lam, "JMinv": JMinv, "X": np.array(X), "Xd": np.array(Xd)}
-        self._last = (key, ev)
-        return ev
+        """Everything a controller or observer needs at (q, qd), one pass of the compiled
+        :func:`uam_control.kernels.nominal_eval`: M (3, 3), J (2, 3), Lam = M_x (2, 2),
+        JMinv = J M^-1 (2, 3), X (2,), Xd (2,)."""
+        ev = np.empty(kn.EV_SIZE)
+        kn.nominal_eval(self.vector, np.array(q, dtype=float), np.array(qd, dtype=float), ev)
+        m = ev[kn.EV_M:kn.EV_M + 6]
+        M = np.array([[m[0], m[1], m[2]], [m[1], m[3], m[4]], [m[2], m[4], m[5]]])
+        return {"M": M, "J": ev[kn.EV_J:kn.EV_J + 6].reshape(2, 3).copy(),
+                "Lam": ev[kn.EV_LAM:kn.EV_LAM + 4].reshape(2, 2).copy(),
+                "JMinv": ev[kn.EV_JMINV:kn.EV_JMINV + 6].reshape(2, 3).copy(),
+                "X": ev[kn.EV_X:kn.EV_X + 2].copy(), "Xd": ev[kn.EV_XD:kn.EV_XD + 2].copy()}
 
     def applied_acceleration(self, q, tau_applied) -> np.ndarray:
         """a_u = J M_c^-1 tau (2,), the task acceleration of a torque on the nominal model."""
@@ -81,7 +71,9 @@ class DisturbanceObserver:
     For constant w and an exact velocity increment x2_k - x2_{k-1} = dt (a_{k-1} - w), the
     auxiliary form gives e_k = exp(-l dt) e_{k-1}: the continuous rate at the samples. The
     auxiliary form needs only velocities (what a robot has); the paper form needs an
-    accelerometer (the plant publishes the gripper acceleration).
+    accelerometer (the plant publishes the gripper acceleration). The update is the compiled
+    :func:`uam_control.kernels.observer_step`; this class validates the samples and holds the
+    state (``state``, layout ``kernels.OB_*``).
 
     Parameters
     ----------
@@ -89,7 +81,8 @@ class DisturbanceObserver:
     gain : (2,) 1/s, observer gain l per axis.
     dt : s
     form : 'auxiliary' or 'paper'
-    tau_max : (3,) N m, the saturation the observer applies to the commanded torque.
+    tau_max : (3,) N m, the saturation the observer applies to the commanded torque
+        (None: the torque is taken as applied).
     """
 
     def __init__(self, model: NominalModel, gain, dt: float, form: str = "auxiliary", tau_max=None):
@@ -100,13 +93,38 @@ class DisturbanceObserver:
         self.dt = float(dt)
         self.form = form
         self.tau_max = None if tau_max is None else np.asarray(tau_max, dtype=float)
+        # no saturation: a limit so large that tanh(tau / limit) = tau / limit to rounding
+        self._limit = np.full(3, 1e150) if self.tau_max is None else self.tau_max.copy()
         self.gamma = 1.0 - np.exp(-self.l * self.dt)
+        self.state = np.zeros(kn.OB_SIZE)
+        self._ev = np.empty(kn.EV_SIZE)
+        self._out = np.empty(4)
         self.reset()
+        self._prime()
+
+    def _prime(self) -> None:
+        """Call the kernels once on scratch state: numba loads (or compiles) them now, at
+        start-up, not in the first tick of a run."""
+        st = self.state.copy()
+        q = np.array([0.0, 0.9, 0.9])
+        kn.observer_step(self.model.vector, self.gamma, self.dt, self.form == "paper", st, q, np.zeros(3),
+                         np.zeros(2), self._ev, self._out)
+        kn.observer_command(self._limit, st, np.zeros(3))
 
     def reset(self) -> None:
-        self.w_hat = np.zeros(2)
-        self.z = None
-        self._a_prev = None
+        self.state[:] = 0.0
+
+    @property
+    def w_hat(self) -> np.ndarray:
+        return self.state[kn.OB_W:kn.OB_W + 2].copy()
+
+    @property
+    def z(self) -> np.ndarray:
+        return self.state[kn.OB_Z:kn.OB_Z + 2].copy()
+
+    @property
+    def _a_prev(self):
+        return self.state[kn.OB_A:kn.OB_A + 2].copy() if self.state[kn.OB_HAS_A] else None
 
     def saturate(self, tau):
         if self.tau_max is None:
@@ -119,36 +137,33 @@ class DisturbanceObserver:
         Call :meth:`command` after each control step with the torque commanded for the next
         period (the observer applies the saturation model itself).
         """
-        q = np.asarray(q, dtype=float)
-        qd = np.asarray(qd, dtype=float)
+        q = np.array(q, dtype=float)      # writable contiguous copies (one kernel variant)
+        qd = np.array(qd, dtype=float)
         if q.shape != (3,) or qd.shape != (3,) or not all(map(math.isfinite, q.tolist() + qd.tolist())):
             raise ValueError(f"observer: q and qd must be 3 finite numbers, got {q.tolist()}, {qd.tolist()}")
-        if self.form == "paper" and self._a_prev is not None:
+        paper = self.form == "paper"
+        if paper and self.state[kn.OB_HAS_A]:
             if Xdd is None or np.shape(Xdd) != (2,) or not np.all(np.isfinite(Xdd)):
                 raise ValueError(f"observer: the paper form needs a finite acceleration Xdd (2,), got {Xdd!r}")
-        ev = self.model.evaluate(q, qd)
-        x2 = ev["Xd"]
-        if self._a_prev is not None:
-            g = self.gamma
-            if self.form == "auxiliary":
-                self.z = self.z + g * (self._a_prev - self.w_hat)
-                self.w_hat = self.z - (g / self.dt) * x2
-            else:
-                if Xdd is None:
-                    raise ValueError("the paper-form observer needs the measured acceleration Xdd")
-                self.w_hat = (1.0 - g) * self.w_hat + g * (self._a_prev - np.asarray(Xdd, dtype=float))
-        if self.z is None or self._a_prev is None:
-            self.z = self.w_hat + (self.gamma / self.dt) * x2
-        self._ev = ev
-        return self.w_hat.copy(), ev["Lam"] @ self.w_hat
+        xdd = np.zeros(2) if Xdd is None else np.array(Xdd, dtype=float)
+        if not kn.observer_step(self.model.vector, self.gamma, self.dt, paper, self.state, q, qd, xdd,
+                                self._ev, self._out):
+            raise ValueError(f"observer: singular arm configuration q = {q.tolist()}: M_x is not finite")
+        return self._out[0:2].copy(), self._out[2:4].copy()
 
     def command(self, tau_cmd) -> None:
         """Record the torque commanded for the period that starts now (at the last state)."""
-        tau_cmd = np.asarray(tau_cmd, dtype=float)
+        tau_cmd = np.array(tau_cmd, dtype=float)
         if tau_cmd.shape != (3,) or not all(map(math.isfinite, tau_cmd.tolist())):
             raise ValueError(f"observer: tau must be 3 finite numbers, got {tau_cmd.tolist()}")
-        ev = self._ev
-        self._a_prev = ev["JMinv"] @ self.saturate(tau_cmd)
+        kn.observer_command(self._limit, self.state, tau_cmd)
+
+
+def make_observer(cfg, model: NominalModel | None = None) -> DisturbanceObserver:
+    """The observer of ``cfg`` (controller.dob) on the nominal model (``model``, or a new one)."""
+    model = model or NominalModel(cfg.arm, cfg.transmission.motor_inertia)
+    d = cfg.controller.dob
+    return DisturbanceObserver(model, d.gain, cfg.simulation.dt, d.form, cfg.transmission.torque_limit)
 
 
 class LinearESO:
@@ -168,6 +183,11 @@ class LinearESO:
         self.wo = np.asarray(omega_o, dtype=float)
         self.dt = float(dt)
         self._mats = [self._discretise(w, self.dt) for w in self.wo]
+        # stacked per axis for the compiled step (uam_control.kernels.leso_step)
+        self.Phi, self.G_a, self.G_y0, self.G_dy = (np.ascontiguousarray(np.stack(m))
+                                                    for m in zip(*self._mats))
+        self.z = np.zeros((2, 3))
+        self._y_prev = np.zeros(2)
         self.reset(np.zeros(2))
 
     @staticmethod
@@ -195,19 +215,17 @@ class LinearESO:
 
     def reset(self, y0, v0=None) -> None:
         y0 = np.asarray(y0, dtype=float)
-        self.z = np.zeros((2, 3))
+        self.z[:] = 0.0
         self.z[:, 0] = y0
         if v0 is not None:
             self.z[:, 1] = v0
-        self._y_prev = y0.copy()
+        self._y_prev[:] = y0
 
     def step(self, y, a_prev) -> np.ndarray:
         """Advance one period with a_u = a_prev held and y moving from the last sample to ``y``.
         Returns z (2, 3): [position, velocity, total disturbance] per axis."""
-        y = np.asarray(y, dtype=float)
-        for i, (Phi, Ga, Gy0, Gdy) in enumerate(self._mats):
-            self.z[i] = Phi @ self.z[i] + Ga * a_prev[i] + Gy0 * self._y_prev[i] + Gdy * (y[i] - self._y_prev[i])
-        self._y_prev = y.copy()
+        kn.leso_step(self.Phi, self.G_a, self.G_y0, self.G_dy, self.z, self._y_prev,
+                     np.array(y, dtype=float), np.array(a_prev, dtype=float))
         return self.z.copy()
 
 
@@ -228,24 +246,27 @@ class ImpedanceFilter:
         self.b = np.asarray(damping, dtype=float)
         self.k = np.asarray(stiffness, dtype=float)
         self.dt = float(dt)
-        self._mats = []
-        for m, b, k in zip(self.m, self.b, self.k):
+        self.Ad = np.zeros((2, 2, 2))
+        self.Bd = np.zeros((2, 2))
+        for i, (m, b, k) in enumerate(zip(self.m, self.b, self.k)):
             A = np.array([[0.0, 1.0, 0.0], [-k / m, -b / m, 1.0 / m], [0.0, 0.0, 0.0]])
             E = expm(A * dt)
-            self._mats.append((E[:2, :2], E[:2, 2]))
+            self.Ad[i], self.Bd[i] = E[:2, :2], E[:2, 2]
+        self.state = np.zeros((2, 2))  # per axis [dX, dX']
+        self.F_prev = np.zeros(2)
+        self.started = False
+        self._out = np.empty(6)
         self.reset()
 
     def reset(self) -> None:
-        self.state = np.zeros((2, 2))  # per axis [dX, dX']
-        self._F_prev = None
+        self.state[:] = 0.0
+        self.F_prev[:] = 0.0
+        self.started = False
 
     def step(self, F_e):
-        """Returns (dX, dXd, dXdd), each (2,)."""
-        F_e = np.asarray(F_e, dtype=float)
-        if self._F_prev is not None:
-            for i, (Ad, Bd) in enumerate(self._mats):
-                self.state[i] = Ad @ self.state[i] + Bd * self._F_prev[i]
-        self._F_prev = F_e.copy()
-        dX, dXd = self.state[:, 0].copy(), self.state[:, 1].copy()
-        dXdd = (F_e - self.b * dXd - self.k * dX) / self.m
-        return dX, dXd, dXdd
+        """Returns (dX, dXd, dXdd), each (2,) (the compiled :func:`uam_control.kernels.impedance_step`)."""
+        o = self._out
+        kn.impedance_step(self.Ad, self.Bd, self.m, self.b, self.k, self.state, self.F_prev, self.started,
+                          np.array(F_e, dtype=float), o)
+        self.started = True
+        return o[0:2].copy(), o[2:4].copy(), o[4:6].copy()

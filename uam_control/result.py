@@ -57,6 +57,11 @@ class SimResult:
         Sliding variable (FONTSM family) or zeros.
     meta : dict
         Free-form metadata (parameters, seed, version).
+    q_meas, qdot_meas : (N, 3), F_e_meas : (N, 2), optional
+        What the sensors reported (config ``sensing``), where it differs from the truth
+        above: the controller and the observer saw these; every other field is the plant's
+        true signal (X, q, F_e ...) or the controller's own (Xr, u, tau ...). None when not
+        recorded.
     """
 
     case: str
@@ -79,6 +84,9 @@ class SimResult:
     phi_hat: np.ndarray
     s: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    q_meas: np.ndarray | None = None
+    qdot_meas: np.ndarray | None = None
+    F_e_meas: np.ndarray | None = None
 
     @property
     def dt(self) -> float:
@@ -94,7 +102,12 @@ class SimResult:
         "qdot", "theta", "q_ref", "disturbance", "base_accel", "phi_hat", "s",
     )
 
+    MEASURED_FIELDS = ("q_meas", "qdot_meas", "F_e_meas")
+
     def slice(self, start: int, stop: int | None = None) -> "SimResult":
         """A copy restricted to samples ``start:stop``."""
         kw = {k: getattr(self, k)[start:stop] for k in self.ARRAY_FIELDS}
+        for k in self.MEASURED_FIELDS:
+            v = getattr(self, k)
+            kw[k] = None if v is None else v[start:stop]
         return SimResult(case=self.case, controller=self.controller, meta=dict(self.meta), **kw)

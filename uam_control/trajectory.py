@@ -10,16 +10,18 @@
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from uam_sim.arm import FastArm
+from uam_control.arm import ArmModel, FastArm
 
+from uam_control.kernels import task_motion
 from uam_control.kinematics import UnreachableTargetError, solve_ik
 
-__all__ = ["QuinticTrajectory", "PlanSample", "CartesianPlan", "plan_case"]
+__all__ = ["QuinticTrajectory", "PlanSample", "CartesianPlan", "plan_case", "case_plan", "n_ticks"]
 
 
 def _vec(name: str, v, n: int | None) -> np.ndarray:
@@ -162,7 +164,7 @@ class CartesianPlan:
 
     Parameters
     ----------
-    model : uam_sim.arm.ArmModel
+    model : uam_control.arm.ArmModel
     kind : {'quintic', 'step'}
     q_start : array_like (3,)
         Initial joint angles of the plant (IK of the case's start point).
@@ -225,19 +227,12 @@ class CartesianPlan:
                 t=t.copy(),
                 X_d=np.tile(self.X_goal, (K, 1)), Xd_d=np.zeros((K, 2)), Xdd_d=np.zeros((K, 2)),
                 q_d=np.tile(self.q_goal, (K, 1)), qd_d=np.zeros((K, 3)), qdd_d=np.zeros((K, 3)))
-        q, qd, qdd = self.joint_trajectory.sample(t)
+        q, qd, qdd = (np.ascontiguousarray(a) for a in self.joint_trajectory.sample(t))
         X = np.empty((K, 2))
         Xd = np.empty((K, 2))
         Xdd = np.empty((K, 2))
-        fast = self._fast
-        for k in range(K):
-            # the gripper point's X, J and Jdot qd in one pure-float pass (uam_sim.arm.FastArm)
-            _, _, Xk, Xdk, Jv, Jdqd = fast.terms(*q[k].tolist(), *qd[k].tolist(), 0.0, 0.0)
-            a0, a1, a2 = qdd[k].tolist()
-            X[k] = Xk
-            Xd[k] = Xdk
-            Xdd[k] = (Jv[0] * a0 + Jv[1] * a1 + Jv[2] * a2 + Jdqd[0],
-                      Jv[3] * a0 + Jv[4] * a1 + Jv[5] * a2 + Jdqd[1])
+        # the gripper point's X, J qd and J qdd + Jdot qd, compiled (uam_control.kernels)
+        task_motion(self._fast.vector, q, qd, qdd, X, Xd, Xdd)
         return PlanSample(t=t.copy(), X_d=X, Xd_d=Xd, Xdd_d=Xdd, q_d=q, qd_d=qd, qdd_d=qdd)
 
     def sample(self, t) -> PlanSample:
@@ -302,3 +297,23 @@ def plan_case(model, case_params, name: str | None = None) -> CartesianPlan:
     goal = None if case_params.kind == "quintic" else case_params.goal
     return CartesianPlan(model, case_params.kind, q_start, q_goal, case_params.duration,
                          move_time=case_params.move_time, goal=goal)
+
+
+def n_ticks(cfg, case: str, duration: float | None = None) -> int:
+    """Number of samples of a run of ``case``: ticks 0..round(duration/dt), inclusive
+    (``duration`` defaults to the case's)."""
+    T = cfg.case_params(case).duration if duration is None else duration
+    return int(round(T / cfg.simulation.dt)) + 1
+
+
+@functools.lru_cache(maxsize=16)
+def case_plan(cfg, case: str | None = None) -> CartesianPlan:
+    """The plan of ``case`` (default ``cfg.case``) under ``cfg``: the one place a case is set
+    up (its start posture is the plant's initial state). The simulation, the plant and planner
+    nodes and the launcher all call it; a Config is immutable, so the plan is computed once
+    per configuration and case in a process (treat the returned plan as read-only).
+
+    Raises ConfigError (an unknown case) or UnreachableTargetError, as :func:`plan_case`.
+    """
+    name = case or cfg.case
+    return plan_case(ArmModel(cfg.arm), cfg.case_params(name), name=name)

@@ -103,27 +103,110 @@ def run_metrics(result, cfg) -> dict[str, float]:
     return out
 
 
-def run_one(spec: RunSpec) -> dict:
-    """Run one spec; returns ``{"spec": spec.as_dict(), "status", "reason", "metrics", "wall"}``."""
-    import time
+#: A run whose commanded torque stays at the limit this long is a failure, not a result.
+SUSTAINED_SATURATION = 0.5   # s
 
-    from uam_sim.simulate import simulate
-    t0 = time.perf_counter()
-    out = {"spec": spec.as_dict(), "status": STATUS_OK, "reason": "", "metrics": {}}
-    try:
-        cfg = spec.config()
-        res = simulate(cfg, case=spec.case, controller=spec.controller, duration=spec.duration)
+
+def _longest_saturation(tau, tau_max, dt, level=0.95) -> tuple[float, int]:
+    """(longest stretch of consecutive saturated ticks in s, its joint)."""
+    sat = np.abs(tau) >= level * np.asarray(tau_max)
+    best, joint = 0, 0
+    for j in range(sat.shape[1]):
+        col = np.concatenate([[0], sat[:, j].astype(np.int8), [0]])
+        d = np.diff(col)
+        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+        if starts.size:
+            n = int((ends - starts).max())
+            if n > best:
+                best, joint = n, j
+    return best * dt, joint
+
+
+class _Template:
+    """Everything of a run that does not depend on its seed: the configuration, the plan and
+    its sampled reference, the controller and observer objects (reset before each run)."""
+
+    def __init__(self, spec: RunSpec):
+        from uam_control.controllers import make_controller
+        from uam_control.trajectory import case_plan
+        from uam_sim.simulate import make_observer, n_ticks
+        self.cfg = spec.config()
+        self.plan = case_plan(self.cfg, spec.case)
+        self.N = n_ticks(self.cfg, spec.case, spec.duration)
+        self.dt = self.cfg.simulation.dt
+        self.grid = self.plan.sample_grid(self.dt, (self.N - 1) * self.dt)
+        self.ctrl = make_controller(self.cfg, spec.controller)
+        self.obs = make_observer(self.cfg, self.ctrl.model)
+        self.rec = None
+
+    def run(self, spec: RunSpec) -> dict:
+        import dataclasses
+
+        from uam_sim import kernels as kn
+        from uam_sim.plant import Plant
+        from uam_sim.simulate import FAILURES, result_from_record, run_kernel
+        cfg = self.cfg
+        cfg = dataclasses.replace(cfg, disturbance=dataclasses.replace(cfg.disturbance, seed=spec.seed))
+        plant = Plant(cfg, self.plan.q_start)
+        self.ctrl.reset()
+        self.obs.reset()
+        if self.rec is None:
+            self.rec = np.zeros((self.N, kn.REC_SIZE))
+        status, tick = run_kernel(self.ctrl, self.obs, plant, self.grid, self.rec)
+        if status != 0:
+            raise _Failed(f"diverged: {FAILURES[status]} at t = {tick * self.dt:.3f} s")
+        meta = {"case": spec.case, "controller": spec.controller, "dt": self.dt, "seed": spec.seed,
+                "torque_limit": list(cfg.transmission.torque_limit)}
+        res = result_from_record(self.rec, spec.case, spec.controller, self.dt, meta)
+        longest, joint = _longest_saturation(res.tau, cfg.transmission.torque_limit, self.dt)
         m = run_metrics(res, cfg)
+        m["saturated_longest"] = longest
         if not all(math.isfinite(v) for v in m.values()):
-            raise FloatingPointError("a metric is not finite")
-        out["metrics"] = m
-    except (ConfigError, ValueError, FloatingPointError) as exc:
-        out["status"] = STATUS_FAILED
-        out["reason"] = f"{type(exc).__name__}: {exc}"
-    out["wall"] = time.perf_counter() - t0
-    return out
+            raise _Failed("diverged: a metric is not finite")
+        if longest >= SUSTAINED_SATURATION:
+            raise _Failed(f"sustained saturation: joint {joint + 1} at its torque limit for {longest:.3f} s",
+                          metrics=m)
+        return m
+
+
+class _Failed(Exception):
+    def __init__(self, reason, metrics=None):
+        super().__init__(reason)
+        self.metrics = metrics or {}
 
 
 def run_many(specs: Iterable[RunSpec] | Sequence[RunSpec]) -> list[dict]:
-    """Run every spec in order, in this process; one result dict per spec (see :func:`run_one`)."""
-    return [run_one(s) for s in specs]
+    """Run every spec, in order, in this process, on the compiled closed loop.
+
+    Returns one dict per spec: ``{"spec": spec.as_dict(), "status": "ok" | "failed",
+    "reason": str, "metrics": {...} (:func:`run_metrics`, plus ``saturated_longest`` in s),
+    "wall": s}``. A configuration refused by validation, a diverged run (singular pose,
+    non-finite state or command) and sustained saturation (the command at 95 % of a torque
+    limit for :data:`SUSTAINED_SATURATION` s or longer) are ``failed`` with their reason
+    (the metrics of a saturated run are kept); nothing raises. Specs that differ only in
+    their seed share their set-up (configuration, plan, reference), computed once.
+    """
+    import time
+    templates: dict = {}
+    out = []
+    for spec in specs:
+        t0 = time.perf_counter()
+        res = {"spec": spec.as_dict(), "status": STATUS_OK, "reason": "", "metrics": {}}
+        key = (spec.profile, spec.overrides, spec.case, spec.controller, spec.duration)
+        try:
+            tpl = templates.get(key)
+            if tpl is None:
+                tpl = templates[key] = _Template(spec)
+            res["metrics"] = tpl.run(spec)
+        except _Failed as exc:
+            res.update(status=STATUS_FAILED, reason=str(exc), metrics=exc.metrics)
+        except (ConfigError, ValueError) as exc:
+            res.update(status=STATUS_FAILED, reason=f"{type(exc).__name__}: {exc}")
+        res["wall"] = time.perf_counter() - t0
+        out.append(res)
+    return out
+
+
+def run_one(spec: RunSpec) -> dict:
+    """:func:`run_many` of one spec."""
+    return run_many([spec])[0]

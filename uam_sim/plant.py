@@ -26,19 +26,15 @@ import math
 
 import numpy as np
 
+from uam_control.arm import ArmModel, arm_vector
 from uam_control.config import Config
-from uam_sim.arm import ArmModel, FastArm, solve_sym3
+from uam_control.kernels import saturate_array as saturate  # noqa: F401 - the plant's eq. (15)
+from uam_sim import kernels as kn
 from uam_sim.disturbance import Disturbance
 
 STATE_SIZE = 16
 SL_Q, SL_QD, SL_TH, SL_THD, SL_PO, SL_VO = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12),
                                             slice(12, 14), slice(14, 16))
-
-
-def saturate(tau, tau_max):
-    """Smooth input saturation of eq. (15): ``tau_max * tanh(tau / tau_max)``, per joint."""
-    tau_max = np.asarray(tau_max, dtype=float)
-    return tau_max * np.tanh(np.asarray(tau, dtype=float) / tau_max)
 
 
 class Plant:
@@ -47,39 +43,74 @@ class Plant:
     Parameters
     ----------
     cfg : Config
-        Full configuration (arm, transmission, target, disturbance, simulation).
+        Full configuration (arm, transmission, target, disturbance, simulation, and the
+        realism sections sensing, actuation, model_error: :mod:`uam_sim.realism`).
     q0 : (3,) rad
         Initial joint angles. The arm starts at rest in static equilibrium: cables pre-loaded
         by gravity, ``theta0 = q0 + K^-1 G(q0)``, the cylinder at the gripper and its tether
         anchor at the gripper point plus ``target.anchor_offset``.
+
+    The equations are the compiled kernels of :mod:`uam_sim.kernels`; this class holds their
+    parameter vector (:meth:`parameter_vector`) and the state. Its dynamics use the true
+    parameters (``truth``, the config's with the run's model error); :meth:`measure` reports
+    through the sensors and :meth:`actuate` applies a command through the actuators.
     """
 
     def __init__(self, cfg: Config, q0):
+        from uam_sim.realism import Sensors, actuation, true_config
         self.cfg = cfg
-        self.arm = ArmModel(cfg.arm)
-        tr = cfg.transmission
+        self.truth = true_config(cfg)
+        self.arm = ArmModel(self.truth.arm)
+        self.arm_vec = arm_vector(self.arm)
+        tr = self.truth.transmission
         self.K = np.array(tr.cable_stiffness)
-        self.Dc = np.array(tr.cable_damping)
-        self.Jm = np.array(tr.motor_inertia)
-        self.Dm = np.array(tr.motor_damping)
-        self.Dq = np.array(cfg.arm.joint_damping)
         self.tau_max = np.array(tr.torque_limit)
-        tg = cfg.target
-        self.m_e, self.K_e, self.B_e = tg.mass, tg.stiffness, tg.damping
-        self.k_g, self.b_g = tg.grasp_stiffness, tg.grasp_damping
         self.dist = Disturbance(cfg.disturbance)
         self.dt = cfg.simulation.dt
         self.substeps = cfg.simulation.substeps
+        self.delay, self.kappa = actuation(cfg)
+        self.sensors = Sensors(cfg)
         self.q0 = np.asarray(q0, dtype=float).copy()
-        self._fast = FastArm(self.arm)
-        self._gx, self._gz = (float(v) for v in self.arm.g)
-        self.K_l = [float(v) for v in self.K]
-        self.Dc_l = [float(v) for v in self.Dc]
-        self.Dq_l = [float(v) for v in self.Dq]
-        self.Dm_l = [float(v) for v in self.Dm]
-        self.Jm_l = [float(v) for v in self.Jm]
-        self._stage_offsets = None
+        self._wk = np.zeros((6, STATE_SIZE))
+        self._D = np.zeros((2 * self.substeps + 1, 4))
+        self._ms = np.zeros(kn.MS_SIZE)
+        self._meas = np.zeros(kn.SN_SIZE)
         self.reset()
+        self._prime()
+
+    def _prime(self) -> None:
+        """Call each kernel of a tick once, on scratch copies: numba loads (or compiles) it
+        now, at start-up, not in the first tick of a run."""
+        x, d = self.x.copy(), self.dist
+        ms = np.empty(kn.MS_SIZE)
+        kn.plant_measure(self.pp, self.arm_vec, d.weight, d._omega, d.phase, x,
+                         np.array(self.tau_applied, dtype=float), 0.0, np.empty(4), ms)
+        kn.sense(self.sensors.sp, self.sensors.ss.copy(), self.dt, x, ms, np.zeros(kn.NOISE_COLUMNS),
+                 np.empty(kn.SN_SIZE))
+        ua = np.empty(3)
+        kn.actuate(self.pp, np.zeros(3), self.abuf.copy(), 0, ua)
+        kn.plant_step(self.pp, self.arm_vec, d.weight, d._omega, d.phase, x, ua, 0.0, self._wk, self._D)
+
+    def parameter_vector(self) -> np.ndarray:
+        """The plant's (true) parameters as the kernels read them (``uam_sim.kernels.PP_*``)."""
+        cfg = self.truth
+        tr, tg = cfg.transmission, cfg.target
+        pp = np.zeros(kn.PP_SIZE)
+        pp[kn.PP_K:kn.PP_K + 3] = tr.cable_stiffness
+        pp[kn.PP_DC:kn.PP_DC + 3] = tr.cable_damping
+        pp[kn.PP_JM:kn.PP_JM + 3] = tr.motor_inertia
+        pp[kn.PP_DM:kn.PP_DM + 3] = tr.motor_damping
+        pp[kn.PP_DQ:kn.PP_DQ + 3] = cfg.arm.joint_damping
+        pp[kn.PP_TAUMAX:kn.PP_TAUMAX + 3] = tr.torque_limit
+        pp[kn.PP_ME], pp[kn.PP_KE], pp[kn.PP_BE] = tg.mass, tg.stiffness, tg.damping
+        pp[kn.PP_KG], pp[kn.PP_BG] = tg.grasp_stiffness, tg.grasp_damping
+        pp[kn.PP_ANCHOR:kn.PP_ANCHOR + 2] = self.anchor
+        pp[kn.PP_G:kn.PP_G + 2] = self.arm.g
+        pp[kn.PP_DT] = self.dt
+        pp[kn.PP_SUB] = self.substeps
+        pp[kn.PP_DELAY] = self.delay
+        pp[kn.PP_KAPPA:kn.PP_KAPPA + 3] = self.kappa
+        return pp
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -90,95 +121,81 @@ class Plant:
         X0 = self.arm.fk(q0)
         x[SL_PO] = X0
         self.anchor = X0 + np.array(self.cfg.target.anchor_offset)
-        self._ax, self._az = (float(v) for v in self.anchor)
+        self.pp = self.parameter_vector()
         self.x = x
         self.k = 0
         self.t = 0.0
-        self.tau_applied = self.arm.gravity(q0)  # the applied torque that held it at rest: K(theta0 - q0)
+        # the applied torque that held it at rest: K(theta0 - q0)
+        self.tau_applied = np.array(self.arm.gravity(q0), dtype=float)
+        # commands in flight (actuation.delay): the holding torque until the first arrives
+        self.abuf = np.tile(self.tau_applied, (max(self.delay, 1), 1))
+        self.sensors.reset()
 
     # ------------------------------------------------------------------ dynamics
-    def _rhs(self, x, ua, d):
-        """State derivative as a list of 16 floats, plus (Xdd, F_e, X, Xd) as float pairs.
-
-        ``d`` = [F_x, F_z, a_x, a_z] of the disturbance at this instant. Pure-float code
-        (FastArm): this is the innermost loop of every simulation.
-        """
-        q0, q1, q2, w0, w1, w2, t0, t1, t2, v0, v1, v2, px, pz, vx, vz = x
-        Mv, h, X, Xd, J, Jdqd = self._fast.terms(q0, q1, q2, w0, w1, w2, self._gx - d[2], self._gz - d[3])
-        Fx = self.k_g * (X[0] - px) + self.b_g * (Xd[0] - vx)
-        Fz = self.k_g * (X[1] - pz) + self.b_g * (Xd[1] - vz)
-        K, Dc, Dq, Dm, Jm = self.K_l, self.Dc_l, self.Dq_l, self.Dm_l, self.Jm_l
-        c0 = K[0] * (t0 - q0) + Dc[0] * (v0 - w0)
-        c1 = K[1] * (t1 - q1) + Dc[1] * (v1 - w1)
-        c2 = K[2] * (t2 - q2) + Dc[2] * (v2 - w2)
-        ex, ez = d[0] - Fx, d[1] - Fz
-        jx0, jx1, jx2, jz0, jz1, jz2 = J
-        a0, a1, a2 = solve_sym3(Mv,
-                                c0 - Dq[0] * w0 - h[0] + jx0 * ex + jz0 * ez,
-                                c1 - Dq[1] * w1 - h[1] + jx1 * ex + jz1 * ez,
-                                c2 - Dq[2] * w2 - h[2] + jx2 * ex + jz2 * ez)
-        dx = [w0, w1, w2, a0, a1, a2, v0, v1, v2,
-              (ua[0] - Dm[0] * v0 - c0) / Jm[0], (ua[1] - Dm[1] * v1 - c1) / Jm[1],
-              (ua[2] - Dm[2] * v2 - c2) / Jm[2],
-              vx, vz,
-              (Fx - self.K_e * (px - self._ax) - self.B_e * vx) / self.m_e,
-              (Fz - self.K_e * (pz - self._az) - self.B_e * vz) / self.m_e]
-        Xdd = (jx0 * a0 + jx1 * a1 + jx2 * a2 + Jdqd[0], jz0 * a0 + jz1 * a1 + jz2 * a2 + Jdqd[1])
-        return dx, Xdd, (Fx, Fz), X, Xd
-
     def derivatives(self, t: float, x, tau_applied):
         """State derivative (16,) and (qdd (3,), Xdd (2,), F_e (2,)) at time t, numpy arrays."""
-        dx, Xdd, F, _, _ = self._rhs([float(v) for v in x], [float(v) for v in tau_applied],
-                                     [float(v) for v in self.dist.evaluate(t)])
-        return np.array(dx), np.array(dx[3:6]), np.array(Xdd), np.array(F)
+        d = np.zeros(4)
+        dx = np.zeros(STATE_SIZE)
+        ms = np.zeros(kn.MS_SIZE)
+        kn.disturbance_at(self.dist.weight, self.dist._omega, self.dist.phase, float(t), d)
+        kn.plant_rhs(self.pp, self.arm_vec, np.array(x, dtype=float), np.array(tau_applied, dtype=float),
+                     d, dx, ms)
+        return dx, dx[3:6].copy(), ms[kn.MS_XDD:kn.MS_XDD + 2].copy(), ms[kn.MS_FE:kn.MS_FE + 2].copy()
 
-    def step(self, tau_cmd) -> None:
-        """Apply ``tau_cmd`` (3,) N m through the saturation for one control period (RK4)."""
-        tau_cmd = np.asarray(tau_cmd, dtype=float)
+    def actuate(self, tau_cmd) -> np.ndarray:
+        """The command of this tick through the actuators (saturation of eq. 15, torque-constant
+        error, delay): sets and returns ``tau_applied``, the torque of the period [t_k, t_k+1)."""
+        tau_cmd = np.array(tau_cmd, dtype=float)
         if tau_cmd.shape != (3,) or not all(map(math.isfinite, tau_cmd.tolist())):
             raise ValueError(f"tau_cmd must be 3 finite numbers, got {tau_cmd!r}")
-        ua_arr = saturate(tau_cmd, self.tau_max)
-        self.tau_applied = ua_arr
-        ua = ua_arr.tolist()
-        n = self.substeps
-        hs = self.dt / n
-        h2 = 0.5 * hs          # the same products as x + 0.5 * hs * k, evaluated left to right
-        h6 = hs / 6.0
-        t0 = self.k * self.dt
-        # the disturbance at every RK4 stage time of this period, in one vectorised call
-        if self._stage_offsets is None or self._stage_offsets[0] != hs:
-            self._stage_offsets = (hs, hs * 0.5 * np.arange(2 * n + 1))
-        D = self.dist.series(t0 + self._stage_offsets[1]).tolist()
-        x = self.x.tolist()
-        rhs = self._rhs
-        for i in range(n):
-            d0, dm, d1 = D[2 * i], D[2 * i + 1], D[2 * i + 2]
-            k1 = rhs(x, ua, d0)[0]
-            k2 = rhs([a + h2 * b for a, b in zip(x, k1)], ua, dm)[0]
-            k3 = rhs([a + h2 * b for a, b in zip(x, k2)], ua, dm)[0]
-            k4 = rhs([a + hs * b for a, b in zip(x, k3)], ua, d1)[0]
-            x = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
-        self.x = np.array(x)
+        ua = np.empty(3)
+        kn.actuate(self.pp, tau_cmd, self.abuf, self.k, ua)
+        self.tau_applied = ua
+        return ua
+
+    def advance(self) -> None:
+        """Advance the state over one control period with ``tau_applied`` held (RK4)."""
+        d = self.dist
+        ua = self.tau_applied
+        if not kn.plant_step(self.pp, self.arm_vec, d.weight, d._omega, d.phase, self.x, ua,
+                             self.k * self.dt, self._wk, self._D):
+            raise FloatingPointError(f"the plant state is not finite after tick {self.k} "
+                                     f"(applied torque {ua.tolist()})")
         self.k += 1
         self.t = self.k * self.dt
 
+    def step(self, tau_cmd) -> None:
+        """Apply ``tau_cmd`` (3,) N m through the actuators for one control period (RK4)."""
+        self.actuate(tau_cmd)
+        self.advance()
+
     # ------------------------------------------------------------------ outputs
     def measure(self) -> dict:
-        """What the sensors report at the current tick.
+        """What the sensors report at the current tick, and the truth.
 
-        Returns a dict with q, qd, theta, thetad (3,), X, Xd (2,) from the kinematics, F_e (2,)
-        (wrist force sensor), Xdd (2,) the gripper acceleration under the torque last applied
-        (an accelerometer; the left limit at this tick), disturbance (4,) and t.
+        Returns a dict with, as measured (``sensing``; exact by default): q, qd, theta,
+        thetad (3,), F_e (2,) (wrist force sensor), Xdd (2,) (the gripper acceleration under
+        the torque last applied, the left limit at this tick; an accelerometer); true:
+        q_true, qd_true, theta_true, thetad_true, F_e_true, Xdd_true, X, Xd (2,) the
+        gripper's position and velocity, disturbance (4,); and t, k. Call once per tick,
+        in order (the sensors' differentiator and noise stream advance with it).
         """
-        d = self.dist.evaluate(self.t)
-        # X and Xd do not depend on gravity: the ones of the model evaluation in _rhs
-        _, Xdd, F_e, X, Xd = self._rhs(self.x.tolist(), np.asarray(self.tau_applied, dtype=float).tolist(),
-                                       d.tolist())
+        dist = self.dist
+        d = np.empty(4)
+        ms = self._ms
         xa = self.x
+        kn.plant_measure(self.pp, self.arm_vec, dist.weight, dist._omega, dist.phase, xa,
+                         np.array(self.tau_applied, dtype=float), self.t, d, ms)
+        mv = self._meas
+        self.sensors.read(self.k, xa, ms, self.dt, mv)
         return {
             "t": self.t, "k": self.k,
-            "q": xa[SL_Q].copy(), "qd": xa[SL_QD].copy(), "theta": xa[SL_TH].copy(),
-            "thetad": xa[SL_THD].copy(), "X": np.array(X), "Xd": np.array(Xd), "Xdd": np.array(Xdd),
-            "F_e": np.array(F_e),
+            "q": mv[kn.SN_Q:kn.SN_Q + 3].copy(), "qd": mv[kn.SN_QD:kn.SN_QD + 3].copy(),
+            "theta": mv[kn.SN_T:kn.SN_T + 3].copy(), "thetad": mv[kn.SN_TD:kn.SN_TD + 3].copy(),
+            "F_e": mv[kn.SN_FE:kn.SN_FE + 2].copy(), "Xdd": mv[kn.SN_XDD:kn.SN_XDD + 2].copy(),
+            "q_true": xa[SL_Q].copy(), "qd_true": xa[SL_QD].copy(), "theta_true": xa[SL_TH].copy(),
+            "thetad_true": xa[SL_THD].copy(), "F_e_true": ms[kn.MS_FE:kn.MS_FE + 2].copy(),
+            "Xdd_true": ms[kn.MS_XDD:kn.MS_XDD + 2].copy(),
+            "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
             "disturbance": d,
         }

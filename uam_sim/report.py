@@ -18,8 +18,8 @@ from pathlib import Path
 from uam_control import metrics, plots
 from uam_control.config import CASES, CONTROLLERS, ConfigError, load_config
 from uam_control.kinematics import UnreachableTargetError, workspace_monte_carlo
-from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.trajectory import case_plan
+from uam_control.arm import ArmModel
 from uam_sim.simulate import simulate
 
 
@@ -93,7 +93,7 @@ def main(argv=None) -> int:
     try:
         cfg = load_config(*args.params_file, profile=args.profile)
         for case in cases:  # an unreachable start or goal: one message before any run
-            plan_case(ArmModel(cfg.arm), cfg.case_params(case), name=case)
+            case_plan(cfg, case)
     except (ConfigError, UnreachableTargetError) as exc:
         print(f"uam report: {exc}", file=sys.stderr)
         return 2

@@ -17,32 +17,34 @@ from typing import Callable
 import numpy as np
 
 from uam_control.config import Config, load_config
-from uam_control.controllers import Reference, make_controller
-from uam_control.observer import DisturbanceObserver, NominalModel
+from uam_control.controllers import make_controller
+from uam_control.observer import make_observer  # noqa: F401 - re-exported, as before
 from uam_control.result import SimResult
-from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.trajectory import case_plan, n_ticks  # noqa: F401 - n_ticks re-exported
+from uam_sim import kernels as kn
 from uam_sim.plant import Plant
 
-
-def make_observer(cfg: Config, model: NominalModel | None = None) -> DisturbanceObserver:
-    """The observer of ``cfg``; ``model`` (the controller's, the same nominal model) is shared
-    when given, so that its evaluation at the tick's (q, qd) is done once for both."""
-    model = model or NominalModel(cfg.arm, cfg.transmission.motor_inertia)
-    d = cfg.controller.dob
-    return DisturbanceObserver(model, d.gain, cfg.simulation.dt, d.form, cfg.transmission.torque_limit)
+#: Why closed_loop stopped early, by its status code.
+FAILURES = {1: "singular arm configuration at the controller (M_x not finite)",
+            2: "singular arm configuration at the observer (M_x not finite)",
+            3: "non-finite torque command", 4: "non-finite plant state"}
 
 
-def n_ticks(cfg: Config, case: str, duration: float | None = None) -> int:
-    """Number of samples of a run: ticks 0..round(duration/dt), inclusive."""
-    T = cfg.case_params(case).duration if duration is None else duration
-    return int(round(T / cfg.simulation.dt)) + 1
+class RunDiverged(FloatingPointError):
+    """A closed-loop run stopped before its end: a singular pose or a non-finite value."""
+
+    def __init__(self, reason: str, tick: int, result: SimResult):
+        super().__init__(f"{reason} at tick {tick} (t = {tick * result.dt if len(result.t) > 1 else 0:.3f} s)")
+        self.reason, self.tick, self.result = reason, tick, result
 
 
 def simulate(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
              duration: float | None = None,
              progress: Callable[[int, int], None] | None = None) -> SimResult:
     """Run one case with one controller in-process.
+
+    The whole loop is one compiled kernel (:func:`uam_sim.kernels.closed_loop`) calling the
+    same per-tick kernels as the nodes.
 
     Parameters
     ----------
@@ -55,66 +57,71 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     duration : s, optional
         Overrides the case duration.
     progress : callable(k, n), optional
-        Called every 500 ticks.
+        Called at the start and at the end (the run is one compiled call).
 
     Returns
     -------
     SimResult
         Every signal at every tick (N = duration/dt + 1 samples).
+
+    Raises
+    ------
+    RunDiverged
+        The run stopped early; its ``result`` holds the ticks before the failure.
     """
     cfg = cfg or load_config()
     case = case or cfg.case
     algorithm = controller or cfg.controller.algorithm
-    cp = cfg.case_params(case)
     dt = cfg.simulation.dt
     N = n_ticks(cfg, case, duration)
 
-    plan = plan_case(ArmModel(cfg.arm), cp, name=case)
+    plan = case_plan(cfg, case)
     plant = Plant(cfg, plan.q_start)
     ctrl = make_controller(cfg, algorithm)
     ctrl.reset()
     obs = make_observer(cfg, ctrl.model)
-
-    rec = {k: np.zeros((N, n)) for k, n in (
-        ("X", 2), ("Xdot", 2), ("Xd", 2), ("Xr", 2), ("u", 2), ("tau", 3), ("tau_applied", 3),
-        ("F_e", 2), ("q", 3), ("qdot", 3), ("theta", 3), ("q_ref", 3), ("disturbance", 2),
-        ("base_accel", 2), ("phi_hat", 2), ("s", 2))}
-    t_wall = time.perf_counter()
     grid = plan.sample_grid(dt, (N - 1) * dt)   # the planner node publishes this same grid
-    for k in range(N):
-        m = plant.measure()
-        _, phi_hat = obs.step(m["q"], m["qd"], m["Xdd"])
-        ref = Reference(grid.X_d[k], grid.Xd_d[k], grid.Xdd_d[k], grid.q_d[k])
-        tau = ctrl.step(m["q"], m["qd"], m["F_e"], ref, phi_hat=phi_hat)
-        obs.command(tau)
-        info = ctrl.info
-        rec["X"][k] = m["X"]
-        rec["Xdot"][k] = m["Xd"]
-        rec["Xd"][k] = ref.X_d
-        rec["Xr"][k] = info["X_r"]
-        rec["u"][k] = info["u"]
-        rec["tau"][k] = tau
-        rec["F_e"][k] = m["F_e"]
-        rec["q"][k] = m["q"]
-        rec["qdot"][k] = m["qd"]
-        rec["theta"][k] = m["theta"]
-        rec["q_ref"][k] = ref.q_d
-        rec["disturbance"][k] = m["disturbance"][:2]
-        rec["base_accel"][k] = m["disturbance"][2:]
-        rec["phi_hat"][k] = phi_hat if ctrl.uses_observer else info.get("phi_hat", np.zeros(2))
-        rec["s"][k] = info.get("s", np.zeros(2))
-        if k < N - 1:
-            plant.step(tau)
-            rec["tau_applied"][k] = plant.tau_applied
-        else:
-            rec["tau_applied"][k] = plant.tau_max * np.tanh(tau / plant.tau_max)
-        if progress is not None and (k % 500 == 0 or k == N - 1):
-            progress(k, N)
+    rec = np.zeros((N, kn.REC_SIZE))
+    if progress is not None:
+        progress(0, N)
+    t_wall = time.perf_counter()
+    status, tick = run_kernel(ctrl, obs, plant, grid, rec)
     wall = time.perf_counter() - t_wall
+    if progress is not None:
+        progress(N - 1, N)
     meta = {"case": case, "controller": algorithm, "dt": dt, "seed": cfg.disturbance.seed,
             "torque_limit": list(cfg.transmission.torque_limit), "wall_time": wall,
             "sim_time": (N - 1) * dt}
-    return SimResult(case=case, controller=algorithm, t=np.arange(N) * dt, meta=meta, **rec)
+    n = N if status == 0 else tick
+    result = result_from_record(rec[:n], case, algorithm, dt, meta)
+    if status != 0:
+        raise RunDiverged(FAILURES[status], tick, result)
+    return result
+
+
+def run_kernel(ctrl, obs, plant, grid, rec):
+    """One compiled closed loop over len(rec) ticks from the objects' current states; returns
+    (status, tick) of :func:`uam_sim.kernels.closed_loop` (the objects' states advance)."""
+    d = plant.dist
+    ua = np.array(plant.tau_applied, dtype=float)
+    sens = plant.sensors
+    return kn.closed_loop(ctrl.ALG, plant.pp, plant.arm_vec, d.weight, d._omega, d.phase, plant.x, ua,
+                          plant.abuf, sens.sp, sens.ss, sens.noise(rec.shape[0]),
+                          obs.model.vector, obs.gamma, obs.dt, obs.form == "paper", obs._limit, obs.state,
+                          *ctrl.kernel_args()[1:],
+                          np.ascontiguousarray(grid.X_d), np.ascontiguousarray(grid.Xd_d),
+                          np.ascontiguousarray(grid.Xdd_d), np.ascontiguousarray(grid.q_d), rec)
+
+
+def result_from_record(rec: np.ndarray, case: str, controller: str, dt: float, meta: dict) -> SimResult:
+    """SimResult of the rows of a closed_loop record (columns as kernels.REC_COLUMNS)."""
+    cols, at = {}, 0
+    for name, width in kn.REC_COLUMNS:
+        cols[name] = np.ascontiguousarray(rec[:, at:at + width])
+        at += width
+    measured = {k: cols.pop(k) for k in ("q_meas", "qdot_meas", "F_e_meas")}
+    return SimResult(case=case, controller=controller, t=np.arange(rec.shape[0]) * dt, meta=meta, **cols,
+                     **measured)
 
 
 def print_progress(k: int, n: int) -> None:  # pragma: no cover - cosmetic

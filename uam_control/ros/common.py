@@ -94,7 +94,7 @@ that fails publishes ``failed <node>: <reason>`` and the others exit with code 4
 
 In-process delivery (composed)
 ------------------------------
-When the nodes share a process (``uam_control.ros.composed``), their messages to each other
+When the nodes share a process (``uam_sim.ros.composed``), their messages to each other
 go through a :class:`LocalBus`, as rclcpp's intra-process communication does: a publication
 is handed to the subscription callbacks of the nodes in the process directly (the same
 message object, read-only, no serialization, no DDS), queued and delivered by the spin
@@ -154,6 +154,10 @@ TOPICS = {
     'ee_accel': '/ee_accel',
     'disturbance': '/disturbance',
     'base_accel': '/base_accel',
+    # the plant's true joint states and contact force, published when its sensors are not
+    # exact (config sensing): what the metrics are computed on
+    'true_joint_states': '/ground_truth/joint_states',
+    'true_contact_wrench': '/ground_truth/contact_wrench',
     'plant_status': '/plant_status',
     'reference': '/reference',
     'plan': '/plan',
@@ -518,7 +522,8 @@ _UNITS = {name: (unit, desc) for name, unit, desc in describe_parameters()}
 
 #: Config sections each node declares as ROS parameters.
 NODE_SECTIONS = {
-    'plant': ('case', 'case1', 'case2', 'arm', 'transmission', 'target', 'disturbance', 'simulation'),
+    'plant': ('case', 'case1', 'case2', 'arm', 'transmission', 'target', 'disturbance', 'simulation',
+              'sensing', 'actuation', 'model_error'),
     'planner': ('case', 'case1', 'case2', 'arm', 'simulation'),
     'observer': ('arm', 'transmission', 'simulation', 'controller.dob'),
     'controller': ('arm', 'transmission', 'simulation', 'impedance', 'controller'),
@@ -969,7 +974,9 @@ def load_run_log(path):
     n = arrays['q'].shape[0]
     arrays['t'] = np.arange(n) * float(meta['dt'])
     fields = {k: arrays[k] for k in SimResult.ARRAY_FIELDS}
-    extras = {k: v for k, v in arrays.items() if k not in SimResult.ARRAY_FIELDS}
+    fields.update({k: arrays[k] for k in SimResult.MEASURED_FIELDS if k in arrays})
+    known = set(SimResult.ARRAY_FIELDS) | set(SimResult.MEASURED_FIELDS)
+    extras = {k: v for k, v in arrays.items() if k not in known}
     slim = {k: v for k, v in meta.items() if k != 'config'}
     result = SimResult(case=meta['case'], controller=meta['controller'], meta=slim, **fields)
     return result, extras, meta

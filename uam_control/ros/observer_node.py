@@ -41,7 +41,7 @@ from uam_control.ros.common import (JOINT_NAMES, MAX_AHEAD, NODE_SECTIONS, TOPIC
                                     RunNode, TickBuffer, accel_xz, check_order,
                                     declare_config, dt_nanoseconds, joint_state_arrays,
                                     run_main, stamp_tick, tick_stamp, wrench_msg)
-from uam_sim.simulate import make_observer
+from uam_control.observer import make_observer
 
 
 class ObserverNode(RunNode):

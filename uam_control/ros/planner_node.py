@@ -1,4 +1,4 @@
-"""Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.plan_case`).
+"""Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.case_plan`).
 
 At start it computes the plan on the tick grid (``CartesianPlan.sample_grid``, bit-identical
 to ``sample(k dt)``) and latches it on ``/plan``. Each ``/clock`` t_k from the plant is
@@ -38,8 +38,7 @@ from uam_control.ros.common import (BODY_FRAME, MAX_AHEAD, NODE_SECTIONS, QOS_LA
                                     REFERENCE_NAMES, TOPICS, RunNode, check_order,
                                     declare_config, dt_nanoseconds, reference_msg,
                                     reference_point, run_main, stamp_tick)
-from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.trajectory import case_plan
 
 
 class PlannerNode(RunNode):
@@ -48,8 +47,7 @@ class PlannerNode(RunNode):
         cfg = declare_config(self, NODE_SECTIONS['planner'])
         self.dt = cfg.simulation.dt
         self.dt_ns = dt_nanoseconds(self.dt)
-        cp = cfg.case_params()
-        self.plan = plan_case(ArmModel(cfg.arm), cp, name=cfg.case)
+        self.plan = case_plan(cfg)
         self.grid = self.plan.sample_grid(self.dt)
         self.n_grid = self.grid.t.shape[0]
         self.last_k = -1

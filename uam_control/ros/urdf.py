@@ -1,6 +1,6 @@
 """URDF of the arm, generated from the same Config as the model (``make_urdf(cfg)``).
 
-Frames follow :mod:`uam_sim.arm`: the model's body frame ``body`` has x forward and z down
+Frames follow :mod:`uam_control.arm`: the model's body frame ``body`` has x forward and z down
 (gravity +z), the task plane is x-z and every joint turns about body -y, so a link at
 angle phi_i = q_1 + ... + q_i points along [cos phi_i, 0, sin phi_i]. For RViz the root
 ``base_link`` is the usual ROS body frame (REP 103: x forward, y left, z up); ``body`` hangs

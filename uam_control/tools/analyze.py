@@ -17,7 +17,7 @@ controller state by its column ``k``):
   /disturbance: the injected force, /base_accel: the hover acceleration (x and z fields);
 * /effort_command stamped k: tau; /controller_state (columns named in layout.dim[1].label):
   Xd (X_d), Xr (X_r), u, s, phi_hat, q_ref (q_d);
-* X and Xdot: the arm's forward kinematics (``uam_sim.arm.FastArm``, the very function the
+* X and Xdot: the arm's forward kinematics (``uam_control.arm.FastArm``, the very function the
   plant measures with) of q, qdot, with the arm parameters of the session;
 * tau_applied: the plant's saturation ``tau_max tanh(tau / tau_max)`` with the session's
   torque limits. In real time the plant applies the newest command it has (zero-order
@@ -81,13 +81,17 @@ METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
 #: Topics with one message per tick, stamped with the tick (header or clock).
 PER_TICK_TOPICS = ('/clock', '/joint_states', '/motor_states', '/contact_wrench', '/ee_accel',
                    '/disturbance', '/base_accel', '/reference', '/disturbance_estimate',
-                   '/effort_command', '/controller_state')
+                   '/effort_command', '/controller_state',
+                   '/ground_truth/joint_states', '/ground_truth/contact_wrench')
+#: The plant's truth, recorded when its sensors are not exact (config sensing): the metrics
+#: are computed on it, the measured topics become q_meas, qdot_meas, F_e_meas.
+_TRUTH = ('/ground_truth/joint_states', '/ground_truth/contact_wrench')
 #: What the SimResult is rebuilt from: needed at every tick (lockstep) ...
 _REQUIRED = ('/joint_states', '/motor_states', '/contact_wrench', '/disturbance', '/base_accel',
              '/effort_command', '/controller_state')
 #: ... of which the plant's own (the controller's may skip ticks in real time).
 _PLANT = _REQUIRED[:5]
-_STAMPED_FLOATS = ('/joint_states', '/motor_states', '/effort_command')
+_STAMPED_FLOATS = ('/joint_states', '/motor_states', '/effort_command', '/ground_truth/joint_states')
 _CTRL_COLUMNS = {'Xd': 'X_d', 'Xr': 'X_r', 'u': 'u', 's': 's', 'phi_hat': 'phi_hat'}
 
 
@@ -207,7 +211,7 @@ class _Collector:
         if topic in _STAMPED_FLOATS:
             msg = self._decode(channel, schema, rec.data)
             store[k] = (list(msg.position), list(msg.velocity), list(msg.effort))
-        elif topic in ('/contact_wrench', '/disturbance'):
+        elif topic in ('/contact_wrench', '/disturbance', '/ground_truth/contact_wrench'):
             f = self._decode(channel, schema, rec.data).wrench.force
             store[k] = (f.x, f.z)
         elif topic == '/base_accel':
@@ -251,8 +255,8 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     """
     from uam_control.metrics import case_metrics
     from uam_control.result import SimResult
-    from uam_sim.arm import ArmModel, FastArm
-    from uam_sim.plant import saturate
+    from uam_control.arm import ArmModel, FastArm
+    from uam_control.kernels import saturate_array as saturate
 
     t0 = time.perf_counter()
     path = Path(path)
@@ -284,6 +288,9 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
 
     # the complete ticks: from the first with every message to the last before a gap
     need = _PLANT if realtime else _REQUIRED
+    truth = all(v[t] for t in _TRUTH)
+    if truth:
+        need = need + _TRUTH
     have = [set(v[t]) for t in need]
     common = set.intersection(*have) if have else set()
     if realtime and v['/effort_command']:
@@ -310,6 +317,14 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     qdot = stack('/joint_states', lambda r: r[1])
     theta = stack('/motor_states', lambda r: r[0])
     F_e = stack('/contact_wrench', lambda r: r)
+    measured = {}
+    joints_topic = '/joint_states'
+    if truth:
+        measured = {'q_meas': q, 'qdot_meas': qdot, 'F_e_meas': F_e}
+        q = stack('/ground_truth/joint_states', lambda r: r[0])
+        qdot = stack('/ground_truth/joint_states', lambda r: r[1])
+        F_e = stack('/ground_truth/contact_wrench', lambda r: r)
+        joints_topic = '/ground_truth/joint_states'
     disturbance = stack('/disturbance', lambda r: r)
     base_accel = stack('/base_accel', lambda r: r)
     for name, arr, n in (('/joint_states position', q, 3), ('/joint_states velocity', qdot, 3),
@@ -330,13 +345,23 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     tau = np.empty((M, 3))
     tau_applied = np.empty((M, 3))
     safe_ticks = 0
-    if not realtime:
+    if not realtime and truth:
+        # actuators with a delay or a torque-constant error (config actuation): the torque
+        # applied over [t_k, t_k+1) is the effort the plant reports at tick k+1; the last
+        # tick's is not observable, the one before is held
+        joints = v[joints_topic]
+        for i, j in enumerate(ticks):
+            tau[i] = cmds[j][2]
+            nxt = joints.get(j + 1)
+            tau_applied[i] = nxt[2] if nxt is not None and len(nxt[2]) == 3 else (
+                tau_applied[i - 1] if i > 0 else saturate(tau[i], tau_max))
+    elif not realtime:
         for i, j in enumerate(ticks):
             tau[i] = cmds[j][2]
             tau_applied[i] = saturate(tau[i], tau_max)
     else:
         order = sorted(cmds)
-        joints = v['/joint_states']
+        joints = v[joints_topic]
         held = -1                    # index in ``order`` of the command identified last
         for i, j in enumerate(ticks):
             n = bisect.bisect_right(order, j) - 1
@@ -345,6 +370,10 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
                 applied = np.array(joints[j + 1][2])
                 tau_applied[i] = applied
                 tau[i] = newest
+                if truth:
+                    # actuators with errors: which command produced the torque is not
+                    # identifiable from the recording; the newest is taken
+                    continue
 
                 def fits(m):
                     return np.array_equal(saturate(np.array(cmds[order[m]][2]), tau_max), applied)
@@ -405,7 +434,7 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
                        Xd=ctrl['Xd'], Xr=ctrl['Xr'], u=ctrl['u'], tau=tau,
                        tau_applied=tau_applied, F_e=F_e, q=q, qdot=qdot, theta=theta,
                        q_ref=q_ref, disturbance=disturbance, base_accel=base_accel,
-                       phi_hat=ctrl['phi_hat'], s=ctrl['s'], meta=meta)
+                       phi_hat=ctrl['phi_hat'], s=ctrl['s'], meta=meta, **measured)
     metrics_error = None
     try:
         metrics = case_metrics(result)

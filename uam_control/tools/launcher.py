@@ -52,7 +52,7 @@ NODE_MODULES = {
     'planner': 'uam_control.ros.planner_node',
     'observer': 'uam_control.ros.observer_node',
     'controller': 'uam_control.ros.controller_node',
-    'composed': 'uam_control.ros.composed',
+    'composed': 'uam_sim.ros.composed',
 }
 def _die_with_launcher():
     """A preexec_fn: the child gets SIGTERM when the launcher dies, however it dies (Linux
@@ -377,10 +377,9 @@ def _check_plan(cfg, case: str) -> None:
     """The case's start and goal must be reachable (the planner's IK), else a ConfigError
     naming the parameter, before any process starts."""
     from uam_control.kinematics import UnreachableTargetError
-    from uam_control.trajectory import plan_case
-    from uam_sim.arm import ArmModel
+    from uam_control.trajectory import case_plan
     try:
-        plan_case(ArmModel(cfg.arm), cfg.case_params(case), name=case)
+        case_plan(cfg, case)
     except UnreachableTargetError as exc:
         raise ConfigError(str(exc)) from None
 
@@ -436,7 +435,7 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     """
     from uam_control.ros.recorder import recorder_arguments
     from uam_control.tools.analyze import AnalysisError, load_session
-    from uam_sim.simulate import n_ticks
+    from uam_control.trajectory import n_ticks
 
     for name, value, allowed in (('case', case, CASES), ('controller', controller, CONTROLLERS),
                                  ('mode', mode, MODES), ('processes', processes, PROCESSES),

@@ -115,15 +115,15 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_N
                                     joint_state_arrays, joint_state_msg, labelled_arrays,
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
-from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
-from uam_sim.plant import Plant, saturate
+from uam_control.trajectory import case_plan
+from uam_sim.plant import Plant
 from uam_sim.safety import safe_torque
-from uam_sim.simulate import n_ticks
+from uam_control.trajectory import n_ticks
 
 #: SimResult fields the plant fills from its own state and from /controller_state.
 _STATE_FIELDS = {'X': 2, 'Xdot': 2, 'F_e': 2, 'q': 3, 'qdot': 3, 'theta': 3, 'disturbance': 2,
-                 'base_accel': 2, 'tau': 3, 'tau_applied': 3}
+                 'base_accel': 2, 'tau': 3, 'tau_applied': 3, 'q_meas': 3, 'qdot_meas': 3,
+                 'F_e_meas': 2}
 _CTRL_FIELDS = {'Xd': ('X_d', 2), 'Xr': ('X_r', 2), 'u': ('u', 2), 's': ('s', 2),
                 'phi_hat': ('phi_hat', 2), 'q_ref': ('q_d', 3), 'w_hat': ('w_hat', 2),
                 'tau_controller': ('tau', 3)}
@@ -163,7 +163,7 @@ class PlantNode(RunNode):
         self.N = n_ticks(cfg, self.case, float(duration) or None)
         self.realtime = self.run['mode'] == 'realtime'
         self.watchdog_ticks = max(1, int(round(self.watchdog / self.dt)))
-        plan = plan_case(ArmModel(cfg.arm), cfg.case_params(self.case), name=self.case)
+        plan = case_plan(cfg, self.case)
         self.plant = Plant(cfg, plan.q_start)
         # The torque that held the arm at rest before t = 0: the command until the first arrives.
         self.hold = self.plant.arm.gravity(plan.q_start)
@@ -176,6 +176,11 @@ class PlantNode(RunNode):
         self.pub_accel = self.create_publisher(AccelStamped, TOPICS['ee_accel'], q)
         self.pub_dist = self.create_publisher(WrenchStamped, TOPICS['disturbance'], q)
         self.pub_base = self.create_publisher(AccelStamped, TOPICS['base_accel'], q)
+        # the truth, where the sensors are not exact (else /joint_states is the truth)
+        self.exact_sensors = self.plant.sensors.exact
+        if not self.exact_sensors:
+            self.pub_true_joints = self.create_publisher(JointState, TOPICS['true_joint_states'], q)
+            self.pub_true_wrench = self.create_publisher(WrenchStamped, TOPICS['true_contact_wrench'], q)
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
         self.subscribe(JointState, TOPICS['effort_command'], self._on_command, q)
@@ -238,9 +243,11 @@ class PlantNode(RunNode):
         m = self.plant.measure()
         stamp = tick_stamp(k, self.dt_ns)
         row = self.log
-        row['X'][k], row['Xdot'][k], row['F_e'][k] = m['X'], m['Xd'], m['F_e']
-        row['q'][k], row['qdot'][k], row['theta'][k] = m['q'], m['qd'], m['theta']
-        row['thetad'][k] = m['thetad']
+        # the run log holds the truth, as simulate() records it, and what the sensors said
+        row['X'][k], row['Xdot'][k], row['F_e'][k] = m['X'], m['Xd'], m['F_e_true']
+        row['q'][k], row['qdot'][k], row['theta'][k] = m['q_true'], m['qd_true'], m['theta_true']
+        row['thetad'][k] = m['thetad_true']
+        row['q_meas'][k], row['qdot_meas'][k], row['F_e_meas'][k] = m['q'], m['qd'], m['F_e']
         row['disturbance'][k], row['base_accel'][k] = m['disturbance'][:2], m['disturbance'][2:]
         self._m, self._stamp = m, stamp
         now = time.perf_counter()
@@ -271,6 +278,12 @@ class PlantNode(RunNode):
             self.pub_dist.publish(wrench_msg(stamp, m['disturbance'][:2]))
         if self.wanted(self.pub_base):
             self.pub_base.publish(accel_msg(stamp, m['disturbance'][2:]))
+        if not self.exact_sensors:
+            if self.wanted(self.pub_true_joints):
+                self.pub_true_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q_true'], m['qd_true'],
+                                                             self.plant.tau_applied))
+            if self.wanted(self.pub_true_wrench):
+                self.pub_true_wrench.publish(wrench_msg(stamp, m['F_e_true']))
         self.t_sent = time.monotonic()
 
     def _publish_status(self) -> None:
@@ -382,8 +395,8 @@ class PlantNode(RunNode):
         if k < self.N - 1:
             self.plant.step(tau)
             self.log['tau_applied'][k] = self.plant.tau_applied
-        else:  # as simulate(): the last command is logged, not applied
-            self.log['tau_applied'][k] = saturate(tau, self.plant.tau_max)
+        else:  # as simulate(): the last command goes through the actuators, the state stays
+            self.log['tau_applied'][k] = self.plant.actuate(tau)
 
     def _on_ctrl_state(self, msg: Float64MultiArray) -> None:
         label, v = labelled_arrays(msg, CONTROLLER_STATE_FIELDS, TOPICS['controller_state'])

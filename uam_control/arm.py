@@ -260,131 +260,40 @@ class ArmModel:
         return tau
 
 
-class FastArm:
-    """Scalar (pure-float) evaluation of the same model, for the plant's hot loop.
+def arm_vector(model: ArmModel) -> np.ndarray:
+    """The parameter vector of the compiled arm terms (:func:`uam_control.kernels.arm_terms`).
 
-    Equal to :meth:`ArmModel.terms` to rounding (test_arm checks it). Point masses on one link
-    enter only through three moments of that link: a point at distance d along link i has the
-    Jacobian P_i + d Q_i (P_i from the links before it, Q_i = u'(phi_i) in columns <= i), so
-
-        M   = sum_i  m_i P_i^T P_i + s_i (P_i^T Q_i + Q_i^T P_i) + (I_i + sum m d^2) Q_i^T Q_i
-        h   = sum_i  P_i^T (m_i (b_i - g) + s_i c_i) + s_i Q_i^T (b_i - g)
-
-    with m_i the link's mass, s_i = sum m d its first moment, b_i = -sum_{k<i} a_k u_k phid_k^2,
-    c_i = -u_i phid_i^2, and Q_i^T c_i = 0 (u' is orthogonal to u).
+    Point bodies on one link enter only through three moments of that link: its mass m_i,
+    first moment s_i = sum m d and second moment plus the link's own inertia
+    i_i = I_i + sum m d^2 (d: distance of the body along the link from its joint).
     """
+    from uam_control import kernels as kn
+    v = np.zeros(kn.ARM_SIZE)
+    v[kn.ARM_BX], v[kn.ARM_BZ] = model.base
+    v[kn.ARM_A0], v[kn.ARM_A1] = model.a[0], model.a[1]
+    v[kn.ARM_TIP] = model.a[2] + model.tool
+    for link, off, m in model.bodies:
+        base = kn.ARM_M0 + 3 * link
+        v[base] += float(m)
+        v[base + 1] += float(m) * float(off)
+        v[base + 2] += float(m) * float(off) ** 2
+    for i in range(3):
+        v[kn.ARM_I0 + 3 * i] += float(model.link_inertia[i])
+    v[kn.ARM_E0:kn.ARM_E0 + 3] = model.extra
+    return v
+
+
+class FastArm:
+    """The compiled arm terms (:func:`uam_control.kernels.arm_terms`) of one :class:`ArmModel`:
+    the path the plant, the controllers and the planner run. Equal to :meth:`ArmModel.terms`
+    to rounding (test_arm checks it to 1e-12 relative)."""
 
     def __init__(self, model: ArmModel):
-        self.bx, self.bz = float(model.base[0]), float(model.base[1])
-        self.a0, self.a1, self.a2 = (float(v) for v in model.a)
-        mom = [[0.0, 0.0, 0.0] for _ in range(3)]   # per link: mass, first, second moment
-        for link, off, m in model.bodies:
-            mom[link][0] += float(m)
-            mom[link][1] += float(m) * float(off)
-            mom[link][2] += float(m) * float(off) ** 2
-        for i in range(3):
-            mom[i][2] += float(model.link_inertia[i])
-        self.mom = mom
-        self.tip = float(model.a[2] + model.tool)
-        self.extra = [float(v) for v in model.extra]
+        self.vector = arm_vector(model)
 
     def terms(self, q0, q1, q2, w0, w1, w2, gx, gz):
-        """Returns (M as 6 floats m00 m01 m02 m11 m12 m22, h (3 floats), X (2), Xd (2),
+        """(M as 6 floats m00 m01 m02 m11 m12 m22, h (3), X (2), Xd (2),
         J (2x3 as 6 floats jx0 jx1 jx2 jz0 jz1 jz2), Jdqd (2)) of the gripper point."""
-        p1 = q0 + q1
-        p2 = p1 + q2
-        c0, s0 = math.cos(q0), math.sin(q0)
-        c1, s1 = math.cos(p1), math.sin(p1)
-        c2, s2 = math.cos(p2), math.sin(p2)
-        f0 = w0
-        f1 = w0 + w1
-        f2 = f1 + w2
-        a0, a1 = self.a0, self.a1
-        (m_0, s_0, i_0), (m_1, s_1, i_1), (m_2, s_2, i_2) = self.mom
-        # unit vectors u_k and u'_k = [-sin, cos]
-        # link 0: P = 0, Q = [u'_0, 0, 0]
-        # link 1: P = [a0 u'_0, 0, 0], Q = [u'_1, u'_1, 0]
-        # link 2: P = [a0 u'_0 + a1 u'_1, a1 u'_1, 0], Q = [u'_2, u'_2, u'_2]
-        # dot products of u' vectors: u'_k . u'_l = cos(phi_k - phi_l)
-        c01 = c0 * c1 + s0 * s1
-        c12 = c1 * c2 + s1 * s2
-        c02 = c0 * c2 + s0 * s2
-        # M from link 0: i_0 Q^T Q (only the (0,0) entry)
-        m00 = i_0 + self.extra[0]
-        m01 = 0.0
-        m02 = 0.0
-        m11 = self.extra[1]
-        m12 = 0.0
-        m22 = self.extra[2]
-        # link 1: P col0 = a0 u'_0; Q cols 0,1 = u'_1
-        pp = a0 * a0
-        pq = a0 * c01
-        m00 += m_1 * pp + 2.0 * s_1 * pq + i_1
-        m01 += s_1 * pq + i_1
-        m11 += i_1
-        # link 2: P col0 = a0 u'_0 + a1 u'_1, col1 = a1 u'_1; Q cols 0..2 = u'_2
-        P0P0 = a0 * a0 + a1 * a1 + 2.0 * a0 * a1 * c01
-        P0P1 = a1 * a1 + a0 * a1 * c01
-        P1P1 = a1 * a1
-        P0Q = a0 * c02 + a1 * c12
-        P1Q = a1 * c12
-        m00 += m_2 * P0P0 + 2.0 * s_2 * P0Q + i_2
-        m01 += m_2 * P0P1 + s_2 * (P0Q + P1Q) + i_2
-        m02 += s_2 * P0Q + i_2
-        m11 += m_2 * P1P1 + 2.0 * s_2 * P1Q + i_2
-        m12 += s_2 * P1Q + i_2
-        m22 += i_2
-        # h: velocity-product and gravity terms
-        f0s, f1s, f2s = f0 * f0, f1 * f1, f2 * f2
-        # e_i = b_i - g, with b_0 = 0, b_1 = -a0 u_0 f0^2, b_2 = b_1 - a1 u_1 f1^2
-        e0x, e0z = -gx, -gz
-        b1x, b1z = -a0 * c0 * f0s, -a0 * s0 * f0s
-        e1x, e1z = b1x - gx, b1z - gz
-        b2x, b2z = b1x - a1 * c1 * f1s, b1z - a1 * s1 * f1s
-        e2x, e2z = b2x - gx, b2z - gz
-        # c_i = -u_i f_i^2
-        c1x, c1z = -c1 * f1s, -s1 * f1s
-        c2x, c2z = -c2 * f2s, -s2 * f2s
-        # link 0: s_0 Q^T e_0 (column 0 only)
-        h0 = s_0 * (-s0 * e0x + c0 * e0z)
-        # link 1: P^T (m e + s c) (column 0) + s Q^T e (columns 0, 1)
-        vx, vz = m_1 * e1x + s_1 * c1x, m_1 * e1z + s_1 * c1z
-        qe = s_1 * (-s1 * e1x + c1 * e1z)
-        h0 += a0 * (-s0 * vx + c0 * vz) + qe
-        h1 = qe
-        # link 2
-        vx, vz = m_2 * e2x + s_2 * c2x, m_2 * e2z + s_2 * c2z
-        P0x, P0z = -a0 * s0 - a1 * s1, a0 * c0 + a1 * c1
-        P1x, P1z = -a1 * s1, a1 * c1
-        qe = s_2 * (-s2 * e2x + c2 * e2z)
-        h0 += P0x * vx + P0z * vz + qe
-        h1 += P1x * vx + P1z * vz + qe
-        h2 = qe
-        # the gripper point: P of link 2 plus tip * u'_2
-        r2 = self.tip
-        jx2, jz2 = -r2 * s2, r2 * c2
-        jx1, jz1 = jx2 + P1x, jz2 + P1z
-        jx0, jz0 = jx2 + P0x, jz2 + P0z
-        X = (self.bx + a0 * c0 + a1 * c1 + r2 * c2, self.bz + a0 * s0 + a1 * s1 + r2 * s2)
-        Xd = (jx0 * w0 + jx1 * w1 + jx2 * w2, jz0 * w0 + jz1 * w1 + jz2 * w2)
-        Jdqd = (b2x - r2 * c2 * f2s, b2z - r2 * s2 * f2s)
-        return ((m00, m01, m02, m11, m12, m22), (h0, h1, h2), X, Xd, (jx0, jx1, jx2, jz0, jz1, jz2), Jdqd)
-
-
-def solve_sym3(Mv, b0, b1, b2):
-    """Solve M x = b for a symmetric positive definite 3x3 M given as (m00 m01 m02 m11 m12 m22)
-    by an unrolled Cholesky factorisation."""
-    m00, m01, m02, m11, m12, m22 = Mv
-    l00 = math.sqrt(m00)
-    l10 = m01 / l00
-    l20 = m02 / l00
-    l11 = math.sqrt(m11 - l10 * l10)
-    l21 = (m12 - l20 * l10) / l11
-    l22 = math.sqrt(m22 - l20 * l20 - l21 * l21)
-    y0 = b0 / l00
-    y1 = (b1 - l10 * y0) / l11
-    y2 = (b2 - l20 * y0 - l21 * y1) / l22
-    x2 = y2 / l22
-    x1 = (y1 - l21 * x2) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2) / l00
-    return x0, x1, x2
+        from uam_control.kernels import arm_terms
+        return arm_terms(self.vector, float(q0), float(q1), float(q2), float(w0), float(w1), float(w2),
+                         float(gx), float(gz))

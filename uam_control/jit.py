@@ -1,0 +1,99 @@
+"""The one way this package compiles numerics: :func:`kernel`, numba's ``njit`` with a cache.
+
+Every per-tick equation (arm terms, plant, observer, fractional operator, control laws) is a
+numba ``@kernel`` function, compiled to machine code on first use and kept on disk
+(``cache=True``), so later processes load it in milliseconds instead of compiling again.
+numba writes cache files through a temporary name and ``os.replace``, so many processes
+starting at once (the test suite, a Dask cluster) can share one cache safely: the worst case
+is that two of them compile the same function and one copy wins.
+
+numba keys a cached function on the source of its own file only, so a kernel that calls
+kernels of another file (the plant calls the arm terms) would keep stale machine code when
+only the other file changes. The locators below key every kernel of this package on the
+sources of *all* its kernel files instead (:data:`KERNEL_SOURCES`): change any of them and
+every kernel is compiled afresh.
+
+Compiled code follows IEEE arithmetic exactly as written (no ``fastmath``: no reassociation,
+no fused multiply-add contraction), so one kernel gives the same bits whether it is called
+from Python (a node) or inlined into another kernel (the in-process loop).
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+from numba.core import caching
+
+_HERE = Path(__file__).resolve().parent
+#: Files whose kernels call one another; the cache of each is keyed on all of them.
+KERNEL_SOURCES = (
+    _HERE / "jit.py",
+    _HERE / "kernels.py",
+    _HERE.parent / "uam_sim" / "kernels.py",
+)
+_ROOT = str(_HERE.parent)
+
+
+@functools.lru_cache(maxsize=1)
+def _sources_stamp() -> str:
+    h = hashlib.sha256()
+    for p in KERNEL_SOURCES:
+        try:
+            h.update(p.read_bytes())
+        except OSError:  # pragma: no cover - an install without uam_sim
+            h.update(b"-")
+    return h.hexdigest()
+
+
+class _PackageStampMixin:
+    """Cache stamp = hash of every kernel source of the package, for this package's files."""
+
+    def get_source_stamp(self):
+        return _sources_stamp()
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if not os.path.abspath(py_file).startswith(_ROOT):
+            return None
+        return super().from_function(py_func, py_file)
+
+
+class _InTreeLocator(_PackageStampMixin, caching.InTreeCacheLocator):
+    """Next to the sources (``__pycache__``), where that is writable (a venv install)."""
+
+
+class _UserWideLocator(_PackageStampMixin, caching.UserWideCacheLocator):
+    """The user's cache directory, where the install is read-only (a system prefix)."""
+
+
+def _install_locators() -> bool:
+    """Put the package's locators first. numba has no public hook for a per-package locator;
+    if its internals change, caching falls back to numba's own (per-file) keys."""
+    try:
+        classes = caching._CacheImpl._locator_classes
+        if _InTreeLocator not in classes:
+            # after numba's NUMBA_CACHE_DIR locator, so a user-chosen directory still wins
+            at = 1 if classes and classes[0] is caching.UserProvidedCacheLocator else 0
+            classes[at:at] = [_InTreeLocator, _UserWideLocator]
+        return True
+    except AttributeError:  # pragma: no cover - a numba without these internals
+        return False
+
+
+LOCATORS_INSTALLED = _install_locators()
+
+
+def kernel(fn=None, **options):
+    """``numba.njit(cache=True, error_model='numpy')``: a compiled, cached kernel.
+
+    ``error_model='numpy'``: a division by zero gives inf/nan as in numpy instead of raising,
+    so every kernel reports bad values through its own finiteness checks.
+    """
+    opts = {"cache": True, "error_model": "numpy", "nogil": True}
+    opts.update(options)
+    if fn is None:
+        return lambda f: numba.njit(**opts)(f)
+    return numba.njit(**opts)(fn)

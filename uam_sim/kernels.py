@@ -1,0 +1,308 @@
+"""Compiled per-tick equations of the simulated world, and the whole closed loop in one kernel.
+
+The plant (:class:`uam_sim.plant.Plant`) and the in-process simulation
+(:func:`uam_sim.simulate.simulate`, :mod:`uam_sim.batch`) call these kernels; the closed loop
+calls the robot side's kernels (:mod:`uam_control.kernels`) exactly as the nodes do, so a run
+over topics in lockstep equals the in-process run bit for bit.
+
+State x (16,): q (3), qd (3), theta (3), thetad (3), p_o (2), v_o (2) (see uam_sim.plant).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uam_control.jit import kernel
+from uam_control.kernels import (ALG_FONTSM_DOB, IN_PHIHAT, IN_S, IN_U, IN_XR, OB_SIZE, arm_terms,
+                                 controller_step, observer_command, observer_step, saturate,
+                                 solve_spd3)
+
+#: Plant parameter vector (see :meth:`uam_sim.plant.Plant.parameter_vector`).
+PP_K, PP_DC, PP_JM, PP_DM, PP_DQ, PP_TAUMAX = 0, 3, 6, 9, 12, 15
+PP_ME, PP_KE, PP_BE, PP_KG, PP_BG, PP_ANCHOR, PP_G, PP_DT, PP_SUB = 18, 19, 20, 21, 22, 23, 25, 27, 28
+PP_DELAY, PP_KAPPA = 29, 30            # actuation: delay (ticks), torque-constant factors 1 + e_j
+PP_SIZE = 33
+
+#: Outputs of :func:`plant_rhs` / :func:`plant_measure`: Xdd, F_e, X, Xd (2 each).
+MS_XDD, MS_FE, MS_X, MS_XD = 0, 2, 4, 6
+MS_SIZE = 8
+
+
+@kernel
+def disturbance_at(weight, omega, phase, t, d):
+    """The lumped disturbance at time t into d (4,): [F_x, F_z, a_x, a_z],
+    each channel sum_j w_j sin(omega_j t + p_j) (uam_sim.disturbance)."""
+    for c in range(4):
+        acc = 0.0
+        for j in range(weight.shape[1]):
+            acc += weight[c, j] * math.sin(omega[c, j] * t + phase[c, j])
+        d[c] = acc
+
+
+@kernel
+def plant_rhs(pp, arm, x, ua, d, dx, ms):
+    """State derivative dx (16,) of the flexible-joint arm holding the tethered target.
+
+        M(q) qdd + C qd + G(q, g - a_base) + D_q qd = tau_c - J^T F_e + J^T F_d
+        J_m thetadd + D_m thetad + tau_c = delta(tau)
+        tau_c = K (theta - q) + D_c (thetad - qd)                      cable torque
+        m_e v_o' = F_e - K_e (p_o - p_anchor) - B_e v_o
+        F_e = k_g (X - p_o) + b_g (Xd - v_o)                           grasp force
+
+    ``ua`` (3,) the applied (saturated) motor torque, ``d`` (4,) the disturbance
+    [F_d, a_base]. ``ms`` (8,) receives Xdd, F_e, X, Xd (MS_* layout).
+    """
+    q0, q1, q2 = x[0], x[1], x[2]
+    w0, w1, w2 = x[3], x[4], x[5]
+    px, pz, vx, vz = x[12], x[13], x[14], x[15]
+    Mv, h, X, Xd, J, Jdqd = arm_terms(arm, q0, q1, q2, w0, w1, w2,
+                                      pp[PP_G] - d[2], pp[PP_G + 1] - d[3])
+    kg, bg = pp[PP_KG], pp[PP_BG]
+    Fx = kg * (X[0] - px) + bg * (Xd[0] - vx)
+    Fz = kg * (X[1] - pz) + bg * (Xd[1] - vz)
+    c = np.empty(3)
+    for i in range(3):
+        c[i] = pp[PP_K + i] * (x[6 + i] - x[i]) + pp[PP_DC + i] * (x[9 + i] - x[3 + i])
+    ex, ez = d[0] - Fx, d[1] - Fz
+    jx0, jx1, jx2, jz0, jz1, jz2 = J
+    a0, a1, a2 = solve_spd3(Mv,
+                            c[0] - pp[PP_DQ] * w0 - h[0] + jx0 * ex + jz0 * ez,
+                            c[1] - pp[PP_DQ + 1] * w1 - h[1] + jx1 * ex + jz1 * ez,
+                            c[2] - pp[PP_DQ + 2] * w2 - h[2] + jx2 * ex + jz2 * ez)
+    dx[0], dx[1], dx[2] = w0, w1, w2
+    dx[3], dx[4], dx[5] = a0, a1, a2
+    for i in range(3):
+        dx[6 + i] = x[9 + i]
+        dx[9 + i] = (ua[i] - pp[PP_DM + i] * x[9 + i] - c[i]) / pp[PP_JM + i]
+    dx[12], dx[13] = vx, vz
+    me, Ke, Be = pp[PP_ME], pp[PP_KE], pp[PP_BE]
+    dx[14] = (Fx - Ke * (px - pp[PP_ANCHOR]) - Be * vx) / me
+    dx[15] = (Fz - Ke * (pz - pp[PP_ANCHOR + 1]) - Be * vz) / me
+    ms[MS_XDD] = jx0 * a0 + jx1 * a1 + jx2 * a2 + Jdqd[0]
+    ms[MS_XDD + 1] = jz0 * a0 + jz1 * a1 + jz2 * a2 + Jdqd[1]
+    ms[MS_FE], ms[MS_FE + 1] = Fx, Fz
+    ms[MS_X], ms[MS_X + 1] = X
+    ms[MS_XD], ms[MS_XD + 1] = Xd
+
+
+@kernel
+def plant_step(pp, arm, weight, omega, phase, x, ua, t0, wk, D):
+    """Advance x over one control period [t0, t0 + dt) with ``ua`` held (zero-order hold):
+    classical RK4 with ``substeps`` equal sub-steps. ``wk`` (6, 16) scratch; ``D``
+    (2 substeps + 1, 4) receives the disturbance at the stage times. Returns whether the new
+    state is finite (if not, ``x`` is left unchanged)."""
+    n = int(pp[PP_SUB])
+    hs = pp[PP_DT] / n
+    h2 = 0.5 * hs
+    h6 = hs / 6.0
+    for j in range(2 * n + 1):
+        disturbance_at(weight, omega, phase, t0 + hs * 0.5 * j, D[j])
+    k1, k2, k3, k4, xt, xs = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5]
+    ms = np.empty(MS_SIZE)
+    xs[:] = x
+    for i in range(n):
+        plant_rhs(pp, arm, xs, ua, D[2 * i], k1, ms)
+        for m in range(16):
+            xt[m] = xs[m] + h2 * k1[m]
+        plant_rhs(pp, arm, xt, ua, D[2 * i + 1], k2, ms)
+        for m in range(16):
+            xt[m] = xs[m] + h2 * k2[m]
+        plant_rhs(pp, arm, xt, ua, D[2 * i + 1], k3, ms)
+        for m in range(16):
+            xt[m] = xs[m] + hs * k3[m]
+        plant_rhs(pp, arm, xt, ua, D[2 * i + 2], k4, ms)
+        for m in range(16):
+            xs[m] = xs[m] + h6 * (k1[m] + 2.0 * k2[m] + 2.0 * k3[m] + k4[m])
+    for m in range(16):
+        if not math.isfinite(xs[m]):
+            return False
+    x[:] = xs
+    return True
+
+
+@kernel
+def plant_measure(pp, arm, weight, omega, phase, x, ua, t, d, ms):
+    """What the sensors report at time t: the disturbance into d (4,), and Xdd (the left
+    limit under the torque last applied), F_e, X, Xd into ms (MS_* layout)."""
+    disturbance_at(weight, omega, phase, t, d)
+    dx = np.empty(16)
+    plant_rhs(pp, arm, x, ua, d, dx, ms)
+
+
+#: Sensing parameter vector (uam_sim.realism.Sensors): resolutions (0 = exact), noise RMS,
+#: the differentiator's low-pass coefficient (negative: exact velocities), the per-run
+#: force bias.
+SP_QLSB, SP_QSIG, SP_TLSB, SP_TSIG, SP_ALPHA, SP_FSIG, SP_FBIAS, SP_ASIG = 0, 1, 2, 3, 4, 5, 7, 9
+SP_SIZE = 11
+#: Sensing state: last measured q and theta, filtered velocities, started flag.
+SS_Q, SS_QD, SS_T, SS_TD, SS_STARTED = 0, 3, 6, 9, 12
+SS_SIZE = 13
+#: Standard normal draws a tick uses: q (3), theta (3), F_e (2), Xdd (2).
+NOISE_COLUMNS = 10
+#: Measured outputs of :func:`sense`: q, qd, theta, thetad (3 each), F_e, Xdd (2 each).
+SN_Q, SN_QD, SN_T, SN_TD, SN_FE, SN_XDD = 0, 3, 6, 9, 12, 14
+SN_SIZE = 16
+
+
+@kernel
+def _quantise(v, lsb):
+    """An encoder reading: the nearest multiple of its resolution (``lsb`` = 0: exact)."""
+    if lsb > 0.0:
+        return lsb * math.floor(v / lsb + 0.5)
+    return v
+
+
+@kernel
+def sense(sp, ss, dt, x, ms, noise, out):
+    """What the robot side measures at this tick, from the true state x and outputs ms.
+
+        q_m = Q(q + s_q n),  theta_m = Q(theta + s_t n)         encoders (Q: resolution)
+        qd_m = a qd_m' + (1 - a) (q_m - q_m') / dt               differentiator + low-pass
+        F_m = F_e + b_F + s_F n,  Xdd_m = Xdd + s_a n            wrist F/T sensor, accelerometer
+
+    with n the tick's standard normal draws (``noise``, NOISE_COLUMNS), b_F the run's force
+    bias and a = exp(-2 pi f_c dt) (``sp[SP_ALPHA]``; negative: the plant's exact
+    velocities). At the first tick the differentiator starts at rest (the arm does).
+    Writes ``out`` (SN_* layout) and updates the sensing state ``ss``.
+    """
+    alpha = sp[SP_ALPHA]
+    started = ss[SS_STARTED] != 0.0
+    for j in range(3):
+        qm = _quantise(x[j] + sp[SP_QSIG] * noise[j], sp[SP_QLSB])
+        tm = _quantise(x[6 + j] + sp[SP_TSIG] * noise[3 + j], sp[SP_TLSB])
+        if alpha < 0.0:
+            out[SN_QD + j] = x[3 + j]
+            out[SN_TD + j] = x[9 + j]
+        else:
+            if started:
+                ss[SS_QD + j] = alpha * ss[SS_QD + j] + (1.0 - alpha) * (qm - ss[SS_Q + j]) / dt
+                ss[SS_TD + j] = alpha * ss[SS_TD + j] + (1.0 - alpha) * (tm - ss[SS_T + j]) / dt
+            else:
+                ss[SS_QD + j] = 0.0
+                ss[SS_TD + j] = 0.0
+            out[SN_QD + j] = ss[SS_QD + j]
+            out[SN_TD + j] = ss[SS_TD + j]
+        ss[SS_Q + j] = qm
+        ss[SS_T + j] = tm
+        out[SN_Q + j] = qm
+        out[SN_T + j] = tm
+    for i in range(2):
+        out[SN_FE + i] = ms[MS_FE + i] + sp[SP_FBIAS + i] + sp[SP_FSIG + i] * noise[6 + i]
+        out[SN_XDD + i] = ms[MS_XDD + i] + sp[SP_ASIG + i] * noise[8 + i]
+    ss[SS_STARTED] = 1.0
+
+
+@kernel
+def actuate(pp, tau, buf, k, ua):
+    """The torque the motors apply over [t_k, t_k+1) for the command tau_k, into ``ua`` (3,):
+
+        u_k = (1 + e_j) delta(tau_j)    (torque-constant error e_j, the saturation of eq. 15)
+
+    applied ``delay`` = n periods late: ua = u_{k-n}, from the ring buffer ``buf`` (n, 3), which
+    starts filled with the torque that held the arm at rest."""
+    n = int(pp[PP_DELAY])
+    for j in range(3):
+        u = pp[PP_KAPPA + j] * saturate(tau[j], pp[PP_TAUMAX + j])
+        if n == 0:
+            ua[j] = u
+        else:
+            slot = k % n
+            ua[j] = buf[slot, j]
+            buf[slot, j] = u
+
+
+#: Columns of the record written by :func:`closed_loop` (uam_sim.simulate names them).
+REC_COLUMNS = (("X", 2), ("Xdot", 2), ("Xd", 2), ("Xr", 2), ("u", 2), ("tau", 3), ("tau_applied", 3),
+               ("F_e", 2), ("q", 3), ("qdot", 3), ("theta", 3), ("q_ref", 3), ("disturbance", 2),
+               ("base_accel", 2), ("phi_hat", 2), ("s", 2),
+               ("q_meas", 3), ("qdot_meas", 3), ("F_e_meas", 2))
+REC_SIZE = sum(n for _, n in REC_COLUMNS)
+
+
+@kernel
+def closed_loop(alg, pp, arm_true, weight, omega, phase, x, ua, abuf, sp, ss, noise,
+                arm_nom, ob_gamma, ob_dt, ob_paper, ob_taumax, ob_st,
+                cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_wst, fr_L,
+                leso_Phi, leso_Ga, leso_Gy0, leso_Gdy,
+                cs, imp_state, imp_F, fr_X, fr_hist, leso_z, leso_y,
+                X_d, Xd_d, Xdd_d, q_d, rec):
+    """The whole run, tick by tick in the order of the node stack in lockstep:
+
+    1. the plant reports its state at t_k through its sensors (joint states, contact force,
+       acceleration: :func:`sense`);
+    2. the observer updates with it and the torque of tick k-1, and reports Phi_hat_k;
+    3. the controller computes tau_k from the measurements and the reference at t_k;
+    4. the plant applies its actuators' torque for tau_k (:func:`actuate`) over [t_k, t_k+1).
+
+    Fills ``rec`` (N, REC_SIZE) row by row (REC_COLUMNS). Returns (status, tick): status 0
+    when every tick ran; 1 a singular configuration at the controller, 2 at the observer,
+    3 a non-finite command, 4 a non-finite plant state, at ``tick``.
+    """
+    N = rec.shape[0]
+    dt = pp[PP_DT]
+    d = np.empty(4)
+    ms = np.empty(MS_SIZE)
+    ev = np.empty(32)
+    work = np.empty(8)
+    info = np.empty(32)
+    ob_out = np.empty(4)
+    meas = np.empty(SN_SIZE)
+    tau = np.empty(3)
+    wk = np.empty((6, 16))
+    D = np.empty((2 * int(pp[PP_SUB]) + 1, 4))
+    phi_hat = np.zeros(2)
+    uses_observer = alg == ALG_FONTSM_DOB
+    for k in range(N):
+        t = k * dt
+        plant_measure(pp, arm_true, weight, omega, phase, x, ua, t, d, ms)
+        sense(sp, ss, dt, x, ms, noise[k], meas)
+        q = meas[SN_Q:SN_Q + 3]
+        qd = meas[SN_QD:SN_QD + 3]
+        if uses_observer:
+            if not observer_step(arm_nom, ob_gamma, ob_dt, ob_paper, ob_st, q, qd, meas[SN_XDD:SN_XDD + 2],
+                                 ev, ob_out):
+                return 2, k
+            phi_hat[0], phi_hat[1] = ob_out[2], ob_out[3]
+        status = controller_step(alg, arm_nom, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_wst,
+                                 fr_L, leso_Phi, leso_Ga, leso_Gy0, leso_Gdy,
+                                 cs, imp_state, imp_F, fr_X, fr_hist, leso_z, leso_y,
+                                 q, qd, meas[SN_FE:SN_FE + 2], X_d[k], Xd_d[k], Xdd_d[k], q_d[k], phi_hat,
+                                 ev, work, info, tau)
+        if status != 0:
+            return 1, k
+        for j in range(3):
+            if not math.isfinite(tau[j]):
+                return 3, k
+        if uses_observer:
+            observer_command(ob_taumax, ob_st, tau)
+        r = rec[k]
+        r[0], r[1] = ms[MS_X], ms[MS_X + 1]
+        r[2], r[3] = ms[MS_XD], ms[MS_XD + 1]
+        r[4], r[5] = X_d[k, 0], X_d[k, 1]
+        r[6], r[7] = info[IN_XR], info[IN_XR + 1]
+        r[8], r[9] = info[IN_U], info[IN_U + 1]
+        r[10], r[11], r[12] = tau[0], tau[1], tau[2]
+        actuate(pp, tau, abuf, k, ua)
+        for j in range(3):
+            r[13 + j] = ua[j]
+        r[16], r[17] = ms[MS_FE], ms[MS_FE + 1]
+        for j in range(3):
+            r[18 + j] = x[j]
+            r[21 + j] = x[3 + j]
+            r[24 + j] = x[6 + j]
+            r[27 + j] = q_d[k, j]
+        r[30], r[31], r[32], r[33] = d[0], d[1], d[2], d[3]
+        if uses_observer:
+            r[34], r[35] = phi_hat[0], phi_hat[1]
+        else:
+            r[34], r[35] = info[IN_PHIHAT], info[IN_PHIHAT + 1]
+        r[36], r[37] = info[IN_S], info[IN_S + 1]
+        for j in range(3):
+            r[38 + j] = meas[SN_Q + j]
+            r[41 + j] = meas[SN_QD + j]
+        r[44], r[45] = meas[SN_FE], meas[SN_FE + 1]
+        if k < N - 1:
+            if not plant_step(pp, arm_true, weight, omega, phase, x, ua, t, wk, D):
+                return 4, k
+    return 0, N
