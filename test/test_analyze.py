@@ -429,6 +429,7 @@ def test_a_realistic_session_is_analysed_on_the_truth(tmp_path, procs):
     info = mcap_io.scan(out / f'{CASE}_{CTRL}' / 'session.mcap')
     assert info.message_counts['/ground_truth/joint_states'] == 201
     assert info.message_counts['/ground_truth/contact_wrench'] == 201
+    assert info.message_counts['/ground_truth/motor_states'] == 201
     a = load_session(out / f'{CASE}_{CTRL}' / 'session.mcap')
     ref = simulate(load_config(realistic), case=CASE, controller=CTRL, duration=0.2)
     for f in ref.ARRAY_FIELDS + ref.MEASURED_FIELDS:

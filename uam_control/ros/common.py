@@ -157,6 +157,7 @@ TOPICS = {
     # the plant's true joint states and contact force, published when its sensors are not
     # exact (config sensing): what the metrics are computed on
     'true_joint_states': '/ground_truth/joint_states',
+    'true_motor_states': '/ground_truth/motor_states',
     'true_contact_wrench': '/ground_truth/contact_wrench',
     'plant_status': '/plant_status',
     'reference': '/reference',

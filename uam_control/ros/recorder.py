@@ -98,6 +98,7 @@ STACK_TYPES = {
     'disturbance': 'geometry_msgs/msg/WrenchStamped',
     'base_accel': 'geometry_msgs/msg/AccelStamped',
     'true_joint_states': 'sensor_msgs/msg/JointState',
+    'true_motor_states': 'sensor_msgs/msg/JointState',
     'true_contact_wrench': 'geometry_msgs/msg/WrenchStamped',
     'plant_status': 'std_msgs/msg/Float64MultiArray',
     'reference': 'trajectory_msgs/msg/JointTrajectory',

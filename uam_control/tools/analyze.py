@@ -82,16 +82,18 @@ METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
 PER_TICK_TOPICS = ('/clock', '/joint_states', '/motor_states', '/contact_wrench', '/ee_accel',
                    '/disturbance', '/base_accel', '/reference', '/disturbance_estimate',
                    '/effort_command', '/controller_state',
-                   '/ground_truth/joint_states', '/ground_truth/contact_wrench')
+                   '/ground_truth/joint_states', '/ground_truth/motor_states',
+                   '/ground_truth/contact_wrench')
 #: The plant's truth, recorded when its sensors are not exact (config sensing): the metrics
 #: are computed on it, the measured topics become q_meas, qdot_meas, F_e_meas.
-_TRUTH = ('/ground_truth/joint_states', '/ground_truth/contact_wrench')
+_TRUTH = ('/ground_truth/joint_states', '/ground_truth/motor_states', '/ground_truth/contact_wrench')
 #: What the SimResult is rebuilt from: needed at every tick (lockstep) ...
 _REQUIRED = ('/joint_states', '/motor_states', '/contact_wrench', '/disturbance', '/base_accel',
              '/effort_command', '/controller_state')
 #: ... of which the plant's own (the controller's may skip ticks in real time).
 _PLANT = _REQUIRED[:5]
-_STAMPED_FLOATS = ('/joint_states', '/motor_states', '/effort_command', '/ground_truth/joint_states')
+_STAMPED_FLOATS = ('/joint_states', '/motor_states', '/effort_command', '/ground_truth/joint_states',
+                   '/ground_truth/motor_states')
 _CTRL_COLUMNS = {'Xd': 'X_d', 'Xr': 'X_r', 'u': 'u', 's': 's', 'phi_hat': 'phi_hat'}
 
 
@@ -323,6 +325,7 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
         measured = {'q_meas': q, 'qdot_meas': qdot, 'F_e_meas': F_e}
         q = stack('/ground_truth/joint_states', lambda r: r[0])
         qdot = stack('/ground_truth/joint_states', lambda r: r[1])
+        theta = stack('/ground_truth/motor_states', lambda r: r[0])
         F_e = stack('/ground_truth/contact_wrench', lambda r: r)
         joints_topic = '/ground_truth/joint_states'
     disturbance = stack('/disturbance', lambda r: r)

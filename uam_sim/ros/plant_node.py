@@ -180,6 +180,7 @@ class PlantNode(RunNode):
         self.exact_sensors = self.plant.sensors.exact
         if not self.exact_sensors:
             self.pub_true_joints = self.create_publisher(JointState, TOPICS['true_joint_states'], q)
+            self.pub_true_motors = self.create_publisher(JointState, TOPICS['true_motor_states'], q)
             self.pub_true_wrench = self.create_publisher(WrenchStamped, TOPICS['true_contact_wrench'], q)
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
@@ -282,6 +283,9 @@ class PlantNode(RunNode):
             if self.wanted(self.pub_true_joints):
                 self.pub_true_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q_true'], m['qd_true'],
                                                              self.plant.tau_applied))
+            if self.wanted(self.pub_true_motors):
+                self.pub_true_motors.publish(joint_state_msg(stamp, MOTOR_NAMES, m['theta_true'],
+                                                             m['thetad_true']))
             if self.wanted(self.pub_true_wrench):
                 self.pub_true_wrench.publish(wrench_msg(stamp, m['F_e_true']))
         self.t_sent = time.monotonic()
