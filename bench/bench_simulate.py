@@ -9,7 +9,8 @@ current tree likewise, interleaved (baseline, current, baseline, current ...) so
 background load hits both alike. Figures, each the best of ``--repeat``:
 
 * ``simulate()``: simulated seconds per wall second of the full 5 s case, set-up included
-  (planning, reference grid, objects), per case and controller;
+  (planning, reference grid, objects), per case and controller, in a process that ran one
+  short case before (its one-off start-up is the figure below);
 * per tick, the object path the nodes run (plant.measure, observer.step, controller.step,
   observer.command, plant.step; one Python call each, as a node makes them);
 * many runs: 5 s case-2 runs per minute on 2 worker processes (FONTSM-DOB, PD-LESO, FONTSM
@@ -46,9 +47,13 @@ NODES = ("plant", "planner", "observer", "controller")
 
 
 def _simulate_speed() -> dict:
+    """x real time of each run, set-up included, after one short run that pays this process's
+    one-off costs (imports; for the compiled core, loading its kernels: see start-up)."""
     from uam_control.config import load_config
     from uam_sim.simulate import simulate
     cfg = load_config()
+    for c in CONTROLLERS:
+        simulate(cfg, case="case2", controller=c, duration=0.01)
     out = {}
     for case in CASES:
         for c in CONTROLLERS:

@@ -121,14 +121,18 @@ def main(argv=None) -> int:
 
     # ----------------------------------------------------------------- the closing table
     summary = []   # (figure, target, measured, met)
-    if sim:
-        d = next((r for r in sim["rows"] if (r["case"], r["controller"]) == DEFAULT), None)
-        lo = min(r["realtime_factor"] for r in sim["rows"])
-        hi = max(r["realtime_factor"] for r in sim["rows"])
+    if sim and "simulate" in sim:
+        d = next((r for r in sim["simulate"] if r["run"] == "/".join(DEFAULT)), None)
+        lo = min(r["current"] for r in sim["simulate"])
+        hi = max(r["current"] for r in sim["simulate"])
         if d:
-            summary.append(("in-process `simulate()`, x real time (case2 fontsm_dob; all six: "
-                            f"{lo:.2f}-{hi:.2f})", f">= {sim['target']:g}", f"{d['realtime_factor']:.2f}",
-                            d["realtime_factor"] >= sim["target"]))
+            summary.append((f"in-process `simulate()`, x real time (case2 fontsm_dob; all six: {lo:.1f}-{hi:.1f}; "
+                            f"{sim['baseline']}: {d['baseline']:.2f})", ">= 40", f"{d['current']:.1f}",
+                            d["current"] >= 40))
+        mr = sim["many_runs"]["current"]["2"]["runs_per_minute"]
+        mb = sim["many_runs"]["baseline"]["2"]["runs_per_minute"]
+        summary.append((f"many runs (`uam_sim.batch.run_many`), 5 s case-2 runs per minute on 2 cores "
+                        f"({sim['baseline']}: {mb:.0f})", ">= 2000", f"{mr:.0f}", mr >= 2000))
     if stack:
         t = stack["targets"]
         for v, label in (("lockstep_separate_rec", "lockstep, separate processes, recorded (`uam-case`)"),
@@ -190,8 +194,37 @@ def main(argv=None) -> int:
     w("")
 
     # ----------------------------------------------------------------- 1. simulate
-    w("## 1. In-process `simulate()`\n")
-    if sim:
+    w("## 1. The numeric core, beside the code before the compiled core\n")
+    if sim and "simulate" in sim:
+        b = sim["baseline"]
+        w(f"`bench/bench_simulate.py`: both codes from this venv in one run, interleaved, best of "
+          f"{sim['repeat']} ({b} extracted with `git archive`).\n")
+        w(f"| run | {b} x real time | now x real time | speed-up |")
+        w("|---|---:|---:|---:|")
+        for r in sim["simulate"]:
+            w(f"| {r['run']} | {r['baseline']:.2f} | {r['current']:.1f} | {r['current'] / r['baseline']:.1f}x |")
+        w("\nThe per-tick calls a node makes (us per tick, case 2 FONTSM-DOB, one Python call each):\n")
+        w(f"| call | {b} | now |")
+        w("|---|---:|---:|")
+        for p, v in sim["objects_us"]["baseline"].items():
+            w(f"| {p.replace('_', ' ')} | {v:.1f} | {sim['objects_us']['current'][p]:.1f} |")
+        w("\nMany runs, 5 s case-2 runs per minute (metrics included):\n")
+        w(f"| workers | {b} | now |")
+        w("|---:|---:|---:|")
+        for k in ("1", "2"):
+            w(f"| {k} | {sim['many_runs']['baseline'][k]['runs_per_minute']:.0f} | "
+              f"{sim['many_runs']['current'][k]['runs_per_minute']:.0f} |")
+        w("\nStart-up of each node's core in a fresh process (import with rclpy, core objects, first "
+          "tick), s, cache warm:\n")
+        w(f"| node | {b} | now | difference |")
+        w("|---|---:|---:|---:|")
+        for n, v in sim["startup_s"]["baseline"].items():
+            c = sim["startup_s"]["current"][n]
+            w(f"| {n} | {v:.3f} | {c:.3f} | {c - v:+.3f} |")
+        cc = sim["compile"]
+        w(f"\nCompile cost: every kernel into an empty cache {cc['compile_all_s']:.1f} s; loaded from the "
+          f"cache by a new process {cc['load_all_s']:.2f} s.\n")
+    elif sim:
         w(f"Simulated seconds per wall second for the 5 s case, best of {sim['repeat']} interleaved runs "
           "(set-up included), target >= 20:\n")
         w("| case | controller | wall s | x real time |")

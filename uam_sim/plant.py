@@ -75,6 +75,10 @@ class Plant:
         self._D = np.zeros((2 * self.substeps + 1, 4))
         self._ms = np.zeros(kn.MS_SIZE)
         self._meas = np.zeros(kn.SN_SIZE)
+        # the disturbance's rotation from one RK4 stage time to the next (kernels.disturbance_stages)
+        step = 0.5 * self.dt / self.substeps
+        self.rot_c = np.cos(self.dist._omega * step)
+        self.rot_s = np.sin(self.dist._omega * step)
         self.reset()
         self._prime()
 
@@ -89,7 +93,8 @@ class Plant:
                  np.empty(kn.SN_SIZE))
         ua = np.empty(3)
         kn.actuate(self.pp, np.zeros(3), self.abuf.copy(), 0, ua)
-        kn.plant_step(self.pp, self.arm_vec, d.weight, d._omega, d.phase, x, ua, 0.0, self._wk, self._D)
+        kn.plant_step(self.pp, self.arm_vec, d.weight, d._omega, d.phase, self.rot_c, self.rot_s, x, ua, 0.0,
+                      self._wk, self._D)
 
     def parameter_vector(self) -> np.ndarray:
         """The plant's (true) parameters as the kernels read them (``uam_sim.kernels.PP_*``)."""
@@ -157,8 +162,8 @@ class Plant:
         """Advance the state over one control period with ``tau_applied`` held (RK4)."""
         d = self.dist
         ua = self.tau_applied
-        if not kn.plant_step(self.pp, self.arm_vec, d.weight, d._omega, d.phase, self.x, ua,
-                             self.k * self.dt, self._wk, self._D):
+        if not kn.plant_step(self.pp, self.arm_vec, d.weight, d._omega, d.phase, self.rot_c, self.rot_s,
+                             self.x, ua, self.k * self.dt, self._wk, self._D):
             raise FloatingPointError(f"the plant state is not finite after tick {self.k} "
                                      f"(applied torque {ua.tolist()})")
         self.k += 1

@@ -105,7 +105,8 @@ def run_kernel(ctrl, obs, plant, grid, rec):
     d = plant.dist
     ua = np.array(plant.tau_applied, dtype=float)
     sens = plant.sensors
-    return kn.closed_loop(ctrl.ALG, plant.pp, plant.arm_vec, d.weight, d._omega, d.phase, plant.x, ua,
+    return kn.closed_loop(ctrl.ALG, plant.pp, plant.arm_vec, d.weight, d._omega, d.phase, plant.rot_c,
+                          plant.rot_s, plant.x, ua,
                           plant.abuf, sens.sp, sens.ss, sens.noise(rec.shape[0]),
                           obs.model.vector, obs.gamma, obs.dt, obs.form == "paper", obs._limit, obs.state,
                           *ctrl.kernel_args()[1:],
