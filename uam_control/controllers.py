@@ -104,7 +104,7 @@ class ImpedanceController:
         self.leso_z = np.zeros((2, 3))
         self.leso_y = np.zeros(2)
         self._ev = np.empty(32)
-        self._work = np.empty(8)
+        self._work = np.empty(kn.WORK_SIZE)
         self._info = np.zeros(32)
         self._tau = np.empty(3)
         self._nophi = np.zeros(2)
@@ -116,7 +116,7 @@ class ImpedanceController:
         args = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in self.kernel_args())
         q = np.array([0.0, 0.9, 0.9])
         z2, z3 = np.zeros(2), np.zeros(3)
-        kn.controller_step(self.ALG, *args, q, z3, z2, z2, z2, z2, q, z2, np.empty(32), np.empty(8),
+        kn.controller_step(self.ALG, *args, q, z3, z2, z2, z2, z2, q, z2, np.empty(32), np.empty(kn.WORK_SIZE),
                            np.empty(32), np.empty(3))
 
     @property

@@ -399,6 +399,8 @@ CS_SIZE = 5
 IN_X, IN_XD, IN_XR, IN_XDR, IN_U, IN_ACMD, IN_TAU, IN_S, IN_E, IN_WHAT, IN_PHIHAT = (
     0, 2, 4, 6, 8, 10, 12, 15, 17, 19, 21)
 IN_SIZE = 23
+#: Scratch floats :func:`controller_step` needs in ``work``.
+WORK_SIZE = 20
 
 
 @kernel
@@ -443,7 +445,8 @@ def controller_step(alg, arm, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_w
 
         tau = J^T u + (I - J^T Jbar^T) tau_0,  Jbar^T = M_x J M^-1,  tau_0 = K_n (q_d - q) - D_n qd
 
-    Returns 0, or 1 at a singular configuration (M_x not finite: nothing was changed).
+    ``work`` (WORK_SIZE) is scratch. Returns 0, or 1 at a singular configuration (M_x not
+    finite: nothing was changed).
     ``info`` receives X, Xd, X_r, Xd_r, u, a_cmd, tau, s, e, w_hat, Phi_hat (IN_* layout).
     """
     if not nominal_eval(arm, q, qd, ev):
@@ -459,9 +462,11 @@ def controller_step(alg, arm, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_w
     Xdr = (Xd_d[0] - work[2], Xd_d[1] - work[3])
     Xddr = (Xdd_d[0] - work[4], Xdd_d[1] - work[5])
     e = (Xr[0] - X0, Xr[1] - X1)
-    a_cmd = np.empty(2)
-    s = np.zeros(2)
-    w_hat = np.zeros(2)
+    # scratch in ``work`` (WORK_SIZE floats; no allocation per tick)
+    a_cmd = work[8:10]
+    s = work[10:12]
+    w_hat = work[12:14]
+    s[0] = s[1] = w_hat[0] = w_hat[1] = 0.0
     k = int(cs[CS_K])
     if alg == ALG_PD_LESO:
         if cs[CS_LESO_STARTED] == 0.0:
@@ -487,8 +492,8 @@ def controller_step(alg, arm, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_w
         caputo = cp[CP_CAPUTO] != 0.0
         order = int(cp[CP_DORDER])
         ed = (Xdr[0] - Xd0, Xdr[1] - Xd1)
-        g = np.empty(1)
-        Ik = np.empty(1)
+        g = work[14:15]
+        Ik = work[15:16]
         for i in range(2):
             g[0] = _sig(e[i], cp[CP_BETA + i])
             g0 = fr_hist[i, 0:1]
@@ -510,7 +515,7 @@ def controller_step(alg, arm, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_w
     u1 = Lam10 * a_cmd[0] + Lam11 * a_cmd[1]
     J = ev[EV_J:EV_J + 6]
     Jm = ev[EV_JMINV:EV_JMINV + 6]
-    t0 = np.empty(3)
+    t0 = work[16:19]
     for j in range(3):
         t0[j] = cp[CP_KN + j] * (q_d[j] - q[j]) - cp[CP_DN + j] * qd[j]
     jm0 = Jm[0] * t0[0] + Jm[1] * t0[1] + Jm[2] * t0[2]     # J M^-1 tau_0

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from uam_control.jit import kernel
-from uam_control.kernels import (ALG_FONTSM_DOB, IN_PHIHAT, IN_S, IN_U, IN_XR, OB_SIZE, arm_terms,
+from uam_control.kernels import (ALG_FONTSM_DOB, IN_PHIHAT, IN_S, IN_U, IN_XR, OB_SIZE, WORK_SIZE, arm_terms,
                                  controller_step, observer_command, observer_step, saturate,
                                  solve_spd3)
 
@@ -85,20 +85,22 @@ def plant_rhs(pp, arm, x, ua, d, dx, ms):
     kg, bg = pp[PP_KG], pp[PP_BG]
     Fx = kg * (X[0] - px) + bg * (Xd[0] - vx)
     Fz = kg * (X[1] - pz) + bg * (Xd[1] - vz)
-    c = np.empty(3)
-    for i in range(3):
-        c[i] = pp[PP_K + i] * (x[6 + i] - x[i]) + pp[PP_DC + i] * (x[9 + i] - x[3 + i])
+    # cable torques tau_c = K (theta - q) + D_c (thetad - qd)
+    c0 = pp[PP_K] * (x[6] - q0) + pp[PP_DC] * (x[9] - w0)
+    c1 = pp[PP_K + 1] * (x[7] - q1) + pp[PP_DC + 1] * (x[10] - w1)
+    c2 = pp[PP_K + 2] * (x[8] - q2) + pp[PP_DC + 2] * (x[11] - w2)
     ex, ez = d[0] - Fx, d[1] - Fz
     jx0, jx1, jx2, jz0, jz1, jz2 = J
     a0, a1, a2 = solve_spd3(Mv,
-                            c[0] - pp[PP_DQ] * w0 - h[0] + jx0 * ex + jz0 * ez,
-                            c[1] - pp[PP_DQ + 1] * w1 - h[1] + jx1 * ex + jz1 * ez,
-                            c[2] - pp[PP_DQ + 2] * w2 - h[2] + jx2 * ex + jz2 * ez)
+                            c0 - pp[PP_DQ] * w0 - h[0] + jx0 * ex + jz0 * ez,
+                            c1 - pp[PP_DQ + 1] * w1 - h[1] + jx1 * ex + jz1 * ez,
+                            c2 - pp[PP_DQ + 2] * w2 - h[2] + jx2 * ex + jz2 * ez)
     dx[0], dx[1], dx[2] = w0, w1, w2
     dx[3], dx[4], dx[5] = a0, a1, a2
-    for i in range(3):
-        dx[6 + i] = x[9 + i]
-        dx[9 + i] = (ua[i] - pp[PP_DM + i] * x[9 + i] - c[i]) / pp[PP_JM + i]
+    dx[6], dx[7], dx[8] = x[9], x[10], x[11]
+    dx[9] = (ua[0] - pp[PP_DM] * x[9] - c0) / pp[PP_JM]
+    dx[10] = (ua[1] - pp[PP_DM + 1] * x[10] - c1) / pp[PP_JM + 1]
+    dx[11] = (ua[2] - pp[PP_DM + 2] * x[11] - c2) / pp[PP_JM + 2]
     dx[12], dx[13] = vx, vz
     me, Ke, Be = pp[PP_ME], pp[PP_KE], pp[PP_BE]
     dx[14] = (Fx - Ke * (px - pp[PP_ANCHOR]) - Be * vx) / me
@@ -268,7 +270,7 @@ def closed_loop(alg, pp, arm_true, weight, omega, phase, rot_c, rot_s, x, ua, ab
     d = np.empty(4)
     ms = np.empty(MS_SIZE)
     ev = np.empty(32)
-    work = np.empty(8)
+    work = np.empty(WORK_SIZE)
     info = np.empty(32)
     ob_out = np.empty(4)
     meas = np.empty(SN_SIZE)
