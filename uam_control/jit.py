@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import os
+import warnings
 from pathlib import Path
 
 import numba
@@ -61,6 +62,10 @@ class _PackageStampMixin:
         return super().from_function(py_func, py_file)
 
 
+class _UserDirLocator(_PackageStampMixin, caching.UserProvidedCacheLocator):
+    """The directory a user chose with NUMBA_CACHE_DIR (numba's own rule: it wins)."""
+
+
 class _InTreeLocator(_PackageStampMixin, caching.InTreeCacheLocator):
     """Next to the sources (``__pycache__``), where that is writable (a venv install)."""
 
@@ -72,14 +77,18 @@ class _UserWideLocator(_PackageStampMixin, caching.UserWideCacheLocator):
 def _install_locators() -> bool:
     """Put the package's locators first. numba has no public hook for a per-package locator;
     if its internals change, caching falls back to numba's own (per-file) keys."""
+    impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl", None)  # numba >= 0.61 / older
     try:
-        classes = caching._CacheImpl._locator_classes
+        classes = impl._locator_classes
         if _InTreeLocator not in classes:
-            # after numba's NUMBA_CACHE_DIR locator, so a user-chosen directory still wins
-            at = 1 if classes and classes[0] is caching.UserProvidedCacheLocator else 0
-            classes[at:at] = [_InTreeLocator, _UserWideLocator]
+            # first, in numba's order: a NUMBA_CACHE_DIR the user set, next to the sources,
+            # the user's cache directory (numba's own locators stay behind for other code)
+            classes[0:0] = [_UserDirLocator, _InTreeLocator, _UserWideLocator]
         return True
     except AttributeError:  # pragma: no cover - a numba without these internals
+        warnings.warn("uam_control.jit: numba's cache locators are not where expected; kernels are cached "
+                      "per file (a change in one kernel file may leave stale code of another: clear "
+                      "__pycache__/*.nbi)", RuntimeWarning, stacklevel=2)
         return False
 
 
