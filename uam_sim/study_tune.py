@@ -1,0 +1,2 @@
+def parse_tune(data, st):
+    raise NotImplementedError
