@@ -424,9 +424,15 @@ def read_params_file(path: str | os.PathLike) -> dict[str, dict]:
 
 
 def profile_path(profile: str) -> Path:
-    if profile not in PROFILES:
-        raise ConfigError(f"profile = {profile!r}: must be one of {', '.join(PROFILES)}")
-    return config_dir() / f"profile_{profile}.yaml"
+    """The file of a gain profile: a shipped name (``PROFILES``) or the path of a params
+    file (``.yaml``/``.yml``, e.g. one written by ``uam-study``'s tuning)."""
+    if profile in PROFILES:
+        return config_dir() / f"profile_{profile}.yaml"
+    p = Path(str(profile))
+    if p.suffix in (".yaml", ".yml") and p.is_file():
+        return p.resolve()
+    raise ConfigError(f"profile = {profile!r}: must be one of {', '.join(PROFILES)} "
+                      "or an existing .yaml params file")
 
 
 def default_files(profile: str = "tuned") -> list[Path]:

@@ -410,7 +410,7 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     out : folder; the run writes ``out/<case>_<controller>/``
     duration : s, optional (default: the case's)
     params_files : extra ROS params files, laid over config/uam.yaml and the profile
-    profile : 'tuned' or 'paper', the gain profile
+    profile : 'tuned', 'paper' or the path of a profile .yaml file, the gain profile
     lockstep_timeout, startup_timeout : s, the nodes' time limits
     domain_id : ROS_DOMAIN_ID of the nodes (default: the environment's, else one of its own)
     env : environment of the nodes (default os.environ), isolation added
@@ -439,10 +439,11 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     from uam_sim.simulate import n_ticks
 
     for name, value, allowed in (('case', case, CASES), ('controller', controller, CONTROLLERS),
-                                 ('mode', mode, MODES), ('processes', processes, PROCESSES),
-                                 ('profile', profile, PROFILES)):
+                                 ('mode', mode, MODES), ('processes', processes, PROCESSES)):
         if value not in allowed:
             raise ConfigError(f'{name} = {value!r}: must be one of {", ".join(allowed)}')
+    if profile not in PROFILES:   # a profile file (uam-study's tuning): absolute, for the nodes
+        profile = str(profile_path(profile))
     for name, value in (('lockstep_timeout', lockstep_timeout), ('startup_timeout', startup_timeout)):
         if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
             raise ConfigError(f'{name} = {value!r}: must be a number > 0 (s)')
@@ -668,7 +669,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default='results/uam-case', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--duration', type=_positive, metavar='S', help="simulated time (default: the case's)")
-    p.add_argument('--profile', choices=PROFILES, default='tuned', help='gain profile (default: tuned)')
+    p.add_argument('--profile', default='tuned', metavar='NAME|FILE',
+                   help=f'gain profile: {", ".join(PROFILES)} or a profile .yaml file '
+                        '(default: tuned)')
     p.add_argument('--params-file', action='append', default=[], metavar='F',
                    help='ROS params file laid over the defaults (repeatable; later wins)')
     p.add_argument('--lockstep-timeout', type=_positive, default=5.0, metavar='S')

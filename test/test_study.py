@@ -1,0 +1,304 @@
+"""uam-study: a real distributed run, resume after SIGKILL, refused specs, statistics, tuning.
+
+The distributed test starts ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1
+(no dashboard) and runs the smoke study on them with ``--scheduler``; its runs must equal the
+embedded LocalCluster's and a plain serial loop over :func:`uam_sim.batch.run_many`, bit for
+bit. Every process is started through the ``procs`` fixture, which ends each by its pid (and
+process group) at teardown, pass or fail, and fails the test if anything outlives it.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from uam_control.config import load_config, profile_path
+from uam_sim import study, study_report
+from uam_sim.batch import RunSpec, run_many
+
+BIN = Path(sys.executable).parent
+SMOKE = Path(__file__).resolve().parent.parent / "config" / "study_smoke.yaml"
+
+
+def _study_cmd(*args):
+    return [str(BIN / "uam-study"), *map(str, args)]
+
+
+def _by_run(csv_path):
+    return {(r["scenario"], r["case"], r["controller"], r["seed"]): r
+            for r in study_report.read_csv(csv_path)}
+
+
+METRICS = study.METRIC_ORDER
+
+
+def _write(tmp_path, name, data):
+    p = tmp_path / name
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+# ----------------------------------------------------------------------------- distributed
+
+@pytest.mark.cli
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_distributed_run_equals_local_engine_and_serial_loop(procs, tmp_path):
+    sched_file = tmp_path / "scheduler.json"
+    procs.start("scheduler", [BIN / "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
+                              "--no-dashboard", "--scheduler-file", sched_file])
+    deadline = time.monotonic() + 60
+    while not sched_file.is_file():
+        assert procs.procs["scheduler"].poll() is None, procs.describe(["scheduler"])
+        assert time.monotonic() < deadline, "the scheduler wrote no scheduler file"
+        time.sleep(0.1)
+    time.sleep(0.2)
+    address = json.loads(sched_file.read_text())["address"]
+    assert address.startswith("tcp://127.0.0.1:")
+    for i in (1, 2):
+        procs.start(f"worker{i}", [BIN / "dask", "worker", address, "--nthreads", "1",
+                                   "--no-nanny", "--host", "127.0.0.1", "--no-dashboard",
+                                   "--name", f"w{i}"])
+    from dask.distributed import Client
+    with Client(address, timeout="30s") as c:
+        c.wait_for_workers(2, timeout=60)
+        assert len(c.scheduler_info()["workers"]) == 2
+
+    dist, local = tmp_path / "dist", tmp_path / "local"
+    procs.start("dist", _study_cmd(SMOKE, "--out", dist, "--scheduler", address, "--quiet"))
+    assert procs.wait("dist", timeout=300) == 0, procs.describe(["dist"])
+    procs.start("local", _study_cmd(SMOKE, "--out", local, "--workers", 2, "--quiet"))
+    assert procs.wait("local", timeout=300) == 0, procs.describe(["local"])
+
+    info = json.loads((dist / "summary.json").read_text())["info"]
+    assert info["scheduler"] == address and info["workers"] == 2
+    assert json.loads((local / "summary.json").read_text())["info"]["scheduler"] == "local"
+
+    # the plain serial loop: the spec's profile and each scenario's own overrides, nothing else
+    st = study.load_study(SMOKE)
+    keys, specs = [], []
+    for sc in st.scenarios:
+        for case in st.cases:
+            for ctrl in st.controllers:
+                for seed in st.seeds:
+                    keys.append((sc.name, case, ctrl, seed))
+                    specs.append(RunSpec(case, ctrl, seed, profile=st.profile,
+                                         overrides=tuple(sc.overrides.items()), duration=st.duration))
+    serial = dict(zip(keys, run_many(specs)))
+
+    d, lo = _by_run(dist / "runs.csv"), _by_run(local / "runs.csv")
+    assert set(d) == set(lo) == set(serial)
+    assert len(d) == len(st.scenarios) * len(st.cases) * len(st.controllers) * len(st.seeds)
+    assert any(r["status"] == "ok" for r in d.values())
+    for k, res in serial.items():
+        assert d[k]["status"] == lo[k]["status"] == res["status"], k
+        for m in res["metrics"]:
+            assert d[k][m] == lo[k][m] == res["metrics"][m], (k, m)
+    # the same seed gives the same run under every scenario name only if the config is equal:
+    # different scenarios must not collapse onto one cache key
+    assert len({r["key"] for r in d.values()}) == len(d)
+    # the report's figures exist (the smoke spec has a sweep: a ranking map)
+    figs = sorted(p.name for p in (dist / "figures").glob("*.png"))
+    assert "forest_case2.png" in figs and any(f.startswith("ranking_") for f in figs)
+
+
+# ----------------------------------------------------------------------------- resume
+
+def _cache_lines(path: Path) -> list[bytes]:
+    if not path.is_file():
+        return []
+    return [ln for ln in path.read_bytes().split(b"\n") if ln]
+
+
+@pytest.mark.cli
+@pytest.mark.timeout(300)
+def test_resume_after_sigkill_loses_and_recomputes_nothing(procs, tmp_path):
+    spec = _write(tmp_path, "resume.yaml", {
+        "name": "resume", "cases": ["case2"], "controllers": ["fontsm_dob", "fontsm", "pd_leso"],
+        "seeds": {"first": 0, "count": 6}, "duration": 0.2, "batch": 1,
+        "scenarios": [{"name": "nominal"},
+                      {"name": "strong", "overrides": {"disturbance.force_amplitude": [2.0, 2.0]}}]})
+    total = 2 * 3 * 6
+    out = tmp_path / "out"
+    cache = out / "cache.jsonl"
+    p = procs.start("first", _study_cmd(spec, "--out", out, "--scheduler", "serial"))
+    deadline = time.monotonic() + 120
+    while len(_cache_lines(cache)) < 6:
+        assert p.poll() is None, procs.describe(["first"])
+        assert time.monotonic() < deadline, "no runs finished"
+        time.sleep(0.02)
+    os.kill(p.pid, signal.SIGKILL)
+    assert p.wait(timeout=10) == -signal.SIGKILL
+    before = _cache_lines(cache)
+    finished = []
+    for ln in before:
+        try:
+            finished.append(json.loads(ln))
+        except ValueError:      # a line torn by the kill is not a finished run
+            pass
+    assert 6 <= len(finished) < total, "the study must be killed mid-way"
+
+    procs.start("second", _study_cmd(spec, "--out", out, "--scheduler", "serial"))
+    assert procs.wait("second", timeout=200) == 0, procs.describe(["second"])
+    err = procs.stderr("second")
+    assert f"{total} runs, {len(finished)} in the cache, {total - len(finished)} to run" in err
+    after = _cache_lines(cache)
+    assert after[:len(before)] == before          # nothing finished was lost or rewritten
+    recs = []
+    for ln in after:
+        try:
+            recs.append(json.loads(ln))
+        except ValueError:      # the torn line of the kill, if any, stays skipped
+            pass
+    keys = [r["key"] for r in recs]
+    assert len(keys) == len(set(keys)) == total   # every run exactly once: none recomputed
+    rows = study_report.read_csv(out / "runs.csv")
+    assert len(rows) == total
+    old = {r["key"]: r["result"] for r in finished}
+    for r in recs:
+        if r["key"] in old:
+            assert r["result"] == old[r["key"]]
+
+    # an extended study (two more seeds) computes only the new runs
+    data = yaml.safe_load(spec.read_text())
+    data["seeds"]["count"] = 8
+    spec.write_text(yaml.safe_dump(data))
+    procs.start("third", _study_cmd(spec, "--out", out, "--scheduler", "serial"))
+    assert procs.wait("third", timeout=200) == 0, procs.describe(["third"])
+    assert f"{2 * 3 * 8} runs, {total} in the cache, {2 * 3 * 2} to run" in procs.stderr("third")
+
+
+# ----------------------------------------------------------------------------- refused specs
+
+BASE = {"name": "bad", "cases": ["case2"], "controllers": ["fontsm_dob", "pd_leso"],
+        "seeds": {"first": 0, "count": 2}, "duration": 0.1, "scenarios": [{"name": "nominal"}]}
+
+
+@pytest.mark.cli
+@pytest.mark.parametrize("change, named", [
+    ({"seed": 3}, "'seed'"),                                                   # unknown spec key
+    ({"scenarios": [{"name": "n", "overrides": {"disturbance.force_amplitud": [1.0, 1.0]}}]},
+     "disturbance.force_amplitud"),                                            # unknown config key
+    ({"scenarios": [{"name": "n", "overrides": {"disturbance.force_amplitude": [-1.0, 1.0]}}]},
+     "disturbance.force_amplitude"),                                           # bad range
+    ({"seeds": {"first": 0, "count": 0}}, "seeds.count"),                      # bad range
+    ({"controllers": ["fontsm_dob", "pid"]}, "'pid'"),                         # unknown controller
+])
+def test_bad_spec_is_refused_with_one_line(procs, tmp_path, change, named):
+    spec = _write(tmp_path, "bad.yaml", {**BASE, **change})
+    out = tmp_path / "out"
+    procs.start("study", _study_cmd(spec, "--out", out))
+    assert procs.wait("study", timeout=60) == 2
+    err = procs.stderr("study").strip()
+    assert "Traceback" not in err
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("uam-study: ") and named in err, err
+    assert not out.exists()          # refused before anything ran
+
+
+def test_spec_checks_in_process(tmp_path):
+    good = study.parse_study(dict(BASE))
+    assert len(study.study_runs(good)) == 1 * 1 * 2 * 2
+    for change, named in [
+        ({"cases": ["case3"]}, "'case3'"),
+        ({"duration": -1}, "duration"),
+        ({"scenarios": [{"name": "a"}, {"name": "a"}]}, "repeats"),
+        ({"scenarios": [{"name": "a", "swep": {}}]}, "'swep'"),
+        ({"scenarios": [{"name": "m", "sweep": {"disturbance.frequency_max": [2.0, 0.1]}}]},
+         "disturbance.frequency_max"),
+        ({"tune": {"budget": 2, "seeds": [1, 5]}}, "held-out"),
+    ]:
+        with pytest.raises(study.StudyError, match=None) as ei:
+            study.parse_study({**BASE, **change})
+        assert named in str(ei.value) and "\n" not in str(ei.value), str(ei.value)
+
+
+def test_cache_key_follows_the_resolved_configuration():
+    st = study.parse_study({**BASE, "scenarios": [
+        {"name": "a"}, {"name": "b", "overrides": {"disturbance.force_amplitude": [1.0, 1.0]}},
+        {"name": "c", "overrides": {"disturbance.force_amplitude": [1.5, 1.0]}}]})
+    runs = study.study_runs(st)
+    by = {(r.scenario.name, r.spec.controller, r.spec.seed): r.key for r in runs}
+    # b sets the default value: the same configuration, the same key (no recomputation)
+    assert by[("a", "pd_leso", 0)] == by[("b", "pd_leso", 0)]
+    assert by[("a", "pd_leso", 0)] != by[("c", "pd_leso", 0)]
+    assert by[("a", "pd_leso", 0)] != by[("a", "pd_leso", 1)]
+    assert by[("a", "pd_leso", 0)] != by[("a", "fontsm_dob", 0)]
+    assert study.run_key(runs[0].spec) == runs[0].key
+
+
+def test_cache_skips_a_torn_line(tmp_path):
+    c = study.Cache(tmp_path / "c.jsonl")
+    c.add([("k1", {"status": "ok", "metrics": {"a": 0.1}})])
+    c.close()
+    with open(tmp_path / "c.jsonl", "ab") as fh:
+        fh.write(b'{"key": "k2", "res')          # a write cut by a crash
+    c = study.Cache(tmp_path / "c.jsonl")
+    assert "k1" in c and "k2" not in c and c.torn == 1
+    c.add([("k3", {"status": "ok", "metrics": {}})])
+    c.close()
+    c = study.Cache(tmp_path / "c.jsonl")
+    assert "k1" in c and "k3" in c
+    c.close()
+
+
+# ----------------------------------------------------------------------------- statistics
+
+def test_paired_reduction_recovers_a_known_reduction():
+    rng = np.random.default_rng(1)
+    base = rng.lognormal(-10, 0.5, 60)
+    dob = base * 0.6 * rng.lognormal(0, 0.1, 60)     # 40 % lower, per seed
+    r = study_report.paired_reduction(dob, base)
+    assert r["n"] == 60 and r["win_rate"] == 1.0 and r["p_wilcoxon"] < 1e-6
+    assert r["ci_low"] < 0.4 < r["ci_high"] and r["ci_high"] - r["ci_low"] < 0.1
+    # no effect: the interval covers 0 and the test does not reject
+    same = base * rng.lognormal(0, 0.1, 60)
+    r0 = study_report.paired_reduction(same, base)
+    assert r0["ci_low"] < 0 < r0["ci_high"] and r0["p_wilcoxon"] > 0.01
+    # pairing matters: shuffling the pairs widens the interval
+    rs = study_report.paired_reduction(rng.permutation(dob), base)
+    assert rs["ci_high"] - rs["ci_low"] > 2 * (r["ci_high"] - r["ci_low"])
+
+
+def test_a_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):
+    st = study.parse_study({**BASE, "controllers": ["pd_leso"], "seeds": [0],
+                            "scenarios": [{"name": "ok"},
+                                          {"name": "wild", "overrides": {
+                                              "controller.pd_leso.omega_c": [1.0e5, 1.0e5]}}]})
+    res = study.run_study(st, tmp_path / "o", scheduler="serial", quiet=True)
+    status = {r["scenario"]: (r["status"], r["reason"]) for r in res["rows"]}
+    assert status["ok"][0] == "ok"
+    assert status["wild"][0] == "failed" and status["wild"][1]
+    assert len(study_report.read_csv(tmp_path / "o" / "runs.csv")) == 2
+
+
+# ----------------------------------------------------------------------------- tuning
+
+def test_tuning_gives_every_controller_the_same_budget_and_a_loadable_profile(tmp_path):
+    st = study.parse_study({**BASE, "controllers": ["fontsm_dob", "fontsm", "pd_leso"],
+                            "seeds": [0], "duration": 0.2,
+                            "tune": {"budget": 2, "seeds": [1000], "max_effort": 1.0e9,
+                                     "max_saturation": 1.0}})
+    res = study.run_study(st, tmp_path / "t", scheduler="serial", quiet=True)
+    tune = res["info"]["tune"]
+    assert {c: len(p) for c, p in tune["points"].items()} == dict.fromkeys(st.controllers, 2)
+    prof = Path(tune["profile_file"])
+    assert profile_path(str(prof)) == prof.resolve()
+    cfg = load_config(profile=str(prof))
+    for c, b in tune["best"].items():
+        assert b is not None and math.isfinite(b["objective_m"])
+        assert b["objective_m"] == min(p["objective_m"] for p in tune["points"][c])
+        for k, v in b["gains"].items():
+            sect, key = k.split(".")[1:]
+            assert getattr(getattr(cfg.controller, sect), key) == (v, v)
+    # held-out: the study's rows are on seed 0 only, the tuning ran on 1000
+    assert {r["seed"] for r in res["rows"]} == {0}
+    assert "## Tuning" in (tmp_path / "t" / "report.md").read_text()
