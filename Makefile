@@ -1,4 +1,4 @@
-# uam_impedance: make demo | test | bench | install | clean | distclean
+# uam_impedance: make demo | test | study | bench | install | clean | distclean
 #
 # Everything runs from a venv ($(VENV), made here with python3.11 or python3),
 # into which the package is pip-installed non-editable with its test extras,
@@ -11,6 +11,7 @@ VENV ?= .venv
 PYTHON ?= $(shell command -v python3.11 2>/dev/null || command -v python3)
 PYTEST_ARGS ?=
 DEMO_ARGS ?=
+STUDY_ARGS ?=
 
 VPY := $(VENV)/bin/python
 VENV_ABS := $(abspath $(VENV))
@@ -32,7 +33,7 @@ test demo bench: export PATH := $(VENV_ABS)/bin:$(PATH)
 # deprecated in Jazzy and overrides the range.
 unexport ROS_STATIC_PEERS ROS_LOCALHOST_ONLY
 
-.PHONY: all venv install test demo bench clean distclean
+.PHONY: all venv install test demo study bench clean distclean
 
 all: test
 
@@ -60,6 +61,12 @@ test: install
 
 demo: install
 	$(VENV)/bin/uam-case --out results/demo $(DEMO_ARGS)
+
+# The published study (config/study_paper.yaml, in-process, no ROS): a LocalCluster of one
+# worker per core, or STUDY_ARGS='--scheduler tcp://HOST:PORT'. Resumes from
+# results/study/cache.jsonl; writes results/study/ and docs/study.md (figures in docs/study/).
+study: install
+	$(VENV)/bin/uam-study config/study_paper.yaml --out results/study --doc docs/study.md $(STUDY_ARGS)
 
 # The benchmarks (docs/benchmarks.md), then the report built from their JSON
 # (results/bench/). Not bench/tune_gains.py: that is the gain search (about 12

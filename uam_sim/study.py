@@ -95,7 +95,7 @@ def code_version() -> str:
 
 _TOP_KEYS = {"name", "description", "profile", "cases", "controllers", "seeds", "duration",
              "batch", "overrides", "scenarios", "saturation_failure", "tune"}
-_SCENARIO_KEYS = {"name", "description", "overrides", "sweep"}
+_SCENARIO_KEYS = {"name", "description", "overrides", "sweep", "seeds", "cases"}
 _SEED_KEYS = {"first", "count"}
 
 
@@ -108,6 +108,8 @@ class Scenario:
     group: str
     axes: tuple
     overrides: Mapping[str, Any]
+    seeds: tuple | None = None     # None: the study's
+    cases: tuple | None = None
 
 
 @dataclass(frozen=True)
@@ -289,6 +291,8 @@ def parse_study(data: Any, source: str = "spec", *, base_dir: Path | None = None
         _unknown(what, s, _SCENARIO_KEYS)
         over = dict(common)
         over.update(_mapping(f"{what}.overrides", s.get("overrides")))
+        sc_seeds = parse_seeds(f"{what}.seeds", s["seeds"]) if "seeds" in s else None
+        sc_cases = _choices(f"{what}.cases", s["cases"], CASES, "case") if "cases" in s else None
         if "sweep" in s:
             axes, grid = _expand_sweep(f"{what}.sweep", s["sweep"])
             st.sweeps[gname] = axes
@@ -301,7 +305,7 @@ def parse_study(data: Any, source: str = "spec", *, base_dir: Path | None = None
                 raise StudyError(f"{what}: the name {sname!r} repeats")
             seen.add(sname)
             _check_config(f"scenario {sname!r}", profile, o)
-            st.scenarios.append(Scenario(sname, gname, coords, o))
+            st.scenarios.append(Scenario(sname, gname, coords, o, sc_seeds, sc_cases))
     if "tune" in data:
         from uam_sim.study_tune import parse_tune
         st.tune = parse_tune(data["tune"], st)
@@ -354,8 +358,12 @@ def make_runs(profile: str, scenarios: Sequence[Scenario], cases: Sequence[str],
 
 
 def study_runs(st: Study, profile: str | None = None) -> list[Run]:
-    return make_runs(profile or st.profile, st.scenarios, st.cases, st.controllers, st.seeds,
-                     st.duration)
+    """Every run of the study (a scenario's own seeds or cases replace the study's)."""
+    runs = []
+    for sc in st.scenarios:
+        runs += make_runs(profile or st.profile, [sc], sc.cases or st.cases, st.controllers,
+                          sc.seeds or st.seeds, st.duration)
+    return runs
 
 
 # ----------------------------------------------------------------------------- cache
@@ -495,13 +503,17 @@ class Executor:
             n = workers or os.cpu_count() or 1
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                         host="127.0.0.1", dashboard_address=None,
-                                        silence_logs=logging.ERROR)
+                                        silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
         else:
             self.client = Client(self.scheduler, timeout="30s")
         self.n_workers = max(1, len(self.client.scheduler_info().get("workers", {})) or 1)
 
     def close(self) -> None:
+        import logging
+        # a heartbeat racing the shutdown logs a harmless CommClosedError: keep it off stderr
+        for name in ("distributed", "tornado"):
+            logging.getLogger(name).setLevel(logging.CRITICAL)
         if self.client is not None:
             self.client.close()
         if self.cluster is not None:
@@ -662,7 +674,7 @@ def main(argv=None) -> int:
     try:
         st = load_study(args.spec)
         if args.check:
-            n = len(st.scenarios) * len(st.cases) * len(st.controllers) * len(st.seeds)
+            n = len(study_runs(st))
             print(f"{args.spec}: OK, {len(st.scenarios)} scenario(s), {n} runs"
                   + (", plus tuning" if st.tune else ""))
             return 0

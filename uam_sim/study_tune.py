@@ -63,7 +63,8 @@ def parse_tune(data: Any, st) -> dict:
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
         raise StudyError(f"tune.budget = {budget!r}: must be an integer >= 1")
     seeds = parse_seeds("tune.seeds", data.get("seeds", {"first": 1000, "count": 3}))
-    common = sorted(set(seeds) & set(st.seeds))
+    used = set(st.seeds).union(*(set(sc.seeds or ()) for sc in st.scenarios))
+    common = sorted(set(seeds) & used)
     if common:
         raise StudyError(f"tune.seeds: seed {common[0]} is also a study seed (tuning must be "
                          "judged on held-out seeds)")

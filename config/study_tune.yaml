@@ -1,0 +1,25 @@
+# Fair tuning as a study: `uam-study config/study_tune.yaml --out results/tune`.
+# Every controller: the same 32 scrambled-Sobol points over log ranges of its gains (the
+# spaces of bench/tune_gains.py), each on Case 2 with training seeds 1000-1003; objective:
+# mean (RMSE x + RMSE z)/2, infeasible above 1 % saturation or 150 N/s of control effort
+# (total variation of u per second). The tuned gains go to results/tune/profile_tuned.yaml
+# (`uam-case --profile results/tune/profile_tuned.yaml`); the study then judges them on the
+# held-out seeds 0-29. Format: uam_sim/study.py, uam_sim/study_tune.py.
+name: tune
+description: >
+  Re-tuning of the three controllers with one budget, sampler and objective, judged on
+  held-out seeds.
+profile: tuned
+cases: [case2]
+controllers: [fontsm_dob, fontsm, pd_leso]
+seeds: {first: 0, count: 30}
+duration: null
+scenarios:
+  - name: nominal
+tune:
+  budget: 32
+  seeds: {first: 1000, count: 4}
+  scenarios: [nominal]
+  cases: [case2]
+  max_saturation: 0.01
+  max_effort: 150.0
