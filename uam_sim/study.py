@@ -20,9 +20,11 @@ the numeric libraries' versions). Finished runs are appended, one JSON line each
 fsynced per task): a SIGKILL loses at most the runs of the tasks in flight, and a re-run (or
 a spec extended by seeds or scenarios) computes only what is not in the cache.
 
-Execution: batches of runs are Dask tasks (``--scheduler tcp://HOST:PORT`` joins a running
+Execution: batches of runs are Dask tasks, sized to about TASK_TARGET_S of work each once
+the first runs have timed one (two tasks in flight per worker), or ``batch`` runs if the spec
+says so (``--scheduler tcp://HOST:PORT`` joins a running
 cluster; the default starts a LocalCluster on 127.0.0.1 with one single-threaded worker
-process per core and no dashboard; ``--scheduler serial`` runs in this process without Dask).
+process per core, every port on the loopback; ``--scheduler serial`` runs in this process without Dask).
 Progress with ETA goes to stderr. A run that diverges or is refused by its configuration is
 recorded as failed with its reason and the study goes on; so is a run that saturates for more
 than ``saturation_failure`` of its ticks (sustained saturation).
@@ -474,19 +476,28 @@ def _hms(s: float) -> str:
     return f"{s // 3600}:{s % 3600 // 60:02d}:{s % 60:02d}" if s >= 3600 else f"{s // 60}:{s % 60:02d}"
 
 
-def _batches(items: list, size: int) -> list[list]:
-    return [items[i:i + size] for i in range(0, len(items), size)]
+#: Wall time a task aims at when the batch size is automatic (s): long enough that the
+#: scheduling cost (about 1-4 ms per task here) is under 1 %, short enough that a killed
+#: study loses little (at most one task per worker) and the last tasks balance.
+TASK_TARGET_S = 2.0
+MAX_BATCH = 256
 
 
-def auto_batch(n_runs: int, n_workers: int) -> int:
-    """Runs per task: about 8 tasks per worker (so the load balances and an interrupted
-    study loses little), at most 32 runs per task."""
-    return max(1, min(32, math.ceil(n_runs / max(1, 8 * n_workers))))
+def next_batch(remaining: int, n_workers: int, run_s: float | None, fixed: int | None) -> int:
+    """Runs in the next task: ``fixed`` if the spec gives ``batch``; else 1 until a run time is
+    known, then about TASK_TARGET_S of runs, never more than an even share of what remains."""
+    if fixed:
+        return max(1, min(fixed, remaining))
+    if run_s is None:
+        return 1
+    n = int(TASK_TARGET_S / max(run_s, 1e-6))
+    return max(1, min(n, MAX_BATCH, math.ceil(remaining / max(1, 2 * n_workers)), remaining))
 
 
 class Executor:
     """Where runs execute: ``'serial'`` (this process), ``None``/``'local'`` (a LocalCluster
-    on 127.0.0.1, ``workers`` single-threaded processes, no dashboard) or a scheduler address."""
+    on 127.0.0.1, ``workers`` single-threaded processes, its HTTP endpoints on the loopback
+    too) or a scheduler address."""
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None):
         self.scheduler = scheduler or "local"
@@ -502,7 +513,11 @@ class Executor:
         if self.scheduler == "local":
             n = workers or os.cpu_count() or 1
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                        host="127.0.0.1", dashboard_address=None,
+                                        host="127.0.0.1",
+                                        # no bokeh here, but the scheduler and workers still
+                                        # serve /health and /metrics: loopback, any free port
+                                        dashboard_address="127.0.0.1:0",
+                                        worker_dashboard_address="127.0.0.1:0",
                                         silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
         else:
@@ -537,13 +552,12 @@ def execute(runs: Sequence[Run], cache: Cache, executor: Executor, *, batch: int
             todo.append(r)
             seen.add(r.key)
     n_cached = len({r.key for r in runs}) - len(todo)
-    size = batch or auto_batch(len(todo), executor.n_workers)
-    groups = _batches(todo, size)
     prog = Progress(len(todo), label, quiet)
     if not quiet:
-        print(f"{label}: {len(runs)} runs, {n_cached} in the cache, {len(todo)} to run in "
-              f"{len(groups)} task(s) of <= {size} on {executor.n_workers} worker(s) "
-              f"({executor.scheduler})", file=sys.stderr, flush=True)
+        print(f"{label}: {len(runs)} runs, {n_cached} in the cache, {len(todo)} to run on "
+              f"{executor.n_workers} worker(s) ({executor.scheduler}), "
+              f"{'batches of ' + str(batch) if batch else 'automatic batches'}",
+              file=sys.stderr, flush=True)
     failed = 0
     mine = code_version()
 
@@ -565,20 +579,46 @@ def execute(runs: Sequence[Run], cache: Cache, executor: Executor, *, batch: int
         failed += nf
         prog.update(len(group), nf)
 
-    if groups:
-        if executor.client is None:
-            for g in groups:
-                take(g, run_batch([r.spec for r in g]))
-        else:
-            from dask.distributed import as_completed
-            futs = {}
-            for i, g in enumerate(groups):
-                f = executor.client.submit(run_batch, [r.spec for r in g], pure=False,
-                                           key=f"uam-study-{label}-{i}-{g[0].key[:12]}")
-                futs[f] = g
-            for f in as_completed(list(futs)):
-                take(futs[f], f.result())
-                del f
+    queue = list(reversed(todo))      # pop() from the end: the runs in their order
+    walls: list[float] = []
+    sizes: list[int] = []
+
+    def grab() -> list[Run]:
+        run_s = (sum(walls) / len(walls)) if walls else None
+        n = next_batch(len(queue), executor.n_workers, run_s, batch)
+        sizes.append(n)
+        return [queue.pop() for _ in range(n)]
+
+    def done(group, out):
+        take(group, out)
+        walls.extend(r.get("wall", 0.0) for r in out["results"])
+
+    if executor.client is None:
+        while queue:
+            g = grab()
+            done(g, run_batch([r.spec for r in g]))
+    elif queue:
+        from dask.distributed import as_completed
+        futs: dict = {}
+        ac = as_completed()
+
+        def submit():
+            g = grab()
+            f = executor.client.submit(run_batch, [r.spec for r in g], pure=False,
+                                       key=f"uam-study-{label}-{len(sizes)}-{g[0].key[:12]}")
+            futs[f] = g
+            ac.add(f)
+
+        # two tasks in flight per worker: none idles while this process records a result
+        while queue and len(futs) < 2 * executor.n_workers:
+            submit()
+        for f in ac:
+            g = futs.pop(f)
+            done(g, f.result())
+            while queue and len(futs) < 2 * executor.n_workers:
+                submit()
+    groups = sizes
+    size = max(sizes) if sizes else 0
     prog.update(0, force=not quiet and bool(groups))
     return {"total": len(runs), "cached": n_cached, "computed": len(todo), "failed": failed,
             "tasks": len(groups), "batch": size, "wall": time.monotonic() - t0}
