@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from uam_control.config import load_config, profile_path
+from uam_control.config import ConfigError, load_config, profile_path
 from uam_sim import study, study_report
 from uam_sim.batch import RunSpec, run_many
 
@@ -292,6 +292,8 @@ def test_tuning_gives_every_controller_the_same_budget_and_a_loadable_profile(tm
     assert {c: len(p) for c, p in tune["points"].items()} == dict.fromkeys(st.controllers, 2)
     prof = Path(tune["profile_file"])
     assert profile_path(str(prof)) == prof.resolve()
+    with pytest.raises(ConfigError, match="profile = "):
+        profile_path(str(tmp_path / "no_such_profile.yaml"))
     cfg = load_config(profile=str(prof))
     for c, b in tune["best"].items():
         assert b is not None and math.isfinite(b["objective_m"])
