@@ -452,7 +452,7 @@ class Progress:
         self.done += n
         self.failed += failed
         now = time.monotonic()
-        if self.quiet or not (force or self.tty or now - self.last >= self.every):
+        if self.quiet or not self.total or not (force or self.tty or now - self.last >= self.every):
             return
         self.last = now
         el = now - self.t0
@@ -464,7 +464,7 @@ class Progress:
                f" ({self.failed} failed)  {rate * 60:.1f} runs/min  elapsed {_hms(el)}"
                f"  ETA {_hms(eta)}")
         if self.tty:
-            print("\r" + msg, end="" if self.done < self.total else "\n", file=sys.stderr, flush=True)
+            print("\r" + msg, end="\n" if force else "", file=sys.stderr, flush=True)
         else:
             print(msg, file=sys.stderr, flush=True)
 
@@ -706,8 +706,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminate(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    import signal
+    # SIGTERM like Ctrl-C: the LocalCluster's workers are ended before this process goes
+    signal.signal(signal.SIGTERM, _terminate)
     if args.workers is not None and args.workers < 1:
         print("uam-study: --workers must be >= 1", file=sys.stderr)
         return 2
