@@ -35,6 +35,7 @@ Outputs (:mod:`uam_sim.study_report`): ``DIR/runs.csv``, ``DIR/summary.json``,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import importlib.metadata
 import itertools
@@ -669,13 +670,26 @@ def run_study(st: Study, out: Path, *, scheduler: str | None = None, workers: in
             info["scheduler"] = ex.scheduler
             info["workers"] = ex.n_workers
             profile = st.profile
+            extra: list[Run] = []
+            base: list[Scenario] = []
             if st.tune is not None:
                 from uam_sim.study_tune import tune
                 tuned = tune(st, cache, ex, out, quiet=quiet)
                 info["tune"] = tuned
                 profile = tuned["profile_file"]
-            runs = study_runs(st, profile)
-            info["execution"] = execute(runs, cache, ex, batch=st.batch, label=st.name, quiet=quiet)
+                # what changed: the plain scenarios again with the base profile's gains
+                base = [dataclasses.replace(sc, name=f"{sc.name} (base gains)",
+                                            group=f"{sc.group} (base gains)")
+                        for sc in st.scenarios if sc.group not in st.sweeps]
+                for sc in base:
+                    extra += make_runs(st.profile, [sc], sc.cases or st.cases, st.controllers,
+                                       sc.seeds or st.seeds, st.duration)
+                st.scenarios = st.scenarios + base
+            runs = [r for sc in st.scenarios if sc not in base
+                    for r in make_runs(profile, [sc], sc.cases or st.cases, st.controllers,
+                                       sc.seeds or st.seeds, st.duration)] + extra
+            info["execution"] = execute(runs, cache, ex, batch=st.batch, label=st.name,
+                                        quiet=quiet)
     finally:
         cache.close()
     info["wall_s"] = time.monotonic() - t0

@@ -254,7 +254,8 @@ def tune_markdown(info: dict) -> list[str]:
          "results below never use. Objective: the mean of (RMSE x + RMSE z)/2 over those runs; a point "
          f"is infeasible if a run fails, saturates more than {info['max_saturation']:.1%} of its ticks, or "
          f"its control effort (total variation of u per second) exceeds {info['max_effort']:g} N/s on "
-         f"either axis. Written: `{Path(info['profile_file']).name}`.", "",
+         f"either axis. Written: `{Path(info['profile_file']).name}`. Scenarios named \"(base gains)\" "
+         "are the same runs with the base profile's gains.", "",
          "| controller | gain | range | before | tuned |", "|---|---|---|---:|---:|"]
     for c, b in info["best"].items():
         for k, (lo, hi) in info["spaces"][c].items():
