@@ -11,8 +11,9 @@ Each configuration gets a fresh, empty cache (nothing is skipped):
 * serial: the engine in this process without Dask (``--scheduler serial``), the reference;
 * local 1 and local 2: an embedded LocalCluster of 1 or 2 single-threaded worker processes,
   started before the clock (start-up is reported separately);
-* per-run overhead: (wall of local 1 - wall of serial) / runs: pickling, scheduling, transfer
-  and the cache, what a single Dask worker adds to each run;
+* per-run overhead: (wall x workers - the runs' own compute time) / runs, the time a worker
+  spends on pickling, scheduling, transfer, the cache and waiting, per run (and, less robust
+  on a shared machine, the 1-worker wall minus the serial wall, per run);
 * task round trip: 200 empty tasks on the 2-worker cluster, wall / tasks.
 
 Projection for the published study (config/study_paper.yaml) on W = 64 workers: its runs x
@@ -132,7 +133,10 @@ def main(argv=None) -> int:
     local2, r2 = timed(runs, None, 2, log)
     assert r0 == r1 == r2, "the engine gave different numbers on different executors"
     n = len(runs)
-    overhead = (local1["wall_s"] - serial["wall_s"]) / n
+    # time a worker spends on something else than a run, per run: (wall x workers - compute)
+    overhead = (local1["wall_s"] - local1["compute_s"]) / n
+    overhead_2 = (2 * local2["wall_s"] - local2["compute_s"]) / n
+    overhead_vs_serial = (local1["wall_s"] - serial["wall_s"]) / n
     scaling = serial["wall_s"] / local2["wall_s"], local1["wall_s"] / local2["wall_s"]
     t_run = serial["compute_s"] / n
     size = paper_size(ROOT / "config" / "study_paper.yaml")
@@ -145,8 +149,10 @@ def main(argv=None) -> int:
     log(f"runs per minute on 2 workers: {local2['runs_per_min']:.1f} (1 worker "
         f"{local1['runs_per_min']:.1f}, serial {serial['runs_per_min']:.1f})")
     log(f"speed-up 1 -> 2 workers: {scaling[1]:.2f}x (serial -> 2 workers {scaling[0]:.2f}x)")
-    log(f"overhead per run of a 1-worker cluster over serial: {1e3 * overhead:.1f} ms "
-        f"(mean compute per run {1e3 * t_run:.0f} ms); empty-task round trip {1e3 * rt:.2f} ms")
+    log(f"overhead per run (wall x workers - compute) / runs: 1 worker {1e3 * overhead:.1f} ms, "
+        f"2 workers {1e3 * overhead_2:.1f} ms (with the tail's idle worker); 1-worker wall - "
+        f"serial wall: {1e3 * overhead_vs_serial:.0f} ms per run (includes the run-time noise); "
+        f"mean compute per run {1e3 * t_run:.0f} ms; empty-task round trip {1e3 * rt:.2f} ms")
     log(f"published study: {size['runs']} runs ({size['how']})")
     log(f"  here (2 workers): {proj_here / 60:.1f} min; projected on {W} workers: "
         f"{proj / 60:.2f} min ({tasks} tasks)")
@@ -154,12 +160,13 @@ def main(argv=None) -> int:
         "machine": machine(), "workload": {"runs": n, "seeds": a.seeds, "duration": a.duration},
         "serial": serial, "local_1": local1, "local_2": local2,
         "speedup_1_to_2": scaling[1], "speedup_serial_to_2": scaling[0],
-        "overhead_per_run_s": overhead, "compute_per_run_s": t_run, "task_round_trip_s": rt,
+        "overhead_per_run_s": overhead, "overhead_per_run_2_workers_s": overhead_2,
+        "wall_1_worker_minus_serial_per_run_s": overhead_vs_serial,
+        "compute_per_run_s": t_run, "task_round_trip_s": rt,
         "paper_study": {**size, "here_2_workers_min": proj_here / 60,
                         "projected_workers": W, "projected_tasks": tasks,
                         "projected_min": proj / 60},
     })
-    log(f"wrote {a.json}")
     return 0
 
 
