@@ -304,3 +304,13 @@ def test_tuning_gives_every_controller_the_same_budget_and_a_loadable_profile(tm
     # held-out: the study's rows are on seed 0 only, the tuning ran on 1000
     assert {r["seed"] for r in res["rows"]} == {0}
     assert "## Tuning" in (tmp_path / "t" / "report.md").read_text()
+
+
+@pytest.mark.parametrize("name", ["study_smoke.yaml", "study_tune.yaml"])
+def test_shipped_specs_validate(name):
+    st = study.load_study(SMOKE.parent / name)
+    runs = study.study_runs(st)
+    assert runs and len({r.key for r in runs}) == len(runs)
+    if st.tune:
+        used = {r.spec.seed for r in runs}
+        assert not used & set(st.tune["seeds"])
