@@ -53,7 +53,7 @@ import yaml
 
 from uam_control.config import (CASES, CONTROLLERS, PROFILES, ConfigError, flatten, load_config,
                                 to_dict)
-from uam_sim.batch import STATUS_FAILED, STATUS_OK, RunSpec, run_one
+from uam_sim.batch import STATUS_FAILED, STATUS_OK, RunSpec, run_many, run_one
 
 #: Format version of a cache line; part of every key.
 CACHE_FORMAT = 1
@@ -422,20 +422,29 @@ class Cache:
 # ----------------------------------------------------------------------------- execution
 
 def run_batch(specs: Sequence[RunSpec]) -> dict:
-    """A Dask task: run the specs in order here; the worker's code version comes back so the
-    driver can refuse results of other code. An unexpected exception is a failed run that is
-    not cached (``"cache": False``)."""
-    out = []
-    for s in specs:
-        try:
-            r = run_one(s)
+    """A Dask task: :func:`uam_sim.batch.run_many` on the specs, here; the worker's code version
+    comes back so the driver can refuse results of other code. If ``run_many`` raises (it
+    should not: a diverged run is a result), the specs are run one by one and a run that
+    raises is a failed run that is not cached (``"cache": False``)."""
+    t0 = time.perf_counter()
+    try:
+        out = run_many(list(specs))
+        if len(out) != len(specs):
+            raise RuntimeError(f"run_many returned {len(out)} results for {len(specs)} specs")
+        for r in out:
             r["cache"] = True
-        except Exception as exc:  # noqa: BLE001 - recorded, never stops the study
-            r = {"spec": s.as_dict(), "status": STATUS_FAILED, "metrics": {}, "wall": 0.0,
-                 "reason": f"error {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-                 "cache": False}
-        out.append(r)
-    return {"code": code_version(), "results": out}
+    except Exception:  # noqa: BLE001 - find the run that raises; the others stand
+        out = []
+        for s in specs:
+            try:
+                r = run_one(s)
+                r["cache"] = True
+            except Exception as exc:  # noqa: BLE001 - recorded, never stops the study
+                msg = str(exc).splitlines()[0] if str(exc) else ""
+                r = {"spec": s.as_dict(), "status": STATUS_FAILED, "metrics": {}, "wall": 0.0,
+                     "reason": f"error {type(exc).__name__}: {msg}", "cache": False}
+            out.append(r)
+    return {"code": code_version(), "results": out, "wall": time.perf_counter() - t0}
 
 
 class Progress:
@@ -581,18 +590,19 @@ def execute(runs: Sequence[Run], cache: Cache, executor: Executor, *, batch: int
         prog.update(len(group), nf)
 
     queue = list(reversed(todo))      # pop() from the end: the runs in their order
-    walls: list[float] = []
+    timed = [0.0, 0]        # task wall on the workers, runs in those tasks
     sizes: list[int] = []
 
     def grab() -> list[Run]:
-        run_s = (sum(walls) / len(walls)) if walls else None
+        run_s = timed[0] / timed[1] if timed[1] else None
         n = next_batch(len(queue), executor.n_workers, run_s, batch)
         sizes.append(n)
         return [queue.pop() for _ in range(n)]
 
     def done(group, out):
         take(group, out)
-        walls.extend(r.get("wall", 0.0) for r in out["results"])
+        timed[0] += out.get("wall", 0.0)
+        timed[1] += len(group)
 
     if executor.client is None:
         while queue:
