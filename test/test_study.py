@@ -314,3 +314,16 @@ def test_shipped_specs_validate(name):
     if st.tune:
         used = {r.spec.seed for r in runs}
         assert not used & set(st.tune["seeds"])
+
+
+def test_the_engine_does_not_import_rclpy():
+    import subprocess
+    code = ("import sys; from uam_sim import study, study_report, study_tune; "
+            "from uam_sim.batch import RunSpec, run_many; "
+            "r = run_many([RunSpec('case2', 'pd_leso', 0, duration=0.01)]); "
+            "assert r[0]['status'] == 'ok', r; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('rclpy', 'rosidl_runtime_py')); "
+            "print(bad); sys.exit(1 if bad else 0)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).resolve().parent)
+    assert p.returncode == 0, p.stdout + p.stderr
