@@ -397,7 +397,8 @@ def write_outputs(st, rows: Sequence[dict], out: Path, info: dict, doc: Path | N
                       "FONTSM-DOB / baseline; 95 % interval: scipy.stats.bootstrap paired BCa "
                       f"({BOOT_RESAMPLES} resamples); p: scipy.stats.wilcoxon on the log ratios",
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=_json_default) + "\n")
+    (out / "summary.json").write_text(
+        json.dumps(_finite(summary), indent=1, default=_json_default, allow_nan=False) + "\n")
     md = _markdown(st, rows, comp, cstats, wins, figs, info, failures, "figures")
     (out / "report.md").write_text(md)
     if doc is not None:
@@ -425,6 +426,19 @@ def _count(xs):
     for x in xs:
         d[x] = d.get(x, 0) + 1
     return d
+
+
+def _finite(o):
+    """NaN and infinities as null: summary.json is strict JSON."""
+    if isinstance(o, float):
+        return o if math.isfinite(o) else None
+    if isinstance(o, dict):
+        return {str(k): _finite(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_finite(v) for v in o]
+    if isinstance(o, (np.floating, np.integer)):
+        return _finite(o.item())
+    return o
 
 
 def _json_default(o):
