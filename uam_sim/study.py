@@ -531,7 +531,11 @@ class Executor:
                                         silence_logs=logging.CRITICAL)
             self.client = Client(self.cluster)
         else:
-            self.client = Client(self.scheduler, timeout="30s")
+            try:
+                self.client = Client(self.scheduler, timeout="20s")
+            except (OSError, TimeoutError, ValueError) as exc:
+                msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+                raise StudyError(f"--scheduler {self.scheduler}: cannot connect ({msg})") from None
         self.n_workers = max(1, len(self.client.scheduler_info().get("workers", {})) or 1)
 
     def close(self) -> None:
