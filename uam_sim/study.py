@@ -580,6 +580,10 @@ def execute(runs: Sequence[Run], cache: Cache, executor: Executor, *, batch: int
         if out["code"] != mine:
             raise StudyError(f"a worker runs other code (version {out['code']}, here {mine}): "
                              "install the same uam_impedance on every worker")
+        if len(out["results"]) != len(group) or any(
+                res["spec"]["seed"] != run.spec.seed or res["spec"]["controller"] != run.spec.controller
+                for run, res in zip(group, out["results"])):
+            raise StudyError("a task returned results that do not match its runs")
         items, nf = [], 0
         for run, res in zip(group, out["results"]):
             keep = res.pop("cache", True)
@@ -619,8 +623,11 @@ def execute(runs: Sequence[Run], cache: Cache, executor: Executor, *, batch: int
 
         def submit():
             g = grab()
+            # the task's name is the hash of its runs: equal batches may share a result
+            # (they are the same computation), different ones never do
+            name = hashlib.sha256("".join(r.key for r in g).encode()).hexdigest()[:24]
             f = executor.client.submit(run_batch, [r.spec for r in g], pure=False,
-                                       key=f"uam-study-{label}-{len(sizes)}-{g[0].key[:12]}")
+                                       key=f"uam-study-{name}")
             futs[f] = g
             ac.add(f)
 
