@@ -67,9 +67,11 @@ demo: install
 
 # The published study (config/study_paper.yaml, in-process, no ROS): a LocalCluster of one
 # worker per core, or STUDY_ARGS='--scheduler tcp://HOST:PORT'. Resumes from
-# results/study/cache.jsonl; writes results/study/ and docs/study.md (figures in docs/study/).
+# results/study/cache.jsonl; writes results/study/ and docs/study.md (figures in docs/study/);
+# then the same on the fair-tuned profile (config/study_paper_fair.yaml -> docs/study_fair.md).
 study: install
 	$(VENV)/bin/uam-study config/study_paper.yaml --out results/study --doc docs/study.md $(STUDY_ARGS)
+	$(VENV)/bin/uam-study config/study_paper_fair.yaml --out results/study_fair --doc docs/study_fair.md $(STUDY_ARGS)
 
 # The benchmarks (docs/benchmarks.md), then the report built from their JSON
 # (results/bench/). Not bench/tune_gains.py: that is the gain search (about 12

@@ -1,6 +1,6 @@
 # Fair tuning as a study: `uam-study config/study_tune.yaml --out results/tune`.
-# Every controller: the same 32 scrambled-Sobol points over log ranges of its gains (the
-# spaces of bench/tune_gains.py, plus the boundary layer of the sliding-mode controllers), each on Case 2 with training seeds 1000-1003; objective:
+# Every controller: the same 128 scrambled-Sobol points over log ranges of its gains (the
+# spaces of bench/tune_gains.py, plus the boundary layer of the sliding-mode controllers), each on Case 2 with training seeds 1000-1011; objective:
 # mean (RMSE x + RMSE z)/2, infeasible above 1 % saturation or 150 N/s of control effort
 # (total variation of u per second). The tuned gains go to results/tune/profile_tuned.yaml
 # (`uam-case --profile results/tune/profile_tuned.yaml`); the study then judges them on the
@@ -17,8 +17,8 @@ duration: null
 scenarios:
   - name: nominal
 tune:
-  budget: 32
-  seeds: {first: 1000, count: 4}
+  budget: 128
+  seeds: {first: 1000, count: 12}
   scenarios: [nominal]
   cases: [case2]
   max_saturation: 0.01

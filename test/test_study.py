@@ -306,7 +306,7 @@ def test_tuning_gives_every_controller_the_same_budget_and_a_loadable_profile(tm
     assert "## Tuning" in (tmp_path / "t" / "report.md").read_text()
 
 
-@pytest.mark.parametrize("name", ["study_smoke.yaml", "study_tune.yaml", "study_paper.yaml"])
+@pytest.mark.parametrize("name", ["study_smoke.yaml", "study_tune.yaml", "study_paper.yaml", "study_paper_fair.yaml"])
 def test_shipped_specs_validate(name):
     st = study.load_study(SMOKE.parent / name)
     runs = study.study_runs(st)

@@ -27,7 +27,7 @@ import yaml
 
 CONTROLLERS = ("fontsm_dob", "fontsm", "pd_leso")
 CASES = ("case1", "case2")
-PROFILES = ("tuned", "paper")
+PROFILES = ("tuned", "paper", "fair")
 
 
 class ConfigError(ValueError):
