@@ -71,6 +71,19 @@ def assert_same_as_simulate(npz, cfg, case, controller, duration, tol=0.0):
     return got, extras, meta
 
 
+def run_separate_lockstep(procs, files, npz, case, ctrl, duration):
+    """Planner, observer, controller and plant as four processes in lockstep on ``files``;
+    every one must exit 0. Returns the plant's run log."""
+    common = dict(case=case, mode='lockstep')
+    procs.start('planner', node_argv('planner', files, **common))
+    procs.start('observer', node_argv('observer', files, **common))
+    procs.start('controller', node_argv('controller', files, **{'controller.algorithm': ctrl}, **common))
+    procs.start('plant', node_argv('plant', files, duration=duration, log_npz=npz, **common))
+    codes = wait_all(procs, ['plant', 'planner', 'observer', 'controller'], RUN_TIMEOUT)
+    assert codes == dict.fromkeys(codes, 0), procs.describe()
+    return npz
+
+
 def wait_all(procs, names, timeout):
     deadline = time.monotonic() + timeout
     return {n: procs.wait(n, max(0.1, deadline - time.monotonic())) for n in names}
@@ -212,15 +225,7 @@ def test_urdf_fk_matches_the_arm_model():
 def test_lockstep_separate_processes_equal_simulate(procs, tmp_path, override_file):
     """Four processes (paper-form DOB, so /ee_accel is on the loop too) give simulate()'s numbers."""
     case, ctrl, duration = 'case2', 'fontsm_dob', 0.3
-    files = default_files(override_file)
-    npz = tmp_path / 'run.npz'
-    common = dict(case=case, mode='lockstep')
-    procs.start('planner', node_argv('planner', files, **common))
-    procs.start('observer', node_argv('observer', files, **common))
-    procs.start('controller', node_argv('controller', files, **{'controller.algorithm': ctrl}, **common))
-    procs.start('plant', node_argv('plant', files, duration=duration, log_npz=npz, **common))
-    codes = wait_all(procs, ['plant', 'planner', 'observer', 'controller'], RUN_TIMEOUT)
-    assert codes == dict.fromkeys(codes, 0), procs.describe()
+    npz = run_separate_lockstep(procs, default_files(override_file), tmp_path / 'run.npz', case, ctrl, duration)
     cfg = load_config(override_file)
     assert cfg.controller.dob.form == 'paper' and cfg.disturbance.seed == 7
     _, extras, meta = assert_same_as_simulate(npz, cfg, case, ctrl, duration)
@@ -251,18 +256,9 @@ def realism_file(tmp_path):
 def test_lockstep_separate_with_every_realism_item_equals_simulate(procs, tmp_path, realism_file):
     """Model error, sensors (noise, quantisation, differentiated velocity, force bias,
     accelerometer noise) and actuators (delay, torque-constant error) all on: the processes
-    give simulate()'s numbers exactly, the measured signals too, and the plant publishes the
-    truth on /ground_truth/*."""
+    give simulate()'s numbers exactly, the measured signals too."""
     case, ctrl, duration = 'case2', 'fontsm_dob', 0.3
-    files = default_files(realism_file)
-    npz = tmp_path / 'run.npz'
-    common = dict(case=case, mode='lockstep')
-    procs.start('planner', node_argv('planner', files, **common))
-    procs.start('observer', node_argv('observer', files, **common))
-    procs.start('controller', node_argv('controller', files, **{'controller.algorithm': ctrl}, **common))
-    procs.start('plant', node_argv('plant', files, duration=duration, log_npz=npz, **common))
-    codes = wait_all(procs, ['plant', 'planner', 'observer', 'controller'], RUN_TIMEOUT)
-    assert codes == dict.fromkeys(codes, 0), procs.describe()
+    npz = run_separate_lockstep(procs, default_files(realism_file), tmp_path / 'run.npz', case, ctrl, duration)
     cfg = load_config(realism_file)
     got, _, _ = assert_same_as_simulate(npz, cfg, case, ctrl, duration)
     assert not np.array_equal(got.q_meas, got.q) and not np.array_equal(got.F_e_meas, got.F_e)
