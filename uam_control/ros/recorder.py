@@ -88,37 +88,12 @@ from typing import Any, Mapping, Sequence
 from uam_control import mcap_io
 from uam_control.stop import StopRequest
 
-#: The stack's topics and their types (uam_control.ros.common.TOPICS names them).
-STACK_TYPES = {
-    'clock': 'rosgraph_msgs/msg/Clock',
-    'joint_states': 'sensor_msgs/msg/JointState',
-    'motor_states': 'sensor_msgs/msg/JointState',
-    'contact_wrench': 'geometry_msgs/msg/WrenchStamped',
-    'ee_accel': 'geometry_msgs/msg/AccelStamped',
-    'disturbance': 'geometry_msgs/msg/WrenchStamped',
-    'base_accel': 'geometry_msgs/msg/AccelStamped',
-    'plant_status': 'std_msgs/msg/Float64MultiArray',
-    'reference': 'trajectory_msgs/msg/JointTrajectory',
-    'plan': 'trajectory_msgs/msg/JointTrajectory',
-    'disturbance_estimate': 'geometry_msgs/msg/WrenchStamped',
-    'effort_command': 'sensor_msgs/msg/JointState',
-    'controller_state': 'std_msgs/msg/Float64MultiArray',
-    'run_status': 'std_msgs/msg/String',
-}
-CLOCK_TOPIC = '/clock'
-RUN_STATUS_TOPIC = '/run_status'
-EXIT_OK, EXIT_ERROR = 0, 1
+from uam_control.ros.interface import EXIT_ERROR, EXIT_OK, TOPICS, stack_topics  # noqa: F401
+
+CLOCK_TOPIC = TOPICS['clock']
+RUN_STATUS_TOPIC = TOPICS['run_status']
 BATCH_WAIT = 0.005  # s
 _MAX_TAKE = 100_000  # per subscription per wake-up: a bound, never reached in practice
-
-
-def stack_topics() -> list[str]:
-    """``/name:pkg/msg/Type`` of every topic of the stack."""
-    try:
-        from uam_control.ros.common import TOPICS
-    except Exception:  # the recorder must run even if the node code does not import
-        TOPICS = {k: '/' + k for k in STACK_TYPES}
-    return [f'{TOPICS[k]}:{t}' for k, t in STACK_TYPES.items() if k in TOPICS]
 
 
 def _yaml_quote(text: str) -> str:

@@ -1,0 +1,158 @@
+"""The stack's interface, in one place: topic names and types, QoS, joint names and array
+layouts, modes, status words, exit codes and the end-of-run record.
+
+Every node, the recorder, the launcher, replay, the tests and the benchmarks import these
+names from here; nothing repeats them. Standard library only (no rclpy, no numpy): the
+launcher and the recorder's helpers import it at no cost. The QoS *profiles* the nodes
+use are built from :data:`QOS` in :mod:`uam_control.ros.node`.
+
+The protocol these names take part in (lockstep, readiness, recording, bad messages) is
+described in :mod:`uam_control.ros.common`.
+"""
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+# ----------------------------------------------------------------------------- topics
+
+#: key -> (topic name, message type, QoS key of :data:`QOS`, publisher)
+TOPIC_TABLE = {
+    'clock': ('/clock', 'rosgraph_msgs/msg/Clock', 'stream', 'plant'),
+    'joint_states': ('/joint_states', 'sensor_msgs/msg/JointState', 'stream', 'plant'),
+    'motor_states': ('/motor_states', 'sensor_msgs/msg/JointState', 'stream', 'plant'),
+    'contact_wrench': ('/contact_wrench', 'geometry_msgs/msg/WrenchStamped', 'stream', 'plant'),
+    'ee_accel': ('/ee_accel', 'geometry_msgs/msg/AccelStamped', 'stream', 'plant'),
+    'disturbance': ('/disturbance', 'geometry_msgs/msg/WrenchStamped', 'stream', 'plant'),
+    'base_accel': ('/base_accel', 'geometry_msgs/msg/AccelStamped', 'stream', 'plant'),
+    'plant_status': ('/plant_status', 'std_msgs/msg/Float64MultiArray', 'plant_status', 'plant'),
+    'reference': ('/reference', 'trajectory_msgs/msg/JointTrajectory', 'stream', 'planner'),
+    'plan': ('/plan', 'trajectory_msgs/msg/JointTrajectory', 'latched', 'planner'),
+    'disturbance_estimate': ('/disturbance_estimate', 'geometry_msgs/msg/WrenchStamped', 'stream',
+                             'observer'),
+    'effort_command': ('/effort_command', 'sensor_msgs/msg/JointState', 'stream', 'controller'),
+    'controller_state': ('/controller_state', 'std_msgs/msg/Float64MultiArray', 'stream',
+                         'controller'),
+    'run_status': ('/run_status', 'std_msgs/msg/String', 'status', 'any node'),
+}
+
+#: key -> topic name
+TOPICS = {k: v[0] for k, v in TOPIC_TABLE.items()}
+#: key -> message type (``pkg/msg/Type``)
+TOPIC_TYPES = {k: v[1] for k, v in TOPIC_TABLE.items()}
+#: Every topic name of the stack.
+STACK_TOPIC_NAMES = frozenset(TOPICS.values())
+
+
+def stack_topics() -> list[str]:
+    """``/name:pkg/msg/Type`` of every topic of the stack (the recorder's default list)."""
+    return [f'{TOPICS[k]}:{t}' for k, t in TOPIC_TYPES.items()]
+
+
+# ----------------------------------------------------------------------------- QoS
+
+
+@dataclass(frozen=True)
+class QosSpec:
+    """A QoS profile as plain data: reliable, keep_last ``depth``, transient_local or volatile."""
+    depth: int
+    transient_local: bool = False
+    reliable: bool = True
+
+
+#: STREAM: every sample in lockstep (at most two ticks are in flight); LATEST: the loop
+#: topics in real time, the newest sample only (a backlog of depth 10 at 1 kHz is 10 ms of
+#: stale data); LATCHED: a late subscriber still gets the plan; STATUS: a node that joins
+#: late still learns that the run ended; PLANT_STATUS: two statuses go out back to back at
+#: the end. These depths are the subscriptions'; volatile publishers keep
+#: :data:`PUBLISHER_DEPTH` samples (a reader that fell behind is repaired from them).
+QOS = {
+    'stream': QosSpec(10),
+    'latest': QosSpec(1),
+    'latched': QosSpec(1, transient_local=True),
+    'status': QosSpec(5, transient_local=True),
+    'plant_status': QosSpec(10, transient_local=True),
+    #: what outside listeners (monitors, ``ros2 topic hz``) should ask for: best effort,
+    #: newest only, so a slow listener loses samples instead of holding back the loop
+    'monitor': QosSpec(1, reliable=False),
+}
+#: History depth of every volatile publisher of a RunNode.
+PUBLISHER_DEPTH = 1000
+
+# ----------------------------------------------------------------------------- layouts
+
+JOINT_NAMES = ('joint_1', 'joint_2', 'joint_3')
+MOTOR_NAMES = ('motor_1', 'motor_2', 'motor_3')
+#: /reference and /plan: the joint posture reference and the gripper point as two
+#: pseudo-joints (positions m, velocities m/s, accelerations m/s^2).
+REFERENCE_NAMES = JOINT_NAMES + ('gripper_x', 'gripper_z')
+BODY_FRAME = 'body'
+
+#: /controller_state entries, in order (the column dimension's label lists them).
+CONTROLLER_STATE_FIELDS = (('k', 1), ('t', 1), ('X_d', 2), ('X_r', 2), ('u', 2), ('s', 2),
+                           ('phi_hat', 2), ('w_hat', 2), ('q_d', 3), ('tau', 3))
+#: /plant_status entries, in order.
+PLANT_STATUS_FIELDS = (('k', 1), ('t', 1), ('duration', 1), ('ticks', 1), ('on_time', 1),
+                       ('late', 1), ('missing', 1), ('resent', 1), ('wall', 1), ('realtime', 1),
+                       ('startup_resent', 1), ('overruns', 1))
+
+MODES = ('lockstep', 'realtime')
+
+#: A stamp more ticks than this ahead of the last tick a node computed is rejected
+#: (``stamp_future``): 1 s at 1 kHz; a healthy run is never more than a tick ahead.
+MAX_AHEAD = 1000
+
+MESSAGE_ERROR_KINDS = ('non_finite', 'wrong_length', 'not_numbers', 'names', 'layout',
+                       'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid')
+
+# ----------------------------------------------------------------------------- status, exits
+
+#: exit codes shared by every node, the recorder and the launcher
+EXIT_OK = 0
+EXIT_ERROR = 1        # an error in this node (bad configuration, bad message, exception)
+EXIT_TIMEOUT = 3      # lockstep timeout: a peer is missing
+EXIT_ABORTED = 4      # another node reported a failure on /run_status
+
+#: words on /run_status: ``ready <node>``, ``done``, ``failed <node>: <reason>``
+STATUS_DONE = 'done'
+STATUS_FAILED = 'failed'
+STATUS_READY = 'ready'
+
+#: how a node ended, in its end record
+ENDED = {EXIT_OK: 'completed', EXIT_ERROR: 'error', EXIT_TIMEOUT: 'timeout',
+         EXIT_ABORTED: 'aborted'}
+
+# ----------------------------------------------------------------------------- end record
+
+#: The parameter naming the file a node process writes its end record to.
+END_RECORD_PARAMETER = 'end_record'
+END_RECORD_VERSION = 1
+
+
+def write_end_record(path: str | os.PathLike, record: Mapping[str, Any]) -> None:
+    """Write a process's end record (JSON) atomically: a reader never sees half a file.
+
+    ``record``: ``{'version', 'process', 'exit_code', 'nodes': [{'node', 'exit_code',
+    'ended', 'reason', 'published': {topic: n}, 'rejected': {'topic kind': n},
+    'acknowledged': bool}]}`` (see :func:`uam_control.ros.spin.end_record`).
+    """
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(p.name + '.part')
+    tmp.write_text(json.dumps(dict(record), sort_keys=True, default=str) + '\n')
+    os.replace(tmp, p)
+
+
+def read_end_record(path: str | os.PathLike) -> dict | None:
+    """The end record at ``path``, or None when there is none (a process killed, or one
+    that never got that far) or it is not one."""
+    try:
+        rec = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or not isinstance(rec.get('nodes'), list):
+        return None
+    return rec

@@ -1,0 +1,380 @@
+"""RunNode, the base of every node of a run (/run_status, readiness, time limits, counted
+publications, rejected messages, an exit code), the QoS profiles and TickBuffer; see
+:mod:`uam_control.ros.common` for the protocol."""
+from __future__ import annotations
+
+import time
+from typing import Any, Iterable
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from uam_control.ros.interface import (EXIT_ABORTED, EXIT_OK, EXIT_TIMEOUT, MAX_AHEAD,
+                                       PUBLISHER_DEPTH, QOS, STACK_TOPIC_NAMES, STATUS_DONE,
+                                       STATUS_FAILED, STATUS_READY, TOPICS, QosSpec)
+from uam_control.ros.localbus import LocalBus
+from uam_control.ros.messages import MessageError, check_order, stamp_tick
+from uam_control.ros.params import declare_run_parameters
+from uam_control.stop import StopRequest
+
+
+def qos_profile(spec: QosSpec) -> QoSProfile:
+    """The rclpy QoSProfile of an :data:`uam_control.ros.interface.QOS` entry."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=spec.depth,
+                      reliability=ReliabilityPolicy.RELIABLE if spec.reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if spec.transient_local
+                      else DurabilityPolicy.VOLATILE)
+
+
+QOS_STREAM = qos_profile(QOS['stream'])
+QOS_LATEST = qos_profile(QOS['latest'])
+QOS_LATCHED = qos_profile(QOS['latched'])
+QOS_STATUS = qos_profile(QOS['status'])
+QOS_PLANT_STATUS = qos_profile(QOS['plant_status'])
+QOS_MONITOR = qos_profile(QOS['monitor'])
+
+#: the process's stop request, installed by :func:`run_main` in place of rclpy's signal
+#: handlers. rclpy's own handler shuts the context down from a thread of its own the moment
+#: the signal comes, in the middle of whatever the node is doing: a callback torn by it
+#: raised while the context still read as ok (a CI run: exit 1 instead of a clean end), and
+#: nothing could be published or logged to /rosout afterwards (the last status, the
+#: ``published`` line, the wait for the recorder's acknowledgements). STOP only takes note;
+#: the spin loop ends after the callback in progress, with the context still up.
+STOP = StopRequest()
+#: s an interrupted node waits for its last samples to be acknowledged (a peer killed
+#: mid-run is still matched and never acknowledges; the launcher ends the rest within 2 s)
+INTERRUPTED_ACK_WAIT = 0.1
+
+
+class RunNode(Node):
+    """A node that takes part in one run: /run_status, time limits, an exit code.
+
+    Subclasses call :meth:`touch` whenever the awaited input arrives, set
+    :attr:`waiting_for` to a description of what they wait for, and :meth:`fail` or
+    :meth:`finish`. The spin loop (:func:`spin_nodes`) calls :meth:`check` periodically.
+    """
+
+    def __init__(self, name: str, **kwargs):
+        #: stack topic -> messages published (every publisher of the stack's topics counts)
+        self.publish_counts: dict[str, int] = {}
+        #: in-process delivery (composed), see :class:`LocalBus`
+        self.bus = LocalBus.current
+        super().__init__(name, **kwargs)
+        self.exit_code: int | None = None
+        self.reason = ''
+        self.run = declare_run_parameters(self)
+        #: QoS of the loop topics: every sample in lockstep, the newest in real time
+        self.qos = QOS_STREAM if self.run['mode'] == 'lockstep' else QOS_LATEST
+        self.started = False           # saw the first tick
+        self.t_created = time.monotonic()
+        self.t_last = self.t_created   # last awaited input
+        self.waiting_for = 'the first tick from the plant (/clock, /joint_states)'
+        self.ready = False             # see the module docstring, "Recording"
+        self.ready_peers: set[str] = set()
+        self._ready_since: float | None = None
+        self._not_ready: list[str] = ['not checked yet']
+        #: 'topic kind' -> messages rejected (see the module docstring, "Bad messages")
+        self.rejected: dict[str, int] = {}
+        if self.bus is not None:
+            self._clock_from_bus()
+        self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
+        self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
+
+    def _clock_from_bus(self) -> None:
+        """Composed: feed the node's TimeSource (use_sim_time) from the bus instead of its own
+        DDS subscription to /clock. Every node of the process would otherwise get every
+        /clock over DDS, and the executor, turned by the bus loop, fell behind on those
+        events: its queue grew by 15 MB a minute in a 10-minute realtime soak and held back
+        /run_status at the end."""
+        ts = getattr(self, '_time_source', None)
+        sub = getattr(ts, '_clock_sub', None)
+        if sub is None:
+            return
+        self.destroy_subscription(sub)
+        ts._clock_sub = None
+        self.bus.add(TOPICS['clock'], ts.clock_callback, newest_only=True)
+
+    # -- bad messages ----------------------------------------------------------------------
+    def subscribe(self, msg_type, topic: str, callback, qos_profile):
+        """create_subscription whose callback's MessageError rejects the message
+        (:meth:`reject`) instead of ending the node."""
+        def guarded(msg, _cb=callback, _topic=topic):
+            try:
+                _cb(msg)
+            except MessageError as exc:
+                self.reject(_topic, exc)
+            except Exception:  # noqa: BLE001
+                if not self.context.ok():
+                    return     # SIGINT/SIGTERM shut the context down under a publish: not a fault
+                raise
+        if self.bus is not None and topic in STACK_TOPIC_NAMES:
+            # composed: from the nodes of this process only; keep_last 1 keeps the newest
+            self.bus.add(topic, guarded, newest_only=getattr(qos_profile, 'depth', 0) == 1)
+            return None
+        return self.create_subscription(msg_type, topic, guarded, qos_profile)
+
+    def new_tick(self, stamp, topic: str, last_k: int) -> int | None:
+        """The tick of a message on ``topic`` that a node whose last computed tick is
+        ``last_k`` should take; None for a re-send of ``last_k`` or, in real time, an older
+        tick (late, normal there). Off the grid, stale in lockstep or, in lockstep, far
+        ahead: MessageError (rejected). Needs ``self.dt_ns``."""
+        k = stamp_tick(stamp, self.dt_ns, topic)
+        lockstep = self.run['mode'] == 'lockstep'
+        if not lockstep and k < last_k:
+            return None
+        check_order(k, last_k, topic, MAX_AHEAD if lockstep else None)
+        return None if k == last_k else k
+
+    def wanted(self, pub) -> bool:
+        """Whether anyone subscribes to ``pub``'s topic (on DDS or in this process)."""
+        return bool(pub.get_subscription_count()) or (
+            self.bus is not None and self.bus.has_subscribers(pub.topic_name))
+
+    def reject(self, topic: str, exc: MessageError) -> None:
+        """Count a rejected message; log the first of each kind on each topic."""
+        key = f'{topic} {exc.kind}'
+        n = self.rejected.get(key, 0) + 1
+        self.rejected[key] = n
+        if n == 1:
+            self.get_logger().warning(
+                f'rejected a message ({exc.kind}): {exc}; further {exc.kind} messages on '
+                f'{topic} are counted, not logged')
+
+    def log_once(self, key: str, message: str) -> None:
+        """A warning logged the first time ``key`` comes up only."""
+        seen = self.__dict__.setdefault('_logged_once', set())
+        if key not in seen:
+            seen.add(key)
+            self.get_logger().warning(message)
+
+    def create_publisher(self, msg_type, topic, qos_profile, **kwargs):
+        """Node.create_publisher, with a history of PUBLISHER_DEPTH for volatile keep_last
+        publishers (see the module docstring) and a count of the messages published on the
+        stack's topics (:attr:`publish_counts`)."""
+        if isinstance(qos_profile, QoSProfile) and \
+                qos_profile.history == HistoryPolicy.KEEP_LAST and \
+                qos_profile.durability == DurabilityPolicy.VOLATILE and \
+                qos_profile.depth < PUBLISHER_DEPTH:
+            qos_profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                                     reliability=qos_profile.reliability,
+                                     durability=qos_profile.durability)
+        pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
+        name = pub.topic_name
+        if name in STACK_TOPIC_NAMES:
+            counts = self.publish_counts
+            counts.setdefault(name, 0)
+            publish = pub.publish
+            bus = self.bus
+            local = bus is not None and isinstance(qos_profile, QoSProfile) and \
+                qos_profile.durability == DurabilityPolicy.VOLATILE
+
+            if local:
+                count = pub.get_subscription_count
+
+                def counted(msg, _publish=publish, _counts=counts, _name=name, _bus=bus,
+                            _count=count):
+                    if _count():          # a subscriber in another process (the recorder)
+                        _publish(msg)
+                    _bus.post(_name, msg)
+                    _counts[_name] += 1
+            else:
+                def counted(msg, _publish=publish, _counts=counts, _name=name):
+                    _publish(msg)
+                    _counts[_name] += 1
+            pub.publish = counted
+        return pub
+
+    # -- readiness -----------------------------------------------------------------------
+    def stack_publishers(self) -> list:
+        return [p for p in self.publishers if p.topic_name in STACK_TOPIC_NAMES]
+
+    def readiness_problems(self) -> list[str]:
+        """What keeps this node from being ready ([] when nothing); see the module docstring."""
+        problems = []
+        pubs = self.stack_publishers()
+        if self.run['wait_for_recorder']:
+            from uam_control.ros.recorder import missing_recorder
+            miss = missing_recorder(self, pubs, self.run['recorder_node'])
+            if miss:
+                problems.append(f"the recorder ({self.run['recorder_node']}) does not record "
+                                f"{', '.join(miss)} yet")
+        for p in pubs:
+            known = len(self.get_subscriptions_info_by_topic(p.topic_name))
+            matched = p.get_subscription_count()
+            if matched < known:
+                problems.append(f'{p.topic_name}: {matched} of {known} subscriptions matched')
+        for sub in self.subscriptions:
+            if sub.topic_name in STACK_TOPIC_NAMES and sub.topic_name != TOPICS['run_status'] \
+                    and sub.get_publisher_count() == 0:
+                problems.append(f'no publisher of {sub.topic_name} matched')
+        return problems
+
+    def peers_missing(self) -> list[str]:
+        """Nodes whose ``ready`` this node waits for and has not had (the plant's)."""
+        return []
+
+    def poll_ready(self, now: float) -> bool:
+        """Check the ready conditions (the spin loop calls it until ready); True once ready."""
+        if self.ready:
+            return True
+        problems = self.readiness_problems()
+        if problems:
+            self._ready_since = None
+            self._not_ready = problems
+            return False
+        if self._ready_since is None:
+            self._ready_since = now
+        if now - self._ready_since < self.run['ready_settle']:
+            self._not_ready = [f'settling ({self.run["ready_settle"]:g} s)']
+            return False
+        peers = self.peers_missing()
+        if peers:
+            self._not_ready = [f"no 'ready' from {', '.join(peers)}"]
+            return False
+        self.ready = True
+        self._not_ready = []
+        self.status_pub.publish(String(data=f'{STATUS_READY} {self.get_name()}'))
+        self.get_logger().info('ready' + (' (the recorder subscribes to every topic of this '
+                                          'node)' if self.run['wait_for_recorder'] else ''))
+        self.on_ready()
+        return True
+
+    def on_ready(self) -> None:
+        """Called once when the node became ready."""
+
+    def not_ready(self) -> str:
+        return '; '.join(self._not_ready)
+
+    # -- status ------------------------------------------------------------------------
+    def _on_status(self, msg: String) -> None:
+        text = msg.data
+        if text.startswith(STATUS_READY + ' '):
+            self.ready_peers.add(text[len(STATUS_READY) + 1:].strip())
+            return
+        if self.exit_code is not None:
+            return
+        if text == STATUS_DONE:
+            self.finish()
+        elif text.startswith(STATUS_FAILED):
+            self.exit_code = EXIT_ABORTED
+            self.reason = f'run aborted: {text}'
+            self.get_logger().error(self.reason)
+
+    def touch(self) -> None:
+        self.t_last = time.monotonic()
+        self.started = True
+
+    def finish(self, message: str = 'run complete') -> None:
+        if self.exit_code is None:
+            self.exit_code = EXIT_OK
+            self.reason = message
+            self.get_logger().info(message)
+
+    def fail(self, code: int, message: str) -> None:
+        """End this node with ``code`` and tell the others (``failed <node>: message``)."""
+        if self.exit_code is not None:
+            return
+        self.exit_code = code
+        self.reason = message
+        self.get_logger().error(message)
+        self.status_pub.publish(String(data=f'{STATUS_FAILED} {self.get_name()}: {message}'))
+
+    def check(self, now: float) -> None:
+        """Readiness and time limits (wall clock); called by the spin loop."""
+        if self.exit_code is not None:
+            return
+        if not self.ready and not self.started:   # (once the run is on, it no longer matters)
+            self.poll_ready(now)
+        if not self.started:
+            limit = self.run['startup_timeout']
+            if now - self.t_created > limit:
+                if self.ready:
+                    self.fail(EXIT_TIMEOUT, f'startup timeout: no {self.awaiting()} within '
+                                            f'{limit:g} s')
+                else:
+                    self.fail(EXIT_TIMEOUT, f'startup timeout: not ready within {limit:g} s: '
+                                            f'{self.not_ready()} (waiting for {self.awaiting()})')
+            return
+        limit = self.run['lockstep_timeout']
+        if now - self.t_last > limit:
+            self.fail(EXIT_TIMEOUT, f'lockstep timeout: no {self.awaiting()} within {limit:g} s')
+
+    def awaiting(self) -> str:
+        """What this node waits for, for the timeout message."""
+        return self.waiting_for
+
+    def deadline(self) -> float | None:
+        """time.monotonic() at which :meth:`on_deadline` must run (real-time stepping), or None."""
+        return None
+
+    def on_deadline(self, now: float) -> None:
+        """Called by the spin loop once :meth:`deadline` has passed."""
+
+    def interrupted(self) -> None:
+        """Called once when the process is interrupted (SIGINT) before the run ended."""
+        if self.exit_code is None:
+            self.get_logger().info('interrupted')
+
+    def flush_publishers(self, timeout: float = 2.0, interrupted: bool = False) -> bool:
+        """Wait until every subscriber acknowledged this node's stack publications (so the
+        recorder has the last ones); True when all were, within ``timeout`` s in all. A
+        stop request ends the wait, unless it is what the process is ending on
+        (``interrupted``: then the short ``timeout`` is the whole wait)."""
+        from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout
+        for p in self.stack_publishers():
+            while True:   # in slices: a signal (STOP) ends the wait within 0.1 s
+                left = deadline - time.monotonic()
+                if left <= 0 or (STOP.signal is not None and not interrupted):
+                    return False
+                try:
+                    if p.wait_for_all_acked(Duration(seconds=min(left, 0.1))):
+                        break
+                except Exception:  # noqa: BLE001 - best effort at shutdown (context gone ...)
+                    return False
+        return True
+
+    def flush_status(self, timeout: float = 2.0) -> None:
+        """Give /run_status time to reach the others before the process exits."""
+        from rclpy.duration import Duration
+        try:
+            self.status_pub.wait_for_all_acked(Duration(seconds=timeout))
+        except Exception:  # noqa: BLE001 - best effort at shutdown
+            pass
+
+
+class TickBuffer:
+    """Inputs of each tick, collected until every required one has arrived.
+
+    Messages of one tick come on several topics, whose relative order DDS does not keep;
+    a node computes tick k only when all of them are in.
+    """
+
+    def __init__(self, required: Iterable[str]):
+        self.required = frozenset(required)
+        self.ticks: dict[int, dict[str, Any]] = {}
+
+    def put(self, k: int, name: str, value) -> None:
+        self.ticks.setdefault(k, {})[name] = value
+
+    def ready(self, k: int) -> bool:
+        return k in self.ticks and self.required <= self.ticks[k].keys()
+
+    def missing(self, k: int) -> list[str]:
+        return sorted(self.required - self.ticks.get(k, {}).keys())
+
+    def newest_ready(self) -> int | None:
+        done = [k for k in self.ticks if self.ready(k)]
+        return max(done) if done else None
+
+    def pop(self, k: int) -> dict[str, Any]:
+        return self.ticks.pop(k)
+
+    def drop_through(self, k: int) -> None:
+        for old in [j for j in self.ticks if j <= k]:
+            del self.ticks[old]
+
+    def lowest(self) -> int | None:
+        return min(self.ticks) if self.ticks else None

@@ -1,0 +1,280 @@
+"""The spin loop of a process's nodes and the shared ``main()``: one executor, real-time
+deadlines, in-process deliveries, exit codes, a clean shutdown on a signal."""
+from __future__ import annotations
+
+import time
+from typing import Sequence
+
+from uam_control.config import ConfigError
+from uam_control.ros.interface import EXIT_ABORTED, EXIT_ERROR, EXIT_OK
+from uam_control.ros.localbus import LocalBus
+from uam_control.ros.messages import MessageError
+from uam_control.ros.node import INTERRUPTED_ACK_WAIT, STOP, RunNode
+
+
+def make_executor(context=None):
+    """The EventsExecutor (3-4x faster here), or the SingleThreadedExecutor without it.
+
+    Only ``spin_once`` is used: EventsExecutor.spin() of this rclpy never runs a callback.
+    """
+    try:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    except ImportError:  # pragma: no cover - older rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+
+
+
+
+def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
+               linger: float = 2.0) -> int:
+    """Spin ``nodes`` on one executor until they have all ended; return the exit code.
+
+    A node that fails ends the loop for all (after ``linger`` s for the others to see the
+    status). Exceptions from callbacks end the run with EXIT_ERROR, named after the node.
+    The result is the first failing node's code, else 0. Raises KeyboardInterrupt through.
+    """
+    import rclpy
+    executor = executor or make_executor()
+    for n in nodes:
+        executor.add_node(n)
+    next_check = 0.0
+    failed_at = None
+    # Real-time stepping is driven from here rather than by an rclpy timer: an overrun timer
+    # fires back to back and starves the subscriptions; here each period is one call and
+    # the messages of the loop are served between periods.
+    timed = [n for n in nodes if type(n).deadline is not RunNode.deadline]
+    bus = next((n.bus for n in nodes if n.bus is not None), None)
+    while True:
+        if STOP.signal is not None:
+            raise rclpy.executors.ExternalShutdownException(STOP.signal)
+        timeout = poll
+        if timed:
+            now = time.monotonic()
+            for n in timed:
+                d = n.deadline()
+                if d is not None:
+                    if d <= now:
+                        _guarded(n, n.on_deadline, now, nodes)
+                        d = n.deadline()
+                    if d is not None:
+                        timeout = min(timeout, max(0.0, d - time.monotonic()))
+        try:
+            if bus is not None and bus.pending:
+                _deliver(bus, budget=0.002)
+                if bus.pending:
+                    timeout = 0.0
+                elif timed:
+                    # the deliveries took their time (the whole loop of a tick, composed):
+                    # the wait ends at the next deadline, not a full period after this one
+                    timeout = _time_to_deadline(timed, timeout)
+            executor.spin_once(timeout_sec=timeout)
+        except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+            raise
+        except Exception as exc:  # noqa: BLE001 - a callback raised: end the run loudly
+            if _shutting_down(nodes):
+                # a signal shut the context down in the middle of a callback (rclpy's
+                # handler, SIGINT or SIGTERM): the end of the run, not a node's failure
+                raise rclpy.executors.ExternalShutdownException() from exc
+            culprit = _culprit(nodes, exc)
+            try:
+                culprit.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
+            except Exception as exc2:  # noqa: BLE001 - the context went down meanwhile
+                if _shutting_down(nodes, grace=0.0):
+                    raise rclpy.executors.ExternalShutdownException() from exc2
+                raise
+        now = time.monotonic()
+        if now >= next_check:
+            next_check = now + poll
+            for n in nodes:
+                n.check(now)
+            codes = [n.exit_code for n in nodes]
+            if all(c is not None for c in codes):
+                break
+            if any(c not in (None, EXIT_OK) for c in codes):
+                failed_at = failed_at or now
+                if now - failed_at > linger:
+                    break
+            if not rclpy.ok():
+                break
+    for n in nodes:
+        if n.exit_code not in (None, EXIT_OK):
+            n.flush_status(0.5)
+    bad = [n for n in nodes if n.exit_code not in (None, EXIT_OK, EXIT_ABORTED)]
+    if bad:
+        return bad[0].exit_code
+    if any(n.exit_code == EXIT_ABORTED for n in nodes):
+        return EXIT_ABORTED
+    return EXIT_OK if all(n.exit_code == EXIT_OK for n in nodes) else EXIT_ERROR
+
+
+def _time_to_deadline(timed: Sequence[RunNode], limit: float) -> float:
+    """Seconds from now to the earliest deadline of ``timed`` (0 when one is due), at most
+    ``limit``."""
+    now = time.monotonic()
+    for n in timed:
+        d = n.deadline()
+        if d is not None:
+            limit = min(limit, max(0.0, d - now))
+    return limit
+
+
+def _shutting_down(nodes: Sequence[RunNode], grace: float = 0.25) -> bool:
+    """Whether a context of ``nodes`` is shut down, or goes down within ``grace`` s.
+
+    Where rclpy's signal handlers are installed (not under :func:`run_main`, see
+    :data:`STOP`), rclpy handles SIGINT on a thread of its own: it wakes the
+    executor first and shuts the contexts down a moment later, so a callback torn by the
+    signal can raise while the context still reads as ok (seen in CI: the executor's
+    "Unable to convert call argument" with every context ok, and the context invalid a few
+    microseconds later). The grace is paid only when a callback really failed.
+    """
+    end = time.monotonic() + grace
+    while True:
+        if not all(n.context.ok() for n in nodes):
+            return True
+        if time.monotonic() >= end:
+            return False
+        time.sleep(0.01)
+
+
+def _deliver(bus: LocalBus, budget: float) -> None:
+    """Deliver the bus's queued messages, in order, for up to ``budget`` s (then the
+    executor gets its turn: DDS traffic, /run_status, the time limits)."""
+    pending = bus.pending
+    end = time.perf_counter() + budget
+    n = 0
+    while pending:
+        cb, msg = bus.pop()
+        n += 1
+        cb(msg)
+        if not n % 16 and time.perf_counter() > end:
+            break
+    bus.delivered += n
+
+
+def _guarded(node: RunNode, fn, now: float, nodes) -> None:
+    try:
+        fn(now)
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as exc:  # noqa: BLE001
+        if _shutting_down([node]):
+            import rclpy
+            raise rclpy.executors.ExternalShutdownException() from exc
+        node.fail(EXIT_ERROR, f'{type(exc).__name__}: {exc}')
+
+
+def _culprit(nodes: Sequence[RunNode], exc: BaseException) -> RunNode:
+    """The node whose code raised ``exc`` (from the traceback), else the first node."""
+    tb = exc.__traceback__
+    found = None
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get('self')
+        if any(obj is n for n in nodes):
+            found = obj
+        tb = tb.tb_next
+    return found or nodes[0]
+
+
+def _end_publications(nodes: Sequence[RunNode], timeout: float,
+                      interrupted: bool = False) -> None:
+    """Before the nodes go: their last samples acknowledged (the recorder has them), and
+    a ``published {...}`` line per node (its stack publications, for the launcher)."""
+    import json
+    deadline = time.monotonic() + timeout
+    for n in nodes:
+        acked = n.flush_publishers(max(0.0, deadline - time.monotonic()), interrupted)
+        if acked:
+            note = ''
+        elif interrupted:
+            note = f' (interrupted: acknowledgements awaited {timeout:g} s only)'
+        else:
+            note = ' (not all acknowledged)'
+        try:
+            n.get_logger().info(f'published {json.dumps(n.publish_counts, sort_keys=True)}'
+                                + note)
+            if n.rejected:
+                n.get_logger().warning(f'rejected {json.dumps(n.rejected, sort_keys=True)}')
+        except Exception:  # noqa: BLE001 - logging after shutdown
+            pass
+
+
+def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=None) -> int:
+    """The shared ``main()``: -h/--help before rclpy.init, spin, clean shutdown.
+
+    ``make_nodes()`` returns the nodes to spin (created after rclpy.init); with
+    ``add_arguments(parser)`` (options of the program's own, before --ros-args) it is
+    called as ``make_nodes(args)``. A ConfigError (a user mistake) is reported in one line
+    without a traceback.
+    """
+    import argparse
+    import signal
+    import sys
+
+    import rclpy
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import remove_ros_args
+
+    from uam_control.kinematics import UnreachableTargetError
+
+    argv = sys.argv if argv is None else argv
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description,
+        epilog='ROS arguments follow --ros-args (e.g. --params-file config/uam.yaml '
+               '-p use_sim_time:=true); see the module docstring for topics and parameters.')
+    try:
+        plain = remove_ros_args(argv)
+    except RuntimeError as exc:  # rclpy's RCLInvalidROSArgsError: e.g. a malformed params file
+        detail = (str(exc).strip().strip('"').splitlines() or [repr(exc)])[0]
+        print(f'{prog}: invalid ROS arguments: {detail}', file=sys.stderr)
+        return EXIT_ERROR
+    if add_arguments is not None:
+        add_arguments(parser)
+    args = parser.parse_args(plain[1:])
+
+    from rclpy.signals import SignalHandlerOptions
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    saved = STOP.install()     # restored at the end (main() called from a Python program)
+    nodes = []
+    code = EXIT_ERROR
+    try:
+        nodes = make_nodes(args) if add_arguments is not None else make_nodes()
+        code = spin_nodes(nodes)
+        # recorded: up to 5 s for the recorder to acknowledge the last samples (a recorder
+        # that fell behind under load still gets them; Fast DDS acknowledges at its next
+        # heartbeat, so this often takes a second or two); else 1 s
+        recorded = any(n.run.get('wait_for_recorder') for n in nodes)
+        _end_publications(nodes, 5.0 if recorded else 1.0)
+        # nodes that only relayed another's failure first: the last line names the culprit
+        failed = sorted((n for n in nodes if n.exit_code not in (None, EXIT_OK)),
+                        key=lambda n: n.exit_code != EXIT_ABORTED)
+        for n in failed:
+            print(f'{prog}: node {n.get_name()!r} failed (exit {n.exit_code}): {n.reason}',
+                  file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # SIGINT is how the launcher ends a node that outlived the run: not a failure.
+        # A second signal must not cut the clean shutdown short (the recorder's last
+        # samples, the log line of what was published): STOP takes no further note.
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
+        code = EXIT_OK
+        for n in nodes:
+            n.interrupted()
+        _end_publications(nodes, INTERRUPTED_ACK_WAIT, interrupted=True)
+    except (ConfigError, MessageError, UnreachableTargetError) as exc:
+        print(f'{prog}: {exc}', file=sys.stderr)
+        code = EXIT_ERROR
+    except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+        # a parameter rclpy itself declares (use_sim_time ...) given a wrong value: as plain
+        # a user mistake as one of ours
+        print(f'{prog}: invalid parameter: {exc}', file=sys.stderr)
+        code = EXIT_ERROR
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+        STOP.restore(saved)
+    return code
