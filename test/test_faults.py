@@ -45,9 +45,9 @@ class Peer:
         self.pubs = {}
         self.got: dict[str, list] = {}
 
-    def publisher(self, msg_type, topic: str):
+    def publisher(self, msg_type, topic: str, qos=None):
         from uam_control.ros.common import QOS_STREAM
-        self.pubs[topic] = self.node.create_publisher(msg_type, topic, QOS_STREAM)
+        self.pubs[topic] = self.node.create_publisher(msg_type, topic, qos or QOS_STREAM)
         return self.pubs[topic]
 
     def listen(self, msg_type, topic: str, on_msg=None):
@@ -129,7 +129,7 @@ def _plan_row(k: int):
 
 def _fake_plant_of_controller(peer, procs):
     """A peer publishing the controller's inputs and listening to its commands, matched:
-    (peer, /joint_states, /contact_wrench, /reference publishers)."""
+    (peer, /joint_states, /contact_wrench publishers, and the case's latched /plan sent)."""
     from geometry_msgs.msg import WrenchStamped
     from sensor_msgs.msg import JointState
     from trajectory_msgs.msg import JointTrajectory
@@ -138,10 +138,12 @@ def _fake_plant_of_controller(peer, procs):
     p = peer('fake_plant')
     joints = p.publisher(JointState, c.TOPICS['joint_states'])
     wrench = p.publisher(WrenchStamped, c.TOPICS['contact_wrench'])
-    ref = p.publisher(JointTrajectory, c.TOPICS['reference'])
+    plan = p.publisher(JointTrajectory, c.TOPICS['plan'], c.QOS_LATCHED)
     p.listen(JointState, c.TOPICS['effort_command'])
     p.wait_matched(procs, 'controller')
-    return p, joints, wrench, ref
+    from uam_control.ros.messages import plan_msg
+    plan.publish(plan_msg(_plan().sample_grid(load_config().simulation.dt, 1.0)))
+    return p, joints, wrench
 
 
 def _warnings(text: str, kind: str, topic: str) -> int:
@@ -163,13 +165,12 @@ def test_controller_rejects_bad_measurements_logs_once_and_holds_its_command(pro
     procs.start('controller', node_argv('controller', default_files(), case='case2',
                                         **{'controller.algorithm': 'fontsm'},
                                         hold_limit=0.02, lockstep_timeout=60.0))
-    p, joints, wrench, ref = _fake_plant_of_controller(peer, procs)
+    p, joints, wrench = _fake_plant_of_controller(peer, procs)
     plan, row = _plan_row(0)
     q0 = plan.q_start
 
     def send(k, position=None, names=c.JOINT_NAMES, stamp=None):
         st = stamp or c.tick_stamp(k, DT_NS)
-        ref.publish(c.reference_msg(st, _plan_row(k if stamp is None else 0)[1]))
         wrench.publish(c.wrench_msg(st, [0.1, -0.2]))
         m = c.joint_state_msg(st, c.JOINT_NAMES, q0, np.zeros(3))
         m.name = list(names)
@@ -241,11 +242,10 @@ def test_realtime_controller_catches_up_after_a_stall(procs, peer):
     procs.start('controller', node_argv('controller', default_files(), case='case2',
                                         mode='realtime', lockstep_timeout=60.0,
                                         **{'controller.algorithm': 'pd_leso'}))
-    p, joints, wrench, ref = _fake_plant_of_controller(peer, procs)
+    p, joints, wrench = _fake_plant_of_controller(peer, procs)
     q0 = _plan().q_start
-    for k in (0, 5000, 12000):
+    for k in (0, 5000, 12000):     # (beyond the 1 s plan: its last point held)
         st = c.tick_stamp(k, DT_NS)
-        ref.publish(c.reference_msg(st, _plan_row(k)[1]))
         wrench.publish(c.wrench_msg(st, [0.0, 0.0]))
         joints.publish(c.joint_state_msg(st, c.JOINT_NAMES, q0, np.zeros(3)))
         p.wait_tick(c.TOPICS['effort_command'], k)
@@ -496,7 +496,7 @@ def test_a_failure_while_a_signal_is_shutting_the_context_down_counts_as_the_sig
     executor (a CI run: a callback torn by the signal raised while the context still read
     ok, and the node exited 1). A context that goes down within the grace is a shutdown; one
     that stays up is a real failure, and a context already down needs no wait."""
-    from uam_control.ros.common import _shutting_down
+    from uam_control.ros.spin import _shutting_down
     t0 = time.monotonic()
     assert _shutting_down([_Node(_Ctx()), _Node(_Ctx(down_after=0.05))], grace=0.5)
     assert 0.04 < time.monotonic() - t0 < 0.45

@@ -1,17 +1,21 @@
 """Controller node: FONTSM-DOB, FONTSM or PD-LESO (:func:`uam_control.controllers.make_controller`).
 
-Tick k: with the measurements of tick k (q, qdot, F_e), the reference of tick k and, for
-FONTSM-DOB, the observer's Phi_hat_k, it runs ``controller.step`` and publishes the state
-and then the command, both stamped t_k. In lockstep it computes every tick in order once
-all its inputs are in; in real time it computes the newest tick whose measurements
-(joint states, contact wrench) are in, skipping older ones, with the newest reference and
-estimate it has (held, possibly from an earlier tick).
+Tick k: with the measurements of tick k (q, qdot, F_e), the reference of tick k (point k
+of the latched ``/plan``, which the planner publishes once at start: the planner is not on
+the critical path of a tick) and, for FONTSM-DOB, the observer's Phi_hat_k, it runs
+``controller.step`` and publishes the command, stamped t_k, first, then (only while anyone
+subscribes to it) its state. In lockstep it computes every tick in order once all its
+inputs are in; in real time it computes the newest tick whose measurements (joint states,
+contact wrench) are in, skipping older ones, with the newest estimate it has (held,
+possibly from an earlier tick). Beyond the last point of the plan the reference holds
+that point (the planner's plan covers the run's ``duration``).
 
 Publishes
 ---------
 /effort_command (sensor_msgs/JointState, STREAM, stamp t_k)
     joint_1..3 effort: motor torque command tau_k (N m, before the plant's saturation).
-/controller_state (std_msgs/Float64MultiArray, STREAM)
+/controller_state (std_msgs/Float64MultiArray, STREAM; built and sent only while someone
+    subscribes: the recorder, a monitor, the plant writing its log)
     A 1 x 20 array; dim[0].label is the algorithm, dim[1].label the columns:
     k, t (s), X_d.x/.z (m, planned), X_r.x/.z (m, impedance-shaped reference), u.x/.z (N,
     Cartesian control), s.x/.z (sliding variable; 0 for PD-LESO), phi_hat.x/.z (N,
@@ -31,15 +35,16 @@ that it sends nothing, so a persistent fault ends the run through the plant's lo
 timeout instead of holding a stale torque for ever. Before its first valid tick it has no
 command to hold and sends nothing (the plant holds its start-up torque). In real time it
 sends nothing for such a tick: the plant holds the last command and, past its
-``command_watchdog``, applies its safe torque (see the plant node). A rejected /reference
-or /disturbance_estimate of a tick is replaced by the last valid one (zero-order hold), in
-both modes. A command that would not be finite (the core's inputs are checked; this is a
+``command_watchdog``, applies its safe torque (see the plant node). A rejected
+/disturbance_estimate of a tick is replaced by the last valid one (zero-order hold), in
+both modes. A rejected /plan is not used (the controller keeps the plan it has, or, with
+none, waits for one: no tick is computed without a reference). A command that would not be finite (the core's inputs are checked; this is a
 diverged state) is never sent: the run ends with exit 1 naming it.
 
 Subscribes
 ----------
 /joint_states (sensor_msgs/JointState, STREAM), /contact_wrench (geometry_msgs/WrenchStamped,
-STREAM), /reference (trajectory_msgs/JointTrajectory, STREAM), /disturbance_estimate
+STREAM), /plan (trajectory_msgs/JointTrajectory, LATCHED), /disturbance_estimate
 (geometry_msgs/WrenchStamped, STREAM; FONTSM-DOB only), /run_status (std_msgs/String, STATUS).
 
 Parameters
@@ -62,13 +67,14 @@ from trajectory_msgs.msg import JointTrajectory
 from uam_control.controllers import Reference, make_controller
 from uam_control.config import ConfigError
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
-                                    QOS_STREAM, TOPICS, MessageError, RunNode, TickBuffer,
-                                    declare, declare_config, dt_nanoseconds,
+                                    QOS_LATCHED, QOS_STREAM, TOPICS, MessageError, RunNode,
+                                    TickBuffer, declare, declare_config, dt_nanoseconds,
                                     joint_state_arrays, joint_state_msg, labelled_msg,
-                                    reference_arrays, run_main, tick_stamp, wrench_xz)
+                                    run_main, tick_stamp, wrench_xz)
+from uam_control.ros.messages import PlanTable
 
 _SOURCES = {'q': '/joint_states from the plant', 'F_e': '/contact_wrench from the plant',
-            'ref': '/reference from the planner', 'phi_hat': '/disturbance_estimate from the observer'}
+            'ref': '/plan from the planner', 'phi_hat': '/disturbance_estimate from the observer'}
 
 
 class ControllerNode(RunNode):
@@ -82,7 +88,8 @@ class ControllerNode(RunNode):
         self.ctrl.reset()
         self.uses_observer = self.ctrl.uses_observer
         self.lockstep = self.run['mode'] == 'lockstep'
-        self.buf = TickBuffer(('q', 'F_e', 'ref') + (('phi_hat',) if self.uses_observer else ()))
+        self.buf = TickBuffer(('q', 'F_e') + (('phi_hat',) if self.uses_observer else ()))
+        self.plan: PlanTable | None = None
         self.last_k = -1
         self.last_out = ()
         self.held: dict = {}      # real time: the newest reference and estimate
@@ -93,7 +100,7 @@ class ControllerNode(RunNode):
             raise ConfigError(f'hold_limit = {hold_limit!r}: must be a number >= 0 (s)')
         self.hold_ticks = int(round(hold_limit / self.dt))
         self.last_tau = None      # the last command computed from valid inputs
-        self.last_valid: dict = {}  # the last valid reference and estimate (for a rejected one)
+        self.last_valid: dict = {}  # the last valid estimate (for a rejected one)
         self.held_run = 0         # consecutive held ticks
         self.held_total = 0
         self.waiting_for = '/joint_states from the plant'
@@ -103,7 +110,7 @@ class ControllerNode(RunNode):
                                                QOS_STREAM)
         self.subscribe(JointState, TOPICS['joint_states'], self._on_joints, q)
         self.subscribe(WrenchStamped, TOPICS['contact_wrench'], self._on_wrench, q)
-        self.subscribe(JointTrajectory, TOPICS['reference'], self._on_reference, q)
+        self.subscribe(JointTrajectory, TOPICS['plan'], self._on_plan, QOS_LATCHED)
         if self.uses_observer:
             self.subscribe(WrenchStamped, TOPICS['disturbance_estimate'], self._on_estimate, q)
         self.get_logger().info(f'{self.algorithm}'
@@ -140,14 +147,16 @@ class ControllerNode(RunNode):
             self.buf.put(k, 'F_e', f)
             self._arrived(k)
 
-    def _on_reference(self, msg: JointTrajectory) -> None:
-        self._held_input(msg, TOPICS['reference'], 'ref', reference_arrays)
+    def _on_plan(self, msg: JointTrajectory) -> None:
+        self.plan = PlanTable(msg, TOPICS['plan'])    # (a MessageError: rejected, not used)
+        self.get_logger().info(f'plan of {self.plan.n} ticks')
+        self._process()     # (not touch(): a plan is no tick; the start-up limit still holds)
 
     def _on_estimate(self, msg: WrenchStamped) -> None:
         self._held_input(msg, TOPICS['disturbance_estimate'], 'phi_hat', wrench_xz)
 
     def _held_input(self, msg, topic: str, name: str, convert) -> None:
-        """A reference or an estimate; a rejected one is replaced by the last valid one."""
+        """An estimate; a rejected one is replaced by the last valid one."""
         k = self._tick(msg.header.stamp, topic)
         if k is None:
             return
@@ -189,10 +198,15 @@ class ControllerNode(RunNode):
     # ------------------------------------------------------------------ one tick
     def _arrived(self, k: int) -> None:
         self.touch()
+        self._process()
+
+    def _process(self) -> None:
         if self.exit_code is not None:
             return
         if not self.lockstep:
             self._arrived_realtime()
+            return
+        if self.plan is None:
             return
         while True:
             k = self.last_k + 1 if self.last_k >= 0 else self.buf.lowest()
@@ -205,14 +219,13 @@ class ControllerNode(RunNode):
 
     def _arrived_realtime(self) -> None:
         """Real time: the newest tick whose measurements (joint states and contact wrench)
-        are in is computed at once, with the newest reference and estimate received (held,
-        possibly of an earlier tick): a late planner or observer delays nothing."""
-        for name in ('ref', 'phi_hat'):
-            for j in sorted(self.buf.ticks):
-                if name in self.buf.ticks[j]:
-                    self.held[name] = self.buf.ticks[j].pop(name)
+        are in is computed at once, with the newest estimate received (held, possibly of an
+        earlier tick): a late observer delays nothing."""
+        for j in sorted(self.buf.ticks):
+            if 'phi_hat' in self.buf.ticks[j]:
+                self.held['phi_hat'] = self.buf.ticks[j].pop('phi_hat')
         done = [j for j, v in self.buf.ticks.items() if 'q' in v and 'F_e' in v]
-        if not done or 'ref' not in self.held or (self.uses_observer and 'phi_hat' not in self.held):
+        if not done or self.plan is None or (self.uses_observer and 'phi_hat' not in self.held):
             return
         k = max(done)
         inputs = dict(self.buf.pop(k), **self.held)
@@ -221,13 +234,24 @@ class ControllerNode(RunNode):
 
     def _compute(self, k: int, inp: dict) -> None:
         q, qd, stamp = inp['q']
-        r = inp['ref']
+        r = self.plan.row(k)
         ref = Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
         phi_in = inp.get('phi_hat')
         tau = self.ctrl.step(q, qd, inp['F_e'], ref, phi_hat=phi_in)
         if not np.all(np.isfinite(tau)):
             self.fail(1, f'tick {k}: the {self.algorithm} command is not finite ({tau.tolist()}); '
                          'its state diverged. Not sent.')
+            return
+        # the command first: it is what the plant waits for
+        cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
+        self.pub_cmd.publish(cmd)
+        self.last_k = k
+        self.last_tau = tau
+        if phi_in is not None:
+            self.last_valid['phi_hat'] = phi_in
+        self.held_run = 0
+        if not self.wanted(self.pub_state):
+            self.last_out = ((self.pub_cmd, cmd),)
             return
         info = self.ctrl.info
         zeros = np.zeros(2)
@@ -237,16 +261,8 @@ class ControllerNode(RunNode):
             'k': k, 't': k * self.dt, 'X_d': ref.X_d, 'X_r': info['X_r'], 'u': info['u'],
             's': info.get('s', zeros), 'phi_hat': phi_hat, 'w_hat': info.get('w_hat', zeros),
             'q_d': ref.q_d, 'tau': tau})
-        cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
-        self.last_k = k
-        self.last_tau = tau
-        self.last_valid['ref'] = r
-        if phi_in is not None:
-            self.last_valid['phi_hat'] = phi_in
-        self.held_run = 0
-        self.last_out = ((self.pub_state, state), (self.pub_cmd, cmd))
         self.pub_state.publish(state)
-        self.pub_cmd.publish(cmd)
+        self.last_out = ((self.pub_cmd, cmd), (self.pub_state, state))
 
     def interrupted(self) -> None:
         super().interrupted()
@@ -264,7 +280,7 @@ class ControllerNode(RunNode):
 
     def awaiting(self) -> str:
         k = self.last_k + 1
-        missing = self.buf.missing(k)
+        missing = self.buf.missing(k) + (['ref'] if self.plan is None else [])
         what = ', '.join(_SOURCES[m] for m in missing) if missing else 'the inputs'
         return f'{what} for tick {k}'
 

@@ -215,6 +215,58 @@ def reference_arrays(msg: JointTrajectory, topic: str = '/reference') -> dict[st
     return {'q_d': p[:3], 'X_d': p[3:], 'qd_d': v[:3], 'Xd_d': v[3:], 'qdd_d': a[:3], 'Xdd_d': a[3:]}
 
 
+def plan_msg(grid) -> JointTrajectory:
+    """/plan: one JointTrajectoryPoint per tick k of ``grid`` (a PlanSample with a leading
+    time axis: ``CartesianPlan.sample_grid``), time_from_start = t_k, stamp 0."""
+    msg = JointTrajectory()
+    msg.header.frame_id = BODY_FRAME
+    msg.joint_names = list(REFERENCE_NAMES)
+    pos = np.hstack([grid.q_d, grid.X_d])
+    vel = np.hstack([grid.qd_d, grid.Xd_d])
+    acc = np.hstack([grid.qdd_d, grid.Xdd_d])
+    for name, a in (('positions', pos), ('velocities', vel), ('accelerations', acc)):
+        if a.ndim != 2 or a.shape[1] != 5 or not np.all(np.isfinite(a)):
+            raise MessageError(f'plan {name}: expected finite (n, 5) values', 'non_finite')
+    points = []
+    for k, t in enumerate(np.asarray(grid.t, dtype=float).tolist()):
+        pt = JointTrajectoryPoint()
+        pt.positions = array.array('d', pos[k].tolist())
+        pt.velocities = array.array('d', vel[k].tolist())
+        pt.accelerations = array.array('d', acc[k].tolist())
+        pt.time_from_start = _duration(t)
+        points.append(pt)
+    msg.points = points
+    return msg
+
+
+class PlanTable:
+    """The latched /plan as arrays: the reference of tick k is point k (held at the last
+    point beyond the plan). Built once from the message, checked like every message."""
+
+    def __init__(self, msg: JointTrajectory, topic: str = '/plan'):
+        if list(msg.joint_names) != list(REFERENCE_NAMES):
+            raise MessageError(f'{topic}: joint_names {list(msg.joint_names)} != '
+                               f'{list(REFERENCE_NAMES)}', 'names')
+        if not msg.points:
+            raise MessageError(f'{topic}: no points', 'wrong_length')
+        rows = []
+        for i, pt in enumerate(msg.points):
+            rows.append((_checked(pt.positions, 5, f'{topic}.points[{i}].positions'),
+                         _checked(pt.velocities, 5, f'{topic}.points[{i}].velocities'),
+                         _checked(pt.accelerations, 5, f'{topic}.points[{i}].accelerations')))
+        a = np.array(rows)            # (n, 3, 5): positions, velocities, accelerations
+        self.n = a.shape[0]
+        self.q_d, self.X_d = a[:, 0, :3].copy(), a[:, 0, 3:].copy()
+        self.qd_d, self.Xd_d = a[:, 1, :3].copy(), a[:, 1, 3:].copy()
+        self.qdd_d, self.Xdd_d = a[:, 2, :3].copy(), a[:, 2, 3:].copy()
+
+    def row(self, k: int) -> dict[str, np.ndarray]:
+        """The plan sample of tick k: X_d, Xd_d, Xdd_d (2,), q_d, qd_d, qdd_d (3,)."""
+        k = min(k, self.n - 1)
+        return {'X_d': self.X_d[k], 'Xd_d': self.Xd_d[k], 'Xdd_d': self.Xdd_d[k],
+                'q_d': self.q_d[k], 'qd_d': self.qd_d[k], 'qdd_d': self.qdd_d[k]}
+
+
 def labelled_msg(row_label: str, fields: Sequence[tuple[str, int]],
                  values: Mapping[str, Any]) -> Float64MultiArray:
     """A 1 x n Float64MultiArray: dim[0] (size 1) is labelled ``row_label``, dim[1] lists the

@@ -1,10 +1,13 @@
 """Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.plan_case`).
 
-At start it computes the plan on the tick grid (``CartesianPlan.sample_grid``, bit-identical
-to ``sample(k dt)``) and latches it on ``/plan``. Each ``/clock`` t_k from the plant is
-answered with ``/reference`` stamped t_k (message-driven: under sim time a timer would fire
-once per clock jump, not once per period). Beyond the plan's duration it samples the plan
-(held at the goal).
+At start it computes the plan on the tick grid of the run (``CartesianPlan.sample_grid``
+over ``duration``, the grid :func:`uam_sim.simulate.simulate` uses) and latches it on
+``/plan``: the controller takes the reference of each tick from it, so the planner is off
+the critical path of a tick. For recording and outside tools, each ``/clock`` t_k from the
+plant is answered with ``/reference`` stamped t_k while anyone subscribes to it
+(message-driven: under sim time a timer would fire once per clock jump, not once per
+period). Beyond the grid (a plant told a longer duration) it samples the plan (held at the
+goal).
 
 Publishes
 ---------
@@ -13,7 +16,7 @@ Publishes
     positions [q_d (rad), X_d (m)], velocities [qd_d, Xd_d], accelerations [qdd_d, Xdd_d].
     time_from_start = 0.
 /plan (trajectory_msgs/JointTrajectory, LATCHED, stamp 0)
-    The same layout, one point per tick k = 0..duration/dt, time_from_start = k dt.
+    The same layout, one point per tick k = 0..duration/dt of the run, time_from_start = k dt.
 /run_status (std_msgs/String, STATUS): only ``failed planner: <reason>``.
 
 Subscribes
@@ -25,7 +28,8 @@ rejected (common.py, "Bad messages"): no /reference is sent for it.
 Parameters
 ----------
 case, case1.*, case2.*, arm.*, simulation.* (Config sections; ``profile`` picks the
-shipped defaults). mode, lockstep_timeout, startup_timeout (see common.py).
+shipped defaults). duration (double, s, default 0 = the case's duration): the run's, as the
+plant's. mode, lockstep_timeout, startup_timeout (see common.py).
 """
 from __future__ import annotations
 
@@ -34,12 +38,14 @@ import sys
 from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
-from uam_control.ros.common import (BODY_FRAME, MAX_AHEAD, NODE_SECTIONS, QOS_LATCHED,
-                                    REFERENCE_NAMES, TOPICS, RunNode, check_order,
-                                    declare_config, dt_nanoseconds, reference_msg,
-                                    reference_point, run_main, stamp_tick)
+from uam_control.config import ConfigError
+from uam_control.ros.common import (MAX_AHEAD, NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
+                                    check_order, declare, declare_config, dt_nanoseconds,
+                                    reference_msg, run_main, stamp_tick)
+from uam_control.ros.messages import plan_msg
 from uam_control.trajectory import plan_case
 from uam_sim.arm import ArmModel
+from uam_sim.simulate import n_ticks
 
 
 class PlannerNode(RunNode):
@@ -48,9 +54,14 @@ class PlannerNode(RunNode):
         cfg = declare_config(self, NODE_SECTIONS['planner'])
         self.dt = cfg.simulation.dt
         self.dt_ns = dt_nanoseconds(self.dt)
+        duration = declare(self, 'duration', 0.0, 'simulated time of the run (s); 0: the case '
+                           'duration (the plan covers the run)')
+        if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
+            raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
         cp = cfg.case_params()
         self.plan = plan_case(ArmModel(cfg.arm), cp, name=cfg.case)
-        self.grid = self.plan.sample_grid(self.dt)
+        N = n_ticks(cfg, cfg.case, float(duration) or None)
+        self.grid = self.plan.sample_grid(self.dt, (N - 1) * self.dt)   # as simulate()
         self.n_grid = self.grid.t.shape[0]
         self.last_k = -1
         self.last_msg = None
@@ -58,7 +69,7 @@ class PlannerNode(RunNode):
         self.pub_ref = self.create_publisher(JointTrajectory, TOPICS['reference'], self.qos)
         self.pub_plan = self.create_publisher(JointTrajectory, TOPICS['plan'], QOS_LATCHED)
         self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
-        self.pub_plan.publish(self._plan_msg())
+        self.pub_plan.publish(plan_msg(self.grid))
         self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
 
     def _row(self, k: int) -> dict:
@@ -66,13 +77,6 @@ class PlannerNode(RunNode):
             g = self.grid
             return {f: getattr(g, f)[k] for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d')}
         return self.plan.sample(k * self.dt).as_dict()
-
-    def _plan_msg(self) -> JointTrajectory:
-        msg = JointTrajectory()
-        msg.header.frame_id = BODY_FRAME
-        msg.joint_names = list(REFERENCE_NAMES)
-        msg.points = [reference_point(self._row(k), float(t)) for k, t in enumerate(self.grid.t)]
-        return msg
 
     def _on_clock(self, msg: ClockMsg) -> None:
         if self.exit_code is not None:
@@ -85,7 +89,10 @@ class PlannerNode(RunNode):
             if self.last_msg is not None:
                 self.pub_ref.publish(self.last_msg)
             return
-        self.last_k = k
+        self.last_k = self.sim_k = k
+        if not self.wanted(self.pub_ref):
+            self.last_msg = None   # nobody listens: no message built
+            return
         self.last_msg = reference_msg(msg.clock, self._row(k))
         self.pub_ref.publish(self.last_msg)
 

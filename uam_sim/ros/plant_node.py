@@ -3,8 +3,8 @@
 The plant is the clock of a run. Once it is ready (with ``wait_for_recorder`` or
 ``wait_for_nodes``: the recorder subscribes to its topics and every node of
 ``wait_for_nodes`` said ``ready``, see ``uam_control.ros.common``, "Recording"; else at
-once) it publishes tick k (``/clock`` first, then every measurement of tick k, all stamped
-``t_k = k dt``), then
+once) it publishes tick k (the measurements the loop waits for first, /joint_states and
+/contact_wrench, then ``/clock`` and the others, all stamped ``t_k = k dt``), then
 
 * ``mode: lockstep`` (default): waits for the ``/effort_command`` stamped k, applies it
   over one period and publishes tick k+1. Deterministic: the same numbers as the
@@ -51,7 +51,7 @@ tick the controller skipped holds the previous controller state.
 Publishes
 ---------
 /clock (rosgraph_msgs/Clock, STREAM)
-    t_k, before the measurements of tick k.
+    t_k, after /joint_states and /contact_wrench of tick k (while anyone subscribes).
 /joint_states (sensor_msgs/JointState, STREAM)
     joint_1..3: position q (rad), velocity qdot (rad/s), effort = motor torque applied
     over the period that ended at t_k (N m, after the saturation).
@@ -75,7 +75,8 @@ Subscribes
 ----------
 /effort_command (sensor_msgs/JointState, STREAM): joint_1..3 effort = motor torque command
     (N m) for the period starting at its stamp.
-/controller_state (std_msgs/Float64MultiArray, STREAM): logged (X_d, X_r, u, s, phi_hat ...).
+/controller_state (std_msgs/Float64MultiArray, STREAM): logged (X_d, X_r, u, s, phi_hat ...);
+    subscribed only with ``log_npz`` (nothing else reads it here).
 /run_status (std_msgs/String, STATUS).
 
 Parameters
@@ -179,8 +180,12 @@ class PlantNode(RunNode):
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
         self.subscribe(JointState, TOPICS['effort_command'], self._on_command, q)
-        self.subscribe(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
-                       QOS_STREAM)
+        #: whether the log takes the controller's state (only a log needs it: no delivery
+        #: per tick otherwise)
+        self.logs_ctrl_state = bool(self.log_npz)
+        if self.logs_ctrl_state:
+            self.subscribe(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
+                           QOS_STREAM)
 
         N = self.N
         self.log = {name: np.full((N, n), np.nan) for name, n in _STATE_FIELDS.items()}
@@ -237,32 +242,34 @@ class PlantNode(RunNode):
         k = self.k
         m = self.plant.measure()
         stamp = tick_stamp(k, self.dt_ns)
+        self._m, self._stamp = m, stamp
+        self.sim_k = k
+        now = time.perf_counter()
+        if self.t0_wall is None:
+            self.t0_wall = now
+        self.t_pub[k] = now
+        self._send()       # (first: the log can wait, the loop cannot)
         row = self.log
         row['X'][k], row['Xdot'][k], row['F_e'][k] = m['X'], m['Xd'], m['F_e']
         row['q'][k], row['qdot'][k], row['theta'][k] = m['q'], m['qd'], m['theta']
         row['thetad'][k] = m['thetad']
         row['disturbance'][k], row['base_accel'][k] = m['disturbance'][:2], m['disturbance'][2:]
-        self._m, self._stamp = m, stamp
-        now = time.perf_counter()
-        if self.t0_wall is None:
-            self.t0_wall = now
-        self.t_pub[k] = now
-        self.log['wall'][k] = now - self.t0_wall
-        self._send()
+        row['wall'][k] = now - self.t0_wall
         if k % self.status_every == 0:
             self._publish_status()
 
     def _send(self) -> None:
-        """Publish the current tick: /clock, /joint_states, /contact_wrench always; the other
-        measurements and the ground truth only while someone subscribes (a count costs 3 us,
-        a message 20-40 us)."""
+        """Publish the current tick: /joint_states and /contact_wrench (what the loop waits
+        for) first, always; /clock and the other measurements and the ground truth only while
+        someone subscribes (a count costs 3 us, a message 20-40 us)."""
         m, stamp = self._m, self._stamp
-        clock = ClockMsg()
-        clock.clock = stamp
-        self.pub_clock.publish(clock)
         self.pub_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'],
                                                 self.plant.tau_applied))
         self.pub_wrench.publish(wrench_msg(stamp, m['F_e']))
+        if self.wanted(self.pub_clock):
+            clock = ClockMsg()
+            clock.clock = stamp
+            self.pub_clock.publish(clock)
         if self.wanted(self.pub_accel):
             self.pub_accel.publish(accel_msg(stamp, m['Xdd']))
         if self.wanted(self.pub_motors):
@@ -409,9 +416,9 @@ class PlantNode(RunNode):
         if self.exit_code is not None:
             return
         if self.phase == 'draining':
-            # the controller sends its state before its command: wait for the state of every
+            # the controller sends its state after its command: wait for the state of every
             # command that came (all ticks in lockstep), briefly
-            if self.ctrl_rows[self.cmd_seen].all() or \
+            if not self.logs_ctrl_state or self.ctrl_rows[self.cmd_seen].all() or \
                     now - self.t_drain > min(1.0, self.run['lockstep_timeout']):
                 self._write_and_finish()
             return
@@ -432,7 +439,7 @@ class PlantNode(RunNode):
     def _write_and_finish(self) -> None:
         self.phase = 'ended'
         missing = int((~self.ctrl_rows).sum())
-        if missing and not self.realtime:
+        if missing and not self.realtime and self.logs_ctrl_state:
             self.get_logger().warning(f'{missing} ticks without /controller_state in the log '
                                       '(filled with the previous state)')
         self._fill_controller_state()
