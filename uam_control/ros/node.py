@@ -77,24 +77,41 @@ class RunNode(Node):
         self._not_ready: list[str] = ['not checked yet']
         #: 'topic kind' -> messages rejected (see the module docstring, "Bad messages")
         self.rejected: dict[str, int] = {}
-        if self.bus is not None:
-            self._clock_from_bus()
+        #: the newest tick this node took (its simulation time, see :meth:`_sim_clock`)
+        self.sim_k = -1
+        #: whether the last samples were acknowledged at the end (None: not waited yet)
+        self.acknowledged: bool | None = None
+        self._clock_k = -1
+        self._drop_clock_subscription()
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
 
-    def _clock_from_bus(self) -> None:
-        """Composed: feed the node's TimeSource (use_sim_time) from the bus instead of its own
-        DDS subscription to /clock. Every node of the process would otherwise get every
-        /clock over DDS, and the executor, turned by the bus loop, fell behind on those
-        events: its queue grew by 15 MB a minute in a 10-minute realtime soak and held back
-        /run_status at the end."""
+    def _drop_clock_subscription(self) -> None:
+        """No /clock delivery per tick into the node's TimeSource (``use_sim_time``): its
+        time is set from the stamps of the ticks the node takes anyway, by :meth:`check`
+        (every ``poll`` s of the spin loop) instead. The nodes compute with the stamps, never
+        with their clock; the clock only serves logs and tools. Before: four /clock
+        deliveries per tick across the stack that nothing read (and, composed, an executor
+        queue growing by 15 MB a minute in a soak)."""
         ts = getattr(self, '_time_source', None)
         sub = getattr(ts, '_clock_sub', None)
         if sub is None:
             return
         self.destroy_subscription(sub)
         ts._clock_sub = None
-        self.bus.add(TOPICS['clock'], ts.clock_callback, newest_only=True)
+
+    def _sim_clock(self) -> None:
+        """Set the node's ROS time (under ``use_sim_time``) to its newest tick's stamp."""
+        k = self.sim_k
+        if k == self._clock_k or k < 0 or getattr(self, 'dt_ns', None) is None:
+            return
+        ts = getattr(self, '_time_source', None)
+        if ts is None or not ts._ros_time_is_active:
+            return
+        from rosgraph_msgs.msg import Clock
+        from uam_control.ros.messages import tick_stamp
+        self._clock_k = k
+        ts.clock_callback(Clock(clock=tick_stamp(k, self.dt_ns)))
 
     # -- bad messages ----------------------------------------------------------------------
     def subscribe(self, msg_type, topic: str, callback, qos_profile):
@@ -109,8 +126,11 @@ class RunNode(Node):
                 if not self.context.ok():
                     return     # SIGINT/SIGTERM shut the context down under a publish: not a fault
                 raise
-        if self.bus is not None and topic in STACK_TOPIC_NAMES:
-            # composed: from the nodes of this process only; keep_last 1 keeps the newest
+        if self.bus is not None and topic in STACK_TOPIC_NAMES and \
+                getattr(qos_profile, 'durability', None) != DurabilityPolicy.TRANSIENT_LOCAL:
+            # composed: from the nodes of this process only; keep_last 1 keeps the newest.
+            # (A latched topic, /plan, stays on DDS: published once, before its subscribers
+            # may exist, it needs the durability the bus does not have.)
             self.bus.add(topic, guarded, newest_only=getattr(qos_profile, 'depth', 0) == 1)
             return None
         return self.create_subscription(msg_type, topic, guarded, qos_profile)
@@ -121,6 +141,8 @@ class RunNode(Node):
         tick (late, normal there). Off the grid, stale in lockstep or, in lockstep, far
         ahead: MessageError (rejected). Needs ``self.dt_ns``."""
         k = stamp_tick(stamp, self.dt_ns, topic)
+        if k > self.sim_k:
+            self.sim_k = k
         lockstep = self.run['mode'] == 'lockstep'
         if not lockstep and k < last_k:
             return None
@@ -283,6 +305,7 @@ class RunNode(Node):
 
     def check(self, now: float) -> None:
         """Readiness and time limits (wall clock); called by the spin loop."""
+        self._sim_clock()
         if self.exit_code is not None:
             return
         if not self.ready and not self.started:   # (once the run is on, it no longer matters)
