@@ -313,7 +313,7 @@ def run_recorded(case: str, controller: str, mode: str, processes: str, duration
         # the error names published/recorded counts; re-read them from the logs and the file
         from uam_control.tools.analyze import load_session
         from uam_control.tools.launcher import published_counts
-        published = published_counts(sorted((run_dir / "logs").glob("*.err")))
+        published = published_counts(sorted((run_dir / "logs").glob("*.end.json")))
         try:
             a = load_session(run_dir / "session.mcap")
             run, recorded = a.run, a.counts
@@ -373,6 +373,225 @@ def run_startup(case: str, controller: str, processes: str, work: Path, timeout:
             "to_running_s": (t_run - t0) if t_run else None, "uam_case_total_s": t_done - t0}
 
 
+# ----------------------------------------------------------------------------- side by side
+
+#: The code before issue 12, measured side by side with this tree in one run.
+BASELINE_COMMIT = "e3e0e76"
+
+
+def extract_tree(commit: str, where: Path) -> Path:
+    """``git archive`` of ``commit`` (of this repository) unpacked into ``where``: the code
+    to compare with, run from its own tree (PYTHONPATH) with this venv."""
+    where.mkdir(parents=True, exist_ok=True)
+    arch = subprocess.run(["git", "-C", str(ROOT), "archive", commit], check=True,
+                          capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(where)], input=arch, check=True)
+    return where
+
+
+def tree_env(tree: Path, domain: int, log_dir: Path) -> dict:
+    """:func:`ros_env` with ``tree`` first on PYTHONPATH (its nodes, launcher and recorder)."""
+    e = ros_env(domain, log_dir)
+    e["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in e["PYTHONPATH"].split(os.pathsep)
+                                                     if p and p not in (str(ROOT), str(tree))])
+    return e
+
+
+def _stamp_tick(data: bytes, dt_ns: int) -> int:
+    """Tick of a CDR message whose first field is a std_msgs/Header (after the 4-byte
+    encapsulation header: stamp.sec int32, stamp.nanosec uint32)."""
+    import struct
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    return (sec * 1_000_000_000 + nsec) // dt_ns
+
+
+def recording_figures(path: Path, dt: float) -> dict:
+    """Timing of a run from its recording alone: the DDS source timestamps (``publish_time``,
+    system clock) of /joint_states k and /effort_command k, not the stack's own counters.
+
+    speed: simulated time of ticks 1..N-1 over the wall time between the publications of
+    /joint_states 1 and N-1; within_1ms: share of ticks 1..N-1 whose command was published
+    within 1 ms of their joint states (a tick without a command is not); latency p50/p99 of
+    those present; t_first_tick: publish time (epoch s) of /joint_states 0."""
+    from uam_control import mcap_io
+    dt_ns = int(round(dt * 1e9))
+    js: dict[int, int] = {}
+    cmd: dict[int, int] = {}
+    for m in mcap_io.RecordingReader(path).messages(["/joint_states", "/effort_command"]):
+        k = _stamp_tick(m.data, dt_ns)
+        d = js if m.topic == "/joint_states" else cmd
+        if k not in d:                 # a re-send counts from the first
+            d[k] = m.publish_time
+    if len(js) < 3:
+        return {"error": f"{path}: {len(js)} joint states recorded"}
+    n = max(js) + 1
+    wall = (js[n - 1] - js[1]) * 1e-9
+    lat = np.array([(cmd[k] - js[k]) * 1e-9 for k in range(1, n) if k in cmd and k in js])
+    return {"speed": (n - 2) * dt / wall if wall > 0 else None,
+            "within_1ms": float(np.sum(lat <= 1e-3)) / (n - 1),
+            "latency_p50_ms": 1e3 * float(np.median(lat)) if lat.size else None,
+            "latency_p99_ms": 1e3 * float(np.percentile(lat, 99)) if lat.size else None,
+            "ticks": n, "commands": int(len(cmd)), "t_first_tick": js[0] * 1e-9}
+
+
+def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeout: float) -> dict:
+    """The nodes of ``tree`` started here (no recorder), the plant writing its log."""
+    from uam_control.ros.runlog import load_run_log
+    d = work / f"{mode}_{processes}_norec"
+    d.mkdir(parents=True, exist_ok=True)
+    npz = d / "run.npz"
+    env = tree_env(tree, next_domain(), d / "ros_log")
+    names = ["composed"] if processes == "composed" else ["planner", "observer", "controller", "plant"]
+    files = [tree / "config" / "uam.yaml", tree / "config" / "profile_tuned.yaml"]
+    args = [a for f in files for a in ("--params-file", str(f))]
+    for k, v in (("use_sim_time", "true"), ("case", "case2"), ("controller.algorithm", "fontsm_dob"),
+                 ("mode", mode), ("duration", repr(float(T))), ("log_npz", str(npz))):
+        args += ["-p", f"{k}:={v}"]
+    procs: dict[str, subprocess.Popen] = {}
+    main = names[-1]
+    try:
+        for n in names:
+            with open(d / f"{n}.err", "wb") as fe:
+                procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], "--ros-args", *args],
+                                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                            stderr=fe, start_new_session=True)
+        rc = procs[main].wait(timeout)
+    finally:
+        stop_pids(procs)
+    if rc != 0 or not npz.is_file():
+        err = (d / f"{main}.err").read_text(errors="replace")
+        raise RuntimeError(f"{main} exited {rc}: {err.strip().splitlines()[-3:]}")
+    _, extras, meta = load_run_log(npz)
+    return {"speed": meta["speed"], "within_1ms": meta.get("within_1ms") if mode == "realtime" else None,
+            "latency_p50_ms": 1e3 * meta["latency_p50"] if mode == "realtime" else None,
+            "source": "plant log"}
+
+
+def sbs_case(tree: Path, mode: str, processes: str, T: float, work: Path, timeout: float,
+             listen: bool = False) -> dict:
+    """``uam-case`` of ``tree`` as a command (recorder first, readiness barrier, one case),
+    figures from its recording; ``listen``: an outside listener on /joint_states
+    (bench/listener.py, as ``ros2 topic hz``) running from before the start to the end."""
+    out = work / f"{mode}_{processes}_rec{'_hz' if listen else ''}"
+    domain = next_domain()
+    env = tree_env(tree, domain, out / "ros_log")
+    argv = [sys.executable, "-m", "uam_control.tools.launcher", "--case", "case2", "--controller",
+            "fontsm_dob", "--mode", mode, "--processes", processes, "--duration", repr(float(T)),
+            "--out", str(out), "--domain-id", str(domain), "--no-plots", "--quiet"]
+    procs: dict[str, subprocess.Popen] = {}
+    hz_file = out / "listener.json"
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        if listen:
+            lenv = tree_env(ROOT, domain, out / "ros_log")
+            procs["listener"] = subprocess.Popen(
+                [sys.executable, str(ROOT / "bench" / "listener.py"), "/joint_states", str(hz_file)],
+                env=lenv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                start_new_session=True)
+            procs["listener"].stdout.readline()     # 'listening'
+        t_launch = time.time()
+        procs["uam-case"] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
+                                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                             start_new_session=True)
+        _, stderr = procs["uam-case"].communicate(timeout=timeout)
+        rc = procs["uam-case"].returncode
+        if listen:
+            procs["listener"].send_signal(signal.SIGINT)
+            procs["listener"].wait(10)
+    finally:
+        stop_pids(procs)
+    rec = out / "case2_fontsm_dob" / "session.mcap"
+    if not rec.is_file():
+        raise RuntimeError(f"uam-case exited {rc}, no recording: {stderr.decode(errors='replace')[-400:]}")
+    from uam_control.config import load_config
+    row = recording_figures(rec, load_config().simulation.dt)
+    row["source"] = "recording"
+    row["uam_case_exit"] = rc
+    if rc != 0:
+        row["error"] = stderr.decode(errors="replace").strip().splitlines()[-1:]
+    if row.get("t_first_tick"):
+        row["startup_s"] = row["t_first_tick"] - t_launch
+    if listen and hz_file.is_file():
+        row["listener"] = json.loads(hz_file.read_text())
+    return row
+
+
+#: figure key -> (label, runner, mode, processes, extra)
+SBS_FIGURES = {
+    "ls_sep": ("lockstep, separate, no recorder: x real time", "nodes", "lockstep", "separate", {}),
+    "ls_sep_rec": ("lockstep, separate, recorded: x real time", "case", "lockstep", "separate", {}),
+    "rt_sep": ("realtime, separate, no recorder: within 1 ms at x", "nodes", "realtime", "separate", {}),
+    "rt_sep_rec": ("realtime, separate, recorded: within 1 ms at x", "case", "realtime", "separate", {}),
+    "rt_comp_rec": ("realtime, composed, recorded: within 1 ms at x", "case", "realtime", "composed", {}),
+    "rt_comp_rec_hz": ("realtime, composed, recorded, outside listener on /joint_states: Hz",
+                       "case", "realtime", "composed", {"listen": True}),
+}
+
+
+def side_by_side(trees: dict, T: float, repeats: int, work: Path, timeout: float,
+                 only: list | None = None) -> dict:
+    """Every figure of issue 12's table for each tree, ``repeats`` times, the trees
+    alternating within a repeat (first one, then the other; the order flips every repeat) so
+    that both see the same load. Returns {figure: {tree: [row, ...]}}."""
+    res: dict = {f: {t: [] for t in trees} for f in SBS_FIGURES}
+    for rep in range(repeats):
+        for fig, (label, runner, mode, processes, extra) in SBS_FIGURES.items():
+            if only and fig not in only:
+                continue
+            order = list(trees) if rep % 2 == 0 else list(trees)[::-1]
+            for t in order:
+                d = work / f"sbs{rep}_{t}_{fig}"
+                print(f"  [{rep + 1}/{repeats}] {t}: {label} ...", flush=True)
+                try:
+                    if runner == "nodes":
+                        row = sbs_nodes(trees[t], mode, processes, T, d, timeout)
+                    else:
+                        row = sbs_case(trees[t], mode, processes, T, d, timeout, **extra)
+                except Exception as exc:  # noqa: BLE001 - report and go on
+                    row = {"error": f"{type(exc).__name__}: {exc}"}
+                    print(f"    FAILED: {row['error']}", flush=True)
+                row["load"] = os.getloadavg()[0]
+                res[fig][t].append(row)
+    return res
+
+
+def _rng(vals, f="{:.2f}"):
+    vals = [v for v in vals if v is not None]
+    if not vals:
+        return "-"
+    lo, hi = min(vals), max(vals)
+    return f.format(lo) if f.format(lo) == f.format(hi) else f"{f.format(lo)}-{f.format(hi)}"
+
+
+def sbs_table(res: dict, trees: dict) -> list[str]:
+    """The issue's target table, one column per tree: ranges over the repeats."""
+    names = list(trees)
+    lines = ["| figure | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    pct = "{:.1%}"
+    for fig, (label, *_rest) in SBS_FIGURES.items():
+        cells = []
+        for t in names:
+            rows = [r for r in res[fig][t] if "error" not in r or r.get("speed") is not None]
+            if not rows:
+                cells.append("failed" if res[fig][t] else "-")
+                continue
+            if fig.startswith("ls_"):
+                cells.append(_rng([r.get("speed") for r in rows]))
+            elif fig.endswith("_hz"):
+                hz = [(r.get("listener") or {}).get("rate_hz") for r in rows]
+                cells.append(f"{_rng(hz, '{:.0f}')} Hz ({_rng([r.get('within_1ms') for r in rows], pct)} "
+                             f"at {_rng([r.get('speed') for r in rows])}x)")
+            else:
+                cells.append(f"{_rng([r.get('within_1ms') for r in rows], pct)} at "
+                             f"{_rng([r.get('speed') for r in rows])}x")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for label, fig in (("start-up, uam-case to first tick (separate), s", "ls_sep_rec"),
+                       ("start-up, uam-case to first tick (composed), s", "rt_comp_rec")):
+        cells = [_rng([r.get("startup_s") for r in res[fig][t]]) for t in names]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def composed_has_dds_flag() -> bool:
     """Whether the composed process has ``--no-intra-process`` (in-process hand-over)."""
     try:
@@ -390,8 +609,15 @@ def main(argv=None) -> int:
     ap.add_argument("--case", default="case2")
     ap.add_argument("--controller", default="fontsm_dob")
     ap.add_argument("--duration", type=float, default=5.0)
-    ap.add_argument("--only", default="lockstep,realtime,startup",
-                    help="comma-separated subset of lockstep, realtime, startup")
+    ap.add_argument("--only", default="targets,lockstep,realtime,startup",
+                    help="comma-separated subset of targets (issue 12's table, side by side with "
+                         "--against), lockstep, realtime, startup (this tree only)")
+    ap.add_argument("--against", default=BASELINE_COMMIT, metavar="COMMIT",
+                    help=f"the code to compare with in the targets table (default {BASELINE_COMMIT}, "
+                         "before issue 12); 'none': this tree only")
+    ap.add_argument("--repeats", type=int, default=2, help="runs of each target figure per tree")
+    ap.add_argument("--figures", default="", help="comma-separated subset of the target figures: "
+                    + ", ".join(SBS_FIGURES))
     ap.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
     ap.add_argument("--json", type=Path, default=ROOT / "results" / "bench" / "stack.json")
     args = ap.parse_args(argv)
@@ -414,7 +640,18 @@ def main(argv=None) -> int:
             print(f"  {label} FAILED: {exc}", flush=True)
 
     c, k, T = args.case, args.controller, args.duration
+    sbs = None
     try:
+        if "targets" in parts:
+            trees = {}
+            if args.against != "none":
+                trees[f"before ({args.against})"] = extract_tree(args.against, work / "baseline")
+            trees["this tree"] = ROOT
+            print(f"issue 12 targets, side by side: {', '.join(trees)}; {args.repeats} repeats", flush=True)
+            res = side_by_side(trees, T, args.repeats, work, timeout,
+                               [f for f in args.figures.split(",") if f] or None)
+            sbs = {"trees": {t: str(p) for t, p in trees.items()}, "results": res,
+                   "table": sbs_table(res, trees)}
         for mode in ("lockstep", "realtime"):
             if mode not in parts:
                 continue
@@ -456,8 +693,13 @@ def main(argv=None) -> int:
             print(f"  note, {r['variant']}: {r['error'].splitlines()[0]}")
     for e in errors:
         print(f"  FAILED {e}")
+    if sbs:
+        print("\nissue 12 targets (ranges over the repeats; recorded runs: from the recordings' DDS "
+              "source timestamps; others: the plant's log):")
+        print("\n".join(sbs["table"]))
     write_json(args.json, {"bench": "stack", "machine": mach, "case": c, "controller": k,
-                           "duration": T, "targets": TARGETS, "rows": rows, "errors": errors})
+                           "duration": T, "targets": TARGETS, "rows": rows, "errors": errors,
+                           "side_by_side": sbs})
     return 1 if errors else 0
 
 

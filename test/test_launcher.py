@@ -80,6 +80,21 @@ def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
         assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= 1e-9, f
     run_row = json.loads((run / 'metrics.json').read_text())
     assert run_row['published']['/clock'] == run_row['recorded']['/clock'] == 201
+    # every process's end record: how it ended, what it published (the launcher's counts)
+    from uam_control.ros.interface import read_end_record
+    published = {}
+    for name in ('planner', 'observer', 'controller', 'plant'):
+        rec = read_end_record(run / 'logs' / f'{name}.end.json')
+        assert rec is not None and rec['process'] == name and rec['exit_code'] == 0, name
+        [node] = rec['nodes']
+        assert node['node'] == name and node['ended'] == 'completed', node
+        for topic, n in node['published'].items():
+            published[topic] = published.get(topic, 0) + n
+    assert published == run_row['published']
+    assert published['/joint_states'] == 201 and published['/effort_command'] == 201
+    rec = read_end_record(run / 'logs' / 'recorder.end.json')
+    assert rec['state'] == 'ended' and rec['cut_short'] is False
+    assert rec['counts']['/joint_states'] == 201
     assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in (run / 'commands.txt').read_text()
 
 
@@ -252,3 +267,34 @@ def test_run_environment_isolates_unless_told_otherwise():
     # parameters after the files: with ROS 2 the later of the two wins
     assert args.index('-p') > max(i for i, a in enumerate(args) if a == '--params-file')
     assert 'controller.algorithm:=fontsm' in args and 'duration:=0.2' in args
+
+
+@pytest.mark.ros
+def test_a_node_that_fails_says_why_in_its_end_record(tmp_path):
+    """A node's end record, written whatever the end: here a bad parameter before any node
+    exists (the path then comes from the command line)."""
+    from uam_control.ros import controller_node
+    from uam_control.ros.interface import read_end_record
+    from uam_control.tools.launcher import failed_node
+    path = tmp_path / 'controller.end.json'
+    assert controller_node.main(['controller', '--ros-args', '-p', 'hold_limit:=-1',
+                                 '-p', f"end_record:='{path}'"]) == 1
+    rec = read_end_record(path)
+    assert rec['process'] == 'controller' and rec['exit_code'] == 1 and rec['ended'] == 'error'
+    assert 'hold_limit' in rec['reason'] and rec['nodes'] == []
+    assert failed_node(rec) == (None, rec['reason'])
+
+
+def test_failed_node_names_the_culprit_not_the_relays():
+    """In a composed process's record, the node that failed first is the one whose exit code
+    is not 4 (4: it only relayed another's failure on /run_status)."""
+    from uam_control.tools.launcher import failed_node
+    rec = {'exit_code': 3, 'nodes': [
+        {'node': 'controller', 'exit_code': 4, 'reason': 'run aborted: failed plant: ...'},
+        {'node': 'planner', 'exit_code': 0, 'reason': 'run complete'},
+        {'node': 'plant', 'exit_code': 3, 'reason': 'lockstep timeout: no /effort_command'}]}
+    assert failed_node(rec) == ('plant', 'lockstep timeout: no /effort_command')
+    rec['nodes'][2]['exit_code'] = 0
+    assert failed_node(rec) == ('controller', 'run aborted: failed plant: ...')
+    assert failed_node(None) == (None, '')
+    assert failed_node({'exit_code': 0, 'nodes': []}) == (None, '')

@@ -10,7 +10,7 @@ from rclpy.node import Node
 
 from uam_control.config import (ConfigError, describe_parameters, flatten, from_dict,
                                 load_config, to_dict, unflatten)
-from uam_control.ros.interface import MODES
+from uam_control.ros.interface import END_RECORD_PARAMETER, MODES
 
 
 _UNITS = {name: (unit, desc) for name, unit, desc in describe_parameters()}
@@ -85,11 +85,17 @@ def declare_run_parameters(node: Node) -> dict[str, Any]:
                                  'node name of the recorder that wait_for_recorder waits for'),
         'ready_settle': declare(node, 'ready_settle', 0.5,
                                 'seconds the ready conditions must hold before the node is ready'),
+        END_RECORD_PARAMETER: declare(node, END_RECORD_PARAMETER, '',
+                                      'file the process writes its end record to (JSON: per node '
+                                      'how and why it ended, published and rejected counts); '
+                                      'empty: none'),
     }
     if p['mode'] not in MODES:
         raise ConfigError(f"mode = {p['mode']!r}: must be one of {', '.join(MODES)}")
     if not isinstance(p['wait_for_recorder'], bool):
         raise ConfigError(f"wait_for_recorder = {p['wait_for_recorder']!r}: must be true or false")
+    if not isinstance(p[END_RECORD_PARAMETER], str):
+        raise ConfigError(f"{END_RECORD_PARAMETER} = {p[END_RECORD_PARAMETER]!r}: must be a file name")
     if not isinstance(p['recorder_node'], str) or not p['recorder_node']:
         raise ConfigError(f"recorder_node = {p['recorder_node']!r}: must be a node name")
     rs = p['ready_settle']

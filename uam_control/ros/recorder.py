@@ -71,6 +71,8 @@ the recorder adds ``package_version`` and ``git_commit`` when absent and its own
 queue_depth (int, 1000), discovery_period (s, 0.5), flush_period (s, 0.5),
 chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
 expect_done (bool, false): a session without ``done`` on /run_status is cut short.
+end_record (string, default none): a JSON file (uam_control.ros.interface.write_end_record)
+with ``state: recording`` once it records, then ``state: ended``, the end reason and counts.
 """
 from __future__ import annotations
 
@@ -88,7 +90,8 @@ from typing import Any, Mapping, Sequence
 from uam_control import mcap_io
 from uam_control.stop import StopRequest
 
-from uam_control.ros.interface import EXIT_ERROR, EXIT_OK, TOPICS, stack_topics  # noqa: F401
+from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, stack_topics,  # noqa: F401
+                                       write_end_record)
 
 CLOCK_TOPIC = TOPICS['clock']
 RUN_STATUS_TOPIC = TOPICS['run_status']
@@ -244,6 +247,7 @@ class Recorder:
         chunk_size = int(p('chunk_size', 1 << 20))
         compression = p('compression', 'zstd')
         self.expect_done = bool(p('expect_done', False))
+        self.end_record = str(p('end_record', '') or '')
         self.run_status: str | None = None   # the last 'done' / 'failed ...' seen
         meta_text = p('session_metadata', '{}') or '{}'
         self.sim_time = bool(node.get_parameter('use_sim_time').value)
@@ -509,6 +513,7 @@ class Recorder:
         self.log.info(f'recording to {self.output} ({len(self.topics)} topics subscribed, '
                       f'{"all topics" if self.all_topics else "listed topics only"}, '
                       f'{"sim" if self.sim_time else "system"} time)')
+        self.write_record('recording')
         next_discovery = time.monotonic() + self.discovery_period
         next_flush = time.monotonic() + self.flush_period
         while self.stop.signal is None:
@@ -549,6 +554,21 @@ class Recorder:
                     f' ({self.run_status})' if self.run_status else '')
             print(f'recorder: {self.writer.message_count} messages on {len(counts)} topics '
                   f'-> {self.output} ({reason})', file=sys.stderr)
+            self.write_record('ended', reason=reason, failed=failed, cut_short=failed or not_done,
+                              counts=counts)
+
+    def write_record(self, state: str, **info) -> None:
+        """The recorder's run record (``end_record``): ``state`` ``recording`` once it
+        records (what ``uam-case`` waits for before it starts the nodes), then ``ended`` with
+        the end reason, cut_short and the messages recorded per topic."""
+        if not self.end_record:
+            return
+        try:
+            write_end_record(self.end_record, {'version': 1, 'process': 'recorder',
+                                               'state': state, 'output': str(self.output),
+                                               'nodes': [], **info})
+        except OSError as exc:
+            self.log.warning(f'cannot write the end record {self.end_record!r}: {exc}')
 
 
 def qos_dict(q) -> dict[str, Any]:

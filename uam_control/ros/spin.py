@@ -6,7 +6,8 @@ import time
 from typing import Sequence
 
 from uam_control.config import ConfigError
-from uam_control.ros.interface import EXIT_ABORTED, EXIT_ERROR, EXIT_OK
+from uam_control.ros.interface import (END_RECORD_PARAMETER, END_RECORD_VERSION, ENDED,
+                                       EXIT_ABORTED, EXIT_ERROR, EXIT_OK, write_end_record)
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError
 from uam_control.ros.node import INTERRUPTED_ACK_WAIT, STOP, RunNode
@@ -186,6 +187,7 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float,
     deadline = time.monotonic() + timeout
     for n in nodes:
         acked = n.flush_publishers(max(0.0, deadline - time.monotonic()), interrupted)
+        n.acknowledged = acked
         if acked:
             note = ''
         elif interrupted:
@@ -199,6 +201,50 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float,
                 n.get_logger().warning(f'rejected {json.dumps(n.rejected, sort_keys=True)}')
         except Exception:  # noqa: BLE001 - logging after shutdown
             pass
+
+
+def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool = False,
+               error: str = '') -> dict:
+    """The structured end of a process's run (see :func:`uam_control.ros.interface.
+    write_end_record`): per node its exit code, how and why it ended, what it published on
+    the stack's topics and what it rejected. The launcher reads this, not the log text."""
+    out = []
+    for n in nodes:
+        c = n.exit_code
+        if c is None:
+            ended = 'interrupted' if interrupted else 'unfinished'
+        else:
+            ended = ENDED.get(c, 'error')
+        out.append({'node': n.get_name(), 'exit_code': c, 'ended': ended,
+                    'reason': n.reason or ('interrupted' if interrupted and c is None else ''),
+                    'published': dict(n.publish_counts), 'rejected': dict(n.rejected),
+                    'acknowledged': getattr(n, 'acknowledged', None)})
+    if error:
+        ended = 'error'
+    elif interrupted:
+        ended = 'interrupted'
+    else:
+        ended = ENDED.get(code, 'error')
+    return {'version': END_RECORD_VERSION, 'process': prog, 'exit_code': code, 'ended': ended,
+            'reason': error or next((r['reason'] for r in sorted(
+                out, key=lambda r: r['exit_code'] == EXIT_ABORTED)
+                if r['exit_code'] not in (None, EXIT_OK)), ''),
+            'nodes': out}
+
+
+def _end_record_path(nodes: Sequence[RunNode], argv: Sequence[str]) -> str:
+    """The ``end_record`` parameter of the nodes, or, when none was made (a bad
+    configuration), the value given on the command line (``-p end_record:=PATH``)."""
+    for n in nodes:
+        if n.has_parameter(END_RECORD_PARAMETER):
+            v = n.get_parameter(END_RECORD_PARAMETER).value
+            if v:
+                return str(v)
+    prefix = END_RECORD_PARAMETER + ':='
+    for a in argv:
+        if a.startswith(prefix):
+            return a[len(prefix):].strip().strip("'\"")
+    return ''
 
 
 def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=None) -> int:
@@ -240,6 +286,8 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     saved = STOP.install()     # restored at the end (main() called from a Python program)
     nodes = []
     code = EXIT_ERROR
+    interrupted = False
+    error = ''
     try:
         nodes = make_nodes(args) if add_arguments is not None else make_nodes()
         code = spin_nodes(nodes)
@@ -261,18 +309,30 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             signal.signal(sig, signal.SIG_IGN)
         code = EXIT_OK
+        interrupted = True
         for n in nodes:
             n.interrupted()
         _end_publications(nodes, INTERRUPTED_ACK_WAIT, interrupted=True)
     except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         code = EXIT_ERROR
+        error = str(exc)
     except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
         # a parameter rclpy itself declares (use_sim_time ...) given a wrong value: as plain
         # a user mistake as one of ours
         print(f'{prog}: invalid parameter: {exc}', file=sys.stderr)
         code = EXIT_ERROR
+        error = f'invalid parameter: {exc}'
+    except BaseException as exc:
+        error = f'{type(exc).__name__}: {exc}'
+        raise
     finally:
+        path = _end_record_path(nodes, argv)
+        if path:
+            try:
+                write_end_record(path, end_record(prog, nodes, code, interrupted, error))
+            except OSError as exc:
+                print(f'{prog}: cannot write the end record {path!r}: {exc}', file=sys.stderr)
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()

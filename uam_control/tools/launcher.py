@@ -33,7 +33,6 @@ import argparse
 import json
 import math
 import os
-import re
 import signal
 import site
 import subprocess
@@ -43,8 +42,9 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, config_dir, load_config, profile_path
+from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_ERROR, EXIT_OK,
+                                       EXIT_TIMEOUT, MODES, read_end_record)
 
-MODES = ('lockstep', 'realtime')
 PROCESSES = ('separate', 'composed')
 RECORDER_MODULE = 'uam_control.ros.recorder'
 NODE_MODULES = {
@@ -76,8 +76,9 @@ def _die_with_launcher():
     return setup
 
 
-EXIT_MEANING = {1: 'failed (exit 1: an error)', 3: 'timed out (exit 3: a peer is missing)',
-                4: 'aborted (exit 4: another node failed)'}
+EXIT_MEANING = {EXIT_ERROR: f'failed (exit {EXIT_ERROR}: an error)',
+                EXIT_TIMEOUT: f'timed out (exit {EXIT_TIMEOUT}: a peer is missing)',
+                EXIT_ABORTED: f'aborted (exit {EXIT_ABORTED}: another node failed)'}
 
 
 class RunError(RuntimeError):
@@ -285,42 +286,48 @@ def _last_error(path: Path) -> str:
     return lines[-1] if lines else ''
 
 
-def _wait_for_line(proc: subprocess.Popen, path: Path, text: str, timeout: float) -> bool:
-    """Wait until ``text`` appears in the file ``path`` (a child's stderr); False if the
-    child exited or ``timeout`` s passed first."""
+def _wait_for_record(proc: subprocess.Popen, path: Path, state: str, timeout: float) -> bool:
+    """Wait until the run record at ``path`` says ``state``; False if the child exited or
+    ``timeout`` s passed first."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        try:
-            if text in path.read_text(errors='replace'):
-                return True
-        except OSError:
-            pass
+        rec = read_end_record(path)
+        if rec is not None and rec.get('state') == state:
+            return True
         if proc.poll() is not None:
             return False
-        time.sleep(0.05)
+        time.sleep(0.02)
     return False
 
 
-_PUBLISHED = re.compile(r'\[(\w+)\]: published (\{[^}]*\})')
+def end_record_path(log_dir: Path, name: str) -> Path:
+    """Where the process ``name`` of a run writes its end record."""
+    return log_dir / f'{name}.end.json'
 
 
 def published_counts(paths: Sequence[Path]) -> dict[str, int]:
-    """Topic -> messages published, summed over the ``published {...}`` lines that the
-    nodes log at their end (see uam_control.ros.common, "Recording")."""
+    """Topic -> messages published, summed over the nodes of the end records at ``paths``
+    (:func:`uam_control.ros.interface.write_end_record`; a missing record counts nothing)."""
     total: dict[str, int] = {}
     for path in paths:
-        try:
-            text = path.read_text(errors='replace')
-        except OSError:
-            continue
-        for m in _PUBLISHED.finditer(text):
-            try:
-                counts = json.loads(m.group(2))
-            except ValueError:
-                continue
-            for topic, n in counts.items():
+        rec = read_end_record(path)
+        for node in (rec or {}).get('nodes', ()):
+            for topic, n in (node.get('published') or {}).items():
                 total[topic] = total.get(topic, 0) + int(n)
     return dict(sorted(total.items()))
+
+
+def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
+    """(node, reason) of the node that failed first in a process's end record: one that
+    ended with an exit code other than 0 and 4 (4 only relays another's failure), else
+    one with 4; (None, '') when none failed or there is no record."""
+    nodes = [n for n in (record or {}).get('nodes', ()) if n.get('exit_code') not in (None, EXIT_OK)]
+    nodes.sort(key=lambda n: n.get('exit_code') == EXIT_ABORTED)
+    if nodes:
+        return nodes[0].get('node'), nodes[0].get('reason') or ''
+    if record and record.get('exit_code') not in (None, EXIT_OK) and record.get('reason'):
+        return None, record['reason']
+    return None, ''
 
 
 def session_description(*, case: str, controller: str, mode: str, processes: str,
@@ -486,9 +493,10 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
                                   profile=profile, files=files, nodes=names)
     rec_cmd = node_argv(RECORDER_MODULE, [], python)[:-1] + recorder_arguments(
         recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
-        exclude=['/parameter_events'])
+        exclude=['/parameter_events'], end_record=str(end_record_path(log_dir, 'recorder')))
     label = f'{case}/{controller} ({mode}, {processes})'
-    commands = {n: node_argv(NODE_MODULES[n], ros_args, python) for n in names}
+    commands = {n: node_argv(NODE_MODULES[n], ros_args + [
+        '-p', f"{END_RECORD_PARAMETER}:='{end_record_path(log_dir, n)}'"], python) for n in names}
     iso = ' '.join(f'{k}={env[k]}' for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID'))
     (run_dir / 'commands.txt').write_text(f'# environment: {iso}\n' + ''.join(
         f'{n}: ' + ' '.join(commands[n]) + '\n' for n in names)
@@ -517,7 +525,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     try:
         # the recorder first, ready before any node exists
         rec = popen('recorder', rec_cmd)
-        if not _wait_for_line(rec, log_dir / 'recorder.err', 'recording to', startup_timeout):
+        if not _wait_for_record(rec, end_record_path(log_dir, 'recorder'), 'recording',
+                                startup_timeout):
             rc = rec.poll()
             detail = _last_error(log_dir / 'recorder.err')
             raise RunError(f'{label}: the recorder ' + (
@@ -572,14 +581,22 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
             name, rc = primary[0]
             if name == 'recorder':
                 rc = rec.returncode
-            detail = _last_error(log_dir / f'{name}.err') if rc > 0 else ''
-            inner = re.search(r"composed: node '(\w+)' failed", detail) if name == 'composed' else None
-            who = f"node '{inner.group(1)}' (composed process)" if inner else (
+            inner, detail = None, ''
+            if name != 'recorder' and rc > 0:
+                # what the process itself says happened (its end record), not its log text
+                inner, detail = failed_node(read_end_record(end_record_path(log_dir, name)))
+                if not detail:     # no record (it could not write one): its last error line
+                    detail = _last_error(log_dir / f'{name}.err')
+            elif rc > 0:
+                detail = _last_error(log_dir / f'{name}.err')
+            if name != 'composed':
+                inner = None
+            who = f"node '{inner}' (composed process)" if inner else (
                 'the recorder' if name == 'recorder' else f"node '{name}'")
             raise RunError(f'{label}: {who} {_describe_exit(rc)}'
                            + (f': {detail}' if detail else '')
                            + f'\n  logs: {log_dir}\n  recording: {recording}',
-                           inner.group(1) if inner else name)
+                           inner or name)
         completed = True
     finally:
         with _NoInterrupts():
@@ -606,7 +623,11 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     if analysis.cut_short:
         raise RunError(f'{label}: the run completed but its recording is incomplete: '
                        f'{"; ".join(analysis.cut_reasons)}\n  recording: {recording}', 'recorder')
-    published = published_counts([log_dir / f'{n}.err' for n in names])
+    published = published_counts([end_record_path(log_dir, n) for n in names])
+    missing = [n for n in names if read_end_record(end_record_path(log_dir, n)) is None]
+    if missing:
+        raise RunError(f'{label}: no end record from {", ".join(missing)} (cannot check the '
+                       f'recording against what was published)\n  logs: {log_dir}', missing[0])
     lost = {t: (n, analysis.counts.get(t, 0)) for t, n in published.items()
             if analysis.counts.get(t, 0) < n}
     if lost:
