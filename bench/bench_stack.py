@@ -444,25 +444,46 @@ def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeo
     names = ["composed"] if processes == "composed" else ["planner", "observer", "controller", "plant"]
     files = [tree / "config" / "uam.yaml", tree / "config" / "profile_tuned.yaml"]
     args = [a for f in files for a in ("--params-file", str(f))]
+    # A tree with end records: the plant's gives the figures, and no log is written (a log
+    # needs /controller_state, which nothing else here reads). Before them: the plant's log.
+    records = (tree / "uam_control" / "ros" / "interface.py").is_file()
     for k, v in (("use_sim_time", "true"), ("case", "case2"), ("controller.algorithm", "fontsm_dob"),
-                 ("mode", mode), ("duration", repr(float(T))), ("log_npz", str(npz))):
+                 ("mode", mode), ("duration", repr(float(T)))) + (() if records else (("log_npz", str(npz)),)):
         args += ["-p", f"{k}:={v}"]
     procs: dict[str, subprocess.Popen] = {}
     main = names[-1]
     try:
-        for n in names:
-            with open(d / f"{n}.err", "wb") as fe:
-                procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], "--ros-args", *args],
-                                            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                            stderr=fe, start_new_session=True)
-        rc = procs[main].wait(timeout)
+        with CpuSampler() as cpu:
+            for n in names:
+                with open(d / f"{n}.err", "wb") as fe:
+                    # cwd: the tree (``python -m`` puts the working directory first on sys.path)
+                    own = ["-p", f"end_record:={d / (n + '.end.json')}"] if records else []
+                    procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], "--ros-args", *args, *own],
+                                                env=env, stdin=subprocess.DEVNULL, cwd=str(tree),
+                                                stdout=subprocess.DEVNULL, stderr=fe,
+                                                start_new_session=True)
+            rc = procs[main].wait(timeout)
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
+                time.sleep(0.05)
     finally:
         stop_pids(procs)
-    if rc != 0 or not npz.is_file():
+    if records:
+        from uam_control.ros.interface import read_end_record
+        rec = read_end_record(d / f"{main}.end.json")
+        meta = next((n.get("run") for n in (rec or {}).get("nodes", ()) if n.get("node") == "plant"), None)
+    else:
+        meta = load_run_log(npz)[2] if npz.is_file() else None
+    if rc != 0 or not meta:
         err = (d / f"{main}.err").read_text(errors="replace")
         raise RuntimeError(f"{main} exited {rc}: {err.strip().splitlines()[-3:]}")
-    _, extras, meta = load_run_log(npz)
-    return {"speed": meta["speed"], "within_1ms": meta.get("within_1ms") if mode == "realtime" else None,
+    t_run, t_end = plant_window((d / f"{main}.err").read_text(errors="replace"))[1:]
+    # CPU time per tick of each process over the running part (less noisy than wall time
+    # on a shared machine: what the stack costs, not what it got)
+    per_tick = {n: 1e3 * cpu.share(n, t_run, t_end) * (t_end - t_run) / (meta["ticks"] - 1)
+                for n in names} if t_run and t_end else {}
+    return {"cpu_ms_per_tick": per_tick,
+            "speed": meta["speed"], "within_1ms": meta.get("within_1ms") if mode == "realtime" else None,
             "latency_p50_ms": 1e3 * meta["latency_p50"] if mode == "realtime" else None,
             "source": "plant log"}
 
@@ -490,7 +511,7 @@ def sbs_case(tree: Path, mode: str, processes: str, T: float, work: Path, timeou
                 start_new_session=True)
             procs["listener"].stdout.readline()     # 'listening'
         t_launch = time.time()
-        procs["uam-case"] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL,
+        procs["uam-case"] = subprocess.Popen(argv, env=env, stdin=subprocess.DEVNULL, cwd=str(tree),
                                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                              start_new_session=True)
         _, stderr = procs["uam-case"].communicate(timeout=timeout)
@@ -584,6 +605,11 @@ def sbs_table(res: dict, trees: dict) -> list[str]:
             else:
                 cells.append(f"{_rng([r.get('within_1ms') for r in rows], pct)} at "
                              f"{_rng([r.get('speed') for r in rows])}x")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    for label, fig in (("lockstep, separate: CPU ms per tick, all processes", "ls_sep"),
+                       ("realtime, separate: CPU ms per tick, all processes", "rt_sep")):
+        cells = [_rng([sum(r["cpu_ms_per_tick"].values()) if r.get("cpu_ms_per_tick") else None
+                       for r in res[fig][t]], "{:.3f}") for t in names]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     for label, fig in (("start-up, uam-case to first tick (separate), s", "ls_sep_rec"),
                        ("start-up, uam-case to first tick (composed), s", "rt_comp_rec")):

@@ -335,6 +335,10 @@ class RunNode(Node):
     def on_deadline(self, now: float) -> None:
         """Called by the spin loop once :meth:`deadline` has passed."""
 
+    def end_info(self) -> dict:
+        """What this node adds to its end record (the plant: the run's figures)."""
+        return {}
+
     def interrupted(self) -> None:
         """Called once when the process is interrupted (SIGINT) before the run ended."""
         if self.exit_code is None:

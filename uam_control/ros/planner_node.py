@@ -21,7 +21,9 @@ Publishes
 
 Subscribes
 ----------
-/clock (rosgraph_msgs/Clock, STREAM), /run_status (std_msgs/String, STATUS).
+/clock (rosgraph_msgs/Clock, STREAM; only while /reference has a subscriber: otherwise the
+    planner only serves the latched plan and waits for the end of the run),
+/run_status (std_msgs/String, STATUS).
 A /clock between two ticks, older than the last one answered, or far ahead of it is
 rejected (common.py, "Bad messages"): no /reference is sent for it.
 
@@ -68,9 +70,40 @@ class PlannerNode(RunNode):
         self.waiting_for = '/clock from the plant'
         self.pub_ref = self.create_publisher(JointTrajectory, TOPICS['reference'], self.qos)
         self.pub_plan = self.create_publisher(JointTrajectory, TOPICS['plan'], QOS_LATCHED)
-        self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
+        #: /clock, subscribed only while anyone subscribes to /reference (in-process, on the
+        #: bus, always: a delivery there costs a call); else the plant does not even build it
+        self.clock_sub = None
+        if self.bus is not None:
+            self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
+            self.clock_sub = True
+        self._follow_listeners()
         self.pub_plan.publish(plan_msg(self.grid))
         self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
+
+    def _follow_listeners(self) -> None:
+        """Subscribe to /clock while /reference has a subscriber (the recorder, a monitor),
+        unsubscribe when it has none any more."""
+        if self.bus is not None:
+            return
+        want = self.pub_ref.get_subscription_count() > 0
+        if want and self.clock_sub is None:
+            self.clock_sub = self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
+        elif not want and self.clock_sub is not None:
+            self.destroy_subscription(self.clock_sub)
+            self.clock_sub = None
+            self.last_msg = None
+
+    def check(self, now: float) -> None:
+        self._follow_listeners()
+        if self.clock_sub is None:
+            # serving the latched plan only: nothing to wait for, no time limit (the run's
+            # end, or a failure, comes on /run_status)
+            self.t_created = self.t_last = now
+        super().check(now)
+
+    def awaiting(self) -> str:
+        return self.waiting_for if self.clock_sub is not None else \
+            'the end of the run on /run_status (serving /plan)'
 
     def _row(self, k: int) -> dict:
         if k < self.n_grid:

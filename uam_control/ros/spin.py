@@ -218,7 +218,7 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
         out.append({'node': n.get_name(), 'exit_code': c, 'ended': ended,
                     'reason': n.reason or ('interrupted' if interrupted and c is None else ''),
                     'published': dict(n.publish_counts), 'rejected': dict(n.rejected),
-                    'acknowledged': getattr(n, 'acknowledged', None)})
+                    'acknowledged': getattr(n, 'acknowledged', None), **n.end_info()})
     if error:
         ended = 'error'
     elif interrupted:

@@ -36,7 +36,8 @@ transitions are logged; the ticks under the safe torque are counted (``safe_tick
 flagged in the log (``safe_torque``, and ``cmd_tick`` -1).
 
 After the last tick (``duration``) it writes the log ``log_npz`` (if set), publishes
-``done`` on ``/run_status`` and exits 0.
+``done`` on ``/run_status`` and exits 0; its end record (``end_record``) carries the run's
+figures (``run``: the log's meta without the configuration).
 
 The log (:func:`uam_control.ros.common.save_run_log`, read back by ``load_run_log`` as a
 SimResult): per tick k, the plant's own signals (X, Xdot, F_e, q, qdot, theta, disturbance,
@@ -447,6 +448,7 @@ class PlantNode(RunNode):
         wall = float(self.t_end - self.t_run) if self.t_run is not None else 0.0
         lat = self.log['cmd_latency']
         meta = self.meta(wall, lat)
+        self.summary = {k: v for k, v in meta.items() if k != 'config'}
         if self.log_npz:
             try:
                 save_run_log(self.log_npz, self.log, meta)
@@ -494,6 +496,11 @@ class PlantNode(RunNode):
             'latency_p99': float(np.percentile(got, 99)) if got.size else float('nan'),
             'config': to_dict(self.cfg),
         }
+
+    def end_info(self) -> dict:
+        """The end record's ``run``: the log's meta without the configuration (speed,
+        wall and sim time, the real-time counts, within_1ms, latency p50/p99 ...)."""
+        return {'run': getattr(self, 'summary', None)}
 
     def interrupted(self) -> None:
         if self.exit_code is None and self.phase != 'ended':
