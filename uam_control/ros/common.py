@@ -135,8 +135,9 @@ from uam_control.ros.messages import (MessageError, accel_msg, accel_xz, check_o
                                       reference_arrays, reference_msg, reference_point,
                                       stamp_tick, tick_stamp, wrench_msg, wrench_xz)
 from uam_control.ros.node import (QOS_LATCHED, QOS_LATEST, QOS_PLANT_STATUS,  # noqa: F401
-                                  QOS_STATUS, QOS_STREAM, STOP, RunNode, TickBuffer)
+                                  QOS_STATUS, QOS_STREAM, STOP, RunNode)
 from uam_control.ros.params import (NODE_SECTIONS, declare, declare_config,  # noqa: F401
                                     declare_run_parameters)
 from uam_control.ros.runlog import load_run_log, save_run_log  # noqa: F401
 from uam_control.ros.spin import make_executor, run_main, spin_nodes  # noqa: F401
+from uam_control.ros.ticksync import Lockstep, Realtime, TickBuffer, TickSync, tick_sync  # noqa: F401

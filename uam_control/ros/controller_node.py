@@ -87,12 +87,10 @@ class ControllerNode(RunNode):
         self.ctrl = make_controller(cfg, self.algorithm)
         self.ctrl.reset()
         self.uses_observer = self.ctrl.uses_observer
-        self.lockstep = self.run['mode'] == 'lockstep'
         self.buf = TickBuffer(('q', 'F_e') + (('phi_hat',) if self.uses_observer else ()))
         self.plan: PlanTable | None = None
         self.last_k = -1
         self.last_out = ()
-        self.held: dict = {}      # real time: the newest reference and estimate
         hold_limit = declare(self, 'hold_limit', 0.05,
                              'longest run of held commands after rejected measurements (s)')
         if isinstance(hold_limit, bool) or not isinstance(hold_limit, (int, float)) \
@@ -172,7 +170,7 @@ class ControllerNode(RunNode):
 
     def _hold(self, k: int, topic: str) -> None:
         """The measurements of tick k were rejected: in lockstep, answer with the held command."""
-        if not self.lockstep or self.exit_code is not None:
+        if not self.sync.holds_on_reject or self.exit_code is not None:
             return
         self.touch()
         if self.last_tau is None:
@@ -201,36 +199,19 @@ class ControllerNode(RunNode):
         self._process()
 
     def _process(self) -> None:
-        if self.exit_code is not None:
-            return
-        if not self.lockstep:
-            self._arrived_realtime()
-            return
-        if self.plan is None:
+        """Compute what the tick synchronisation says is next (lockstep: every tick in order
+        once all its inputs are in; real time: the newest tick whose measurements are in,
+        with the newest estimate held: a late observer delays nothing)."""
+        if self.exit_code is not None or self.plan is None:
             return
         while True:
-            k = self.last_k + 1 if self.last_k >= 0 else self.buf.lowest()
-            if k is None or not self.buf.ready(k):
+            nxt = self.sync.next(self.buf, self.last_k, held=('phi_hat',))
+            if nxt is None:
                 return
+            k, inputs = nxt
             if self.last_k < 0 and k > 0:
                 self.get_logger().warning(f'joined the run at tick {k}')
-            self._compute(k, self.buf.pop(k))
-            self.buf.drop_through(k)
-
-    def _arrived_realtime(self) -> None:
-        """Real time: the newest tick whose measurements (joint states and contact wrench)
-        are in is computed at once, with the newest estimate received (held, possibly of an
-        earlier tick): a late observer delays nothing."""
-        for j in sorted(self.buf.ticks):
-            if 'phi_hat' in self.buf.ticks[j]:
-                self.held['phi_hat'] = self.buf.ticks[j].pop('phi_hat')
-        done = [j for j, v in self.buf.ticks.items() if 'q' in v and 'F_e' in v]
-        if not done or self.plan is None or (self.uses_observer and 'phi_hat' not in self.held):
-            return
-        k = max(done)
-        inputs = dict(self.buf.pop(k), **self.held)
-        self.buf.drop_through(k)
-        self._compute(k, inputs)
+            self._compute(k, inputs)
 
     def _compute(self, k: int, inp: dict) -> None:
         q, qd, stamp = inp['q']

@@ -1,21 +1,21 @@
 """RunNode, the base of every node of a run (/run_status, readiness, time limits, counted
-publications, rejected messages, an exit code), the QoS profiles and TickBuffer; see
+publications, rejected messages, an exit code, its tick synchronisation) and the QoS profiles; see
 :mod:`uam_control.ros.common` for the protocol."""
 from __future__ import annotations
 
 import time
-from typing import Any, Iterable
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from uam_control.ros.interface import (EXIT_ABORTED, EXIT_OK, EXIT_TIMEOUT, MAX_AHEAD,
+from uam_control.ros.interface import (EXIT_ABORTED, EXIT_OK, EXIT_TIMEOUT,
                                        PUBLISHER_DEPTH, QOS, STACK_TOPIC_NAMES, STATUS_DONE,
                                        STATUS_FAILED, STATUS_READY, TOPICS, QosSpec)
 from uam_control.ros.localbus import LocalBus
-from uam_control.ros.messages import MessageError, check_order, stamp_tick
+from uam_control.ros.messages import MessageError, stamp_tick
 from uam_control.ros.params import declare_run_parameters
+from uam_control.ros.ticksync import TickBuffer, tick_sync  # noqa: F401 (TickBuffer: common)
 from uam_control.stop import StopRequest
 
 
@@ -65,8 +65,10 @@ class RunNode(Node):
         self.exit_code: int | None = None
         self.reason = ''
         self.run = declare_run_parameters(self)
+        #: how this node assembles its ticks (lockstep or real time: uam_control.ros.ticksync)
+        self.sync = tick_sync(self.run['mode'])
         #: QoS of the loop topics: every sample in lockstep, the newest in real time
-        self.qos = QOS_STREAM if self.run['mode'] == 'lockstep' else QOS_LATEST
+        self.qos = qos_profile(QOS[self.sync.qos_key])
         self.started = False           # saw the first tick
         self.t_created = time.monotonic()
         self.t_last = self.t_created   # last awaited input
@@ -143,11 +145,7 @@ class RunNode(Node):
         k = stamp_tick(stamp, self.dt_ns, topic)
         if k > self.sim_k:
             self.sim_k = k
-        lockstep = self.run['mode'] == 'lockstep'
-        if not lockstep and k < last_k:
-            return None
-        check_order(k, last_k, topic, MAX_AHEAD if lockstep else None)
-        return None if k == last_k else k
+        return self.sync.tick_of(k, last_k, topic)
 
     def wanted(self, pub) -> bool:
         """Whether anyone subscribes to ``pub``'s topic (on DDS or in this process)."""
@@ -370,38 +368,3 @@ class RunNode(Node):
             self.status_pub.wait_for_all_acked(Duration(seconds=timeout))
         except Exception:  # noqa: BLE001 - best effort at shutdown
             pass
-
-
-class TickBuffer:
-    """Inputs of each tick, collected until every required one has arrived.
-
-    Messages of one tick come on several topics, whose relative order DDS does not keep;
-    a node computes tick k only when all of them are in.
-    """
-
-    def __init__(self, required: Iterable[str]):
-        self.required = frozenset(required)
-        self.ticks: dict[int, dict[str, Any]] = {}
-
-    def put(self, k: int, name: str, value) -> None:
-        self.ticks.setdefault(k, {})[name] = value
-
-    def ready(self, k: int) -> bool:
-        return k in self.ticks and self.required <= self.ticks[k].keys()
-
-    def missing(self, k: int) -> list[str]:
-        return sorted(self.required - self.ticks.get(k, {}).keys())
-
-    def newest_ready(self) -> int | None:
-        done = [k for k in self.ticks if self.ready(k)]
-        return max(done) if done else None
-
-    def pop(self, k: int) -> dict[str, Any]:
-        return self.ticks.pop(k)
-
-    def drop_through(self, k: int) -> None:
-        for old in [j for j in self.ticks if j <= k]:
-            del self.ticks[old]
-
-    def lowest(self) -> int | None:
-        return min(self.ticks) if self.ticks else None

@@ -37,7 +37,7 @@ import sys
 from geometry_msgs.msg import AccelStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 
-from uam_control.ros.common import (JOINT_NAMES, MAX_AHEAD, NODE_SECTIONS, TOPICS, MessageError,
+from uam_control.ros.common import (JOINT_NAMES, NODE_SECTIONS, TOPICS, MessageError,
                                     RunNode, TickBuffer, accel_xz, check_order,
                                     declare_config, dt_nanoseconds, joint_state_arrays,
                                     run_main, stamp_tick, tick_stamp, wrench_msg)
@@ -51,9 +51,8 @@ class ObserverNode(RunNode):
         self.dt_ns = dt_nanoseconds(cfg.simulation.dt)
         self.obs = make_observer(cfg)
         self.paper = cfg.controller.dob.form == 'paper'
-        self.lockstep = self.run['mode'] == 'lockstep'
-        self.buf = TickBuffer(('q', 'Xdd') if self.paper else ('q',))
-        self.commands: dict[int, object] = {}
+        # 'cmd' of tick k: the command of tick k-1, (k-1, tau), applied before the step of k
+        self.buf = TickBuffer((('q', 'Xdd') if self.paper else ('q',)) + ('cmd',))
         self.last_k = -1          # last tick computed
         self.last_cmd = -1        # tick of the last command given to the observer
         self.last_msg = None
@@ -101,10 +100,9 @@ class ObserverNode(RunNode):
 
     def _hold(self, k: int) -> None:
         """Lockstep: tick k's measurement was rejected; answer it with the last estimate."""
-        if not self.lockstep or self.last_phi is None or self.exit_code is not None:
+        if not self.sync.holds_on_reject or self.last_phi is None or self.exit_code is not None:
             return
-        if k - 1 in self.commands:
-            self._command(k - 1, self.commands.pop(k - 1))
+        self._command(self.buf.ticks.get(k, {}).get('cmd'))
         self.touch()
         self.log_once('hold', f'tick {k}: a measurement was rejected; answering with the last '
                               'estimate (logged once)')
@@ -114,42 +112,33 @@ class ObserverNode(RunNode):
         self.pub.publish(self.last_msg)
 
     def _on_command(self, msg: JointState) -> None:
-        k = stamp_tick(msg.header.stamp, self.dt_ns, TOPICS['effort_command'])
-        if k <= self.last_cmd or k in self.commands:
-            return
-        if self.lockstep and self.last_k >= 0 and k > self.last_k + MAX_AHEAD:   # (older: above)
-            check_order(k, self.last_k, TOPICS['effort_command'])
-        self.commands[k] = joint_state_arrays(msg, JOINT_NAMES, ('effort',),
-                                              TOPICS['effort_command'])['effort']
+        topic = TOPICS['effort_command']
+        j = stamp_tick(msg.header.stamp, self.dt_ns, topic)
+        if j <= self.last_cmd:
+            return                       # applied already (or a re-send of one)
+        ahead = self.sync.max_ahead
+        if ahead is not None and self.last_k >= 0 and j > self.last_k + ahead:   # (older: above)
+            check_order(j, self.last_k, topic, ahead)
+        tau = joint_state_arrays(msg, JOINT_NAMES, ('effort',), topic)['effort']
+        self.buf.put(j + 1, 'cmd', (j, tau))
         self.touch()
         self._process()
 
     # ------------------------------------------------------------------ one tick
     def _process(self) -> None:
+        """Compute what the tick synchronisation says is next: in lockstep tick k once its
+        measurements and the command of tick k-1 are in (the first tick without one); in
+        real time the newest measured tick, after the newest command not applied yet."""
         if self.exit_code is not None:
             return
         while True:
-            if self.lockstep:
-                k = self.last_k + 1 if self.last_k >= 0 else self.buf.lowest()
-                if k is None or not self.buf.ready(k):
-                    return
-                if self.last_k >= 0 and k - 1 not in self.commands:
-                    return                      # the command of tick k-1 comes first
-                if self.last_k < 0 and k > 0:
-                    self.get_logger().warning(f'joined the run at tick {k}')
-                if self.last_k >= 0:
-                    self._command(k - 1, self.commands.pop(k - 1))
-            else:
-                k = self.buf.newest_ready()
-                if k is None:
-                    return
-                newer = [j for j in self.commands if j > self.last_cmd]
-                if newer:
-                    j = max(newer)
-                    self._command(j, self.commands[j])
-                self.commands.clear()
-            inputs = self.buf.pop(k)
-            self.buf.drop_through(k)
+            nxt = self.sync.next(self.buf, self.last_k, held=('cmd',), first_without=('cmd',))
+            if nxt is None:
+                return
+            k, inputs = nxt
+            if self.last_k < 0 and k > 0:
+                self.get_logger().warning(f'joined the run at tick {k}')
+            self._command(inputs.get('cmd'))
             q, qd, stamp = inputs['q']
             _, phi_hat = self.obs.step(q, qd, inputs.get('Xdd'))
             self.last_k = k
@@ -157,17 +146,18 @@ class ObserverNode(RunNode):
             self.last_msg = wrench_msg(stamp, phi_hat)
             self.pub.publish(self.last_msg)
 
-    def _command(self, k: int, tau) -> None:
-        self.obs.command(tau)
-        self.last_cmd = k
-        for j in [j for j in self.commands if j <= k]:
-            del self.commands[j]
+    def _command(self, cmd) -> None:
+        """Give the observer the command ``cmd`` = (tick, tau), unless it had it already."""
+        if cmd is not None and cmd[0] > self.last_cmd:
+            self.obs.command(cmd[1])
+            self.last_cmd = cmd[0]
 
     def awaiting(self) -> str:
         k = self.last_k + 1
-        if self.buf.ready(k) and self.lockstep:
-            return f'/effort_command stamped tick {k - 1} from the controller'
         missing = self.buf.missing(k)
+        if missing == ['cmd'] and self.sync.holds_on_reject:
+            return f'/effort_command stamped tick {k - 1} from the controller'
+        missing = [m for m in missing if m != 'cmd']
         if missing == ['Xdd']:
             return f'/ee_accel stamped tick {k} from the plant'
         return f'/joint_states stamped tick {k} from the plant'

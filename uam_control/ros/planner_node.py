@@ -41,7 +41,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
 from uam_control.config import ConfigError
-from uam_control.ros.common import (MAX_AHEAD, NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
+from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     check_order, declare, declare_config, dt_nanoseconds,
                                     reference_msg, run_main, stamp_tick)
 from uam_control.ros.messages import plan_msg
@@ -115,8 +115,7 @@ class PlannerNode(RunNode):
         if self.exit_code is not None:
             return
         k = stamp_tick(msg.clock, self.dt_ns, TOPICS['clock'])
-        check_order(k, self.last_k, TOPICS['clock'],
-                    MAX_AHEAD if self.run['mode'] == 'lockstep' else None)
+        check_order(k, self.last_k, TOPICS['clock'], self.sync.max_ahead)
         self.touch()
         if k == self.last_k:       # the plant re-sent a tick: answer again
             if self.last_msg is not None:

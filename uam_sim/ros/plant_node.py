@@ -163,7 +163,6 @@ class PlantNode(RunNode):
         self.dt = cfg.simulation.dt
         self.dt_ns = dt_nanoseconds(self.dt)
         self.N = n_ticks(cfg, self.case, float(duration) or None)
-        self.realtime = self.run['mode'] == 'realtime'
         self.watchdog_ticks = max(1, int(round(self.watchdog / self.dt)))
         plan = plan_case(ArmModel(cfg.arm), cfg.case_params(self.case), name=self.case)
         self.plant = Plant(cfg, plan.q_start)
@@ -287,7 +286,7 @@ class PlantNode(RunNode):
         self.pub_status.publish(labelled_msg('plant_status', PLANT_STATUS_FIELDS, {
             'k': self.k, 't': self.k * self.dt, 'duration': (self.N - 1) * self.dt,
             'ticks': self.k, 'on_time': c['on_time'], 'late': c['late'], 'missing': c['missing'],
-            'resent': c['resent'], 'wall': wall, 'realtime': float(self.realtime),
+            'resent': c['resent'], 'wall': wall, 'realtime': float(self.sync.paced),
             'startup_resent': c['startup_resent'], 'overruns': c['overruns']}))
 
     # ------------------------------------------------------------------ inputs
@@ -300,7 +299,7 @@ class PlantNode(RunNode):
         if kc > self.k:
             raise MessageError(f'{topic}: command stamped tick {kc} while the plant is at tick '
                                f'{self.k} (a second controller or a stale run?)', 'stamp_future')
-        if kc < 0 or (not self.realtime and kc < self.k and not self.cmd_seen[kc]):
+        if kc < 0 or (self.sync.older_is_fault and kc < self.k and not self.cmd_seen[kc]):
             raise MessageError(f'{topic}: command stamped tick {kc}, an earlier tick than the '
                                f'awaited {self.k} and never answered before (out of order)',
                                'stamp_stale')
@@ -315,11 +314,11 @@ class PlantNode(RunNode):
             self.t_run = time.perf_counter()
             self.get_logger().info(f'peers answered tick 0 after {self.counts["startup_resent"]} '
                                    're-sends; running')
-            if self.realtime:
+            if self.sync.paced:
                 self.latest = (kc, tau)
                 self.t_next = time.monotonic() + self.dt
                 return
-        if self.realtime:
+        if self.sync.paced:
             if kc < self.k:
                 self.counts['late'] += 1
             if kc > self.latest[0]:
@@ -330,7 +329,7 @@ class PlantNode(RunNode):
         self._step_to_next(tau, kc)
 
     def deadline(self) -> float | None:
-        return self.t_next if self.realtime and self.phase == 'running' else None
+        return self.t_next if self.sync.paced and self.phase == 'running' else None
 
     def on_deadline(self, now: float) -> None:
         """Real time: one period elapsed; step with the newest command (zero-order hold).
@@ -409,7 +408,7 @@ class PlantNode(RunNode):
             return ', '.join((['the recorder'] if self.run['wait_for_recorder'] else [])
                              + self.wait_for_nodes) + ' (to start tick 0)'
         k = self.k
-        what = 'any /effort_command' if self.realtime and self.phase == 'running' else \
+        what = 'any /effort_command' if self.sync.paced and self.phase == 'running' else \
             f'/effort_command stamped tick {k} (t = {k * self.dt:.3f} s)'
         return f'{what} from the controller (are planner, observer and controller running?)'
 
@@ -423,7 +422,7 @@ class PlantNode(RunNode):
                     now - self.t_drain > min(1.0, self.run['lockstep_timeout']):
                 self._write_and_finish()
             return
-        if self.phase == 'starting' or (self.phase == 'running' and not self.realtime):
+        if self.phase == 'starting' or (self.phase == 'running' and self.sync.resends):
             if now - self.t_sent >= self.resend_period:
                 self._send()
                 self.counts['startup_resent' if self.phase == 'starting' else 'resent'] += 1
@@ -440,7 +439,7 @@ class PlantNode(RunNode):
     def _write_and_finish(self) -> None:
         self.phase = 'ended'
         missing = int((~self.ctrl_rows).sum())
-        if missing and not self.realtime and self.logs_ctrl_state:
+        if missing and not self.sync.paced and self.logs_ctrl_state:
             self.get_logger().warning(f'{missing} ticks without /controller_state in the log '
                                       '(filled with the previous state)')
         self._fill_controller_state()
@@ -460,7 +459,7 @@ class PlantNode(RunNode):
             f'({meta["speed"]:.3f} x real time)'
             + (f'; on time {self.counts["on_time"]}, missing {self.counts["missing"]}, late '
                f'{self.counts["late"]}, command within 1 ms {100 * meta["within_1ms"]:.1f} %'
-               if self.realtime else '')
+               if self.sync.paced else '')
             + (f'; wrote {self.log_npz}' if self.log_npz else ''))
         self.status_pub.publish(String(data=STATUS_DONE))
         self.flush_status(2.0)
