@@ -4,9 +4,9 @@ Each run (one case, one controller) starts, as processes of this Python (``pytho
 <module>``: the same interpreter and packages as this launcher, in a venv or a colcon
 install alike), first the recorder (``uam_control.ros.recorder``, every topic into
 ``OUT/<case>_<controller>/session.mcap`` with the session's description: case,
-controller, mode, processes, every parameter, seed, package version, git commit), waits
-until it records, then the nodes, separately (planner, observer for FONTSM-DOB,
-controller, plant) or composed in one process. The nodes wait for the recorder on their
+controller, mode, processes, every parameter, seed, package version, git commit), then at
+once the nodes, separately (planner, observer for FONTSM-DOB, controller, plant) or
+composed in one process, and waits until the recorder's run record says it records. The nodes wait for the recorder on their
 own publishers and the plant for the others' ``ready`` before tick 0 (see
 ``uam_control.ros.common``, "Recording"), so the recording holds every message of the run,
 once. The launcher shows the simulated time on stderr, waits for the plant to finish,
@@ -74,6 +74,34 @@ def _die_with_launcher():
         if os.getppid() != parent:     # the launcher died before the prctl
             os.kill(os.getpid(), signal.SIGTERM)
     return setup
+
+
+#: Fast DDS participant announcements of a run (FASTRTPS_DEFAULT_PROFILES_FILE, unless the
+#: environment gives a profile of its own): 10 at 0.1 s, then every 0.5 s instead of Fast
+#: DDS's 5 and 3 s. Nodes started at once miss each other's first announcements on this
+#: loaded machine, and an endpoint matched only at the next announcement held tick 0 back by
+#: 2-3 s. Discovery and transports otherwise stay as ROS_AUTOMATIC_DISCOVERY_RANGE makes
+#: them (LOCALHOST: checked, no packet on the external interface).
+FASTDDS_PROFILES_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+FAST_DISCOVERY_XML = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <participant profile_name="uam_fast_discovery" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <discovery_config>
+            <initialAnnouncements>
+              <count>10</count>
+              <period><sec>0</sec><nanosec>100000000</nanosec></period>
+            </initialAnnouncements>
+            <leaseAnnouncement><sec>0</sec><nanosec>500000000</nanosec></leaseAnnouncement>
+          </discovery_config>
+        </builtin>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
 
 
 EXIT_MEANING = {EXIT_ERROR: f'failed (exit {EXIT_ERROR}: an error)',
@@ -473,6 +501,10 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     for stale in log_dir.glob('*.*'):
         stale.unlink(missing_ok=True)
     env = run_environment(env, domain_id, run_dir / 'ros_log')
+    if not env.get(FASTDDS_PROFILES_VARIABLE):
+        xml = run_dir / 'fastdds_discovery.xml'
+        xml.write_text(FAST_DISCOVERY_XML)
+        env[FASTDDS_PROFILES_VARIABLE] = str(xml)
     if processes == 'composed':
         names = ['composed']
         hosted = ['planner'] + (['observer'] if _uses_observer(controller) else []) + ['controller']
@@ -523,8 +555,14 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
         return proc
 
     try:
-        # the recorder first, ready before any node exists
+        # The recorder first, then at once the monitor (discovered by the time the plant
+        # publishes its first status) and the nodes: they start while the recorder does (a
+        # second saved), and none publishes a tick before the recorder records every topic
+        # of it (wait_for_recorder; the latched /plan and /run_status reach it late anyway).
         rec = popen('recorder', rec_cmd)
+        monitor = _Monitor(env) if progress else None
+        for n in names:
+            procs[n] = popen(n, commands[n])
         if not _wait_for_record(rec, end_record_path(log_dir, 'recorder'), 'recording',
                                 startup_timeout):
             rc = rec.poll()
@@ -532,10 +570,6 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
             raise RunError(f'{label}: the recorder ' + (
                 _describe_exit(rc) if rc is not None else f'did not start within {startup_timeout:g} s')
                 + (f': {detail}' if detail else '') + f'\n  logs: {log_dir}', 'recorder')
-        # the monitor next: discovered by the time the plant publishes its first status
-        monitor = _Monitor(env) if progress else None
-        for n in names:
-            procs[n] = popen(n, commands[n])
         bar = _Progress(label, duration, progress)
         main_name = 'composed' if processes == 'composed' else 'plant'
         # Backstop only: the nodes' own time limits end a stalled run long before this.
