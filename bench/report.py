@@ -211,6 +211,23 @@ def main(argv=None) -> int:
     else:
         w("(no results/bench/simulate.json)\n")
 
+    # ----------------------------------------------------------------- issue 12, side by side
+    sbs = (stack or {}).get("side_by_side")
+    if sbs:
+        w("## The node stack against the code before issue 12, side by side\n")
+        w("`bench/bench_stack.py` (targets part): each figure run for both trees in one session, "
+          "alternating (" + ", ".join(f"{t}: `{p}`" for t, p in sbs["trees"].items()) + "), "
+          "ranges over the repeats. Recorded runs (`uam-case`): figures from the recording's DDS "
+          "source timestamps (publish_time of /joint_states k and /effort_command k), not the "
+          "stack's counters; runs without the recorder: the plant's figures (its end record, or "
+          "its log before end records). The outside listener is `bench/listener.py`, which "
+          "subscribes as `ros2 topic hz` does (raw, sensor-data QoS). CPU ms per tick: CPU time "
+          "of all the stack's processes over the running part / ticks (less sensitive to the "
+          "machine's load than wall time).\n")
+        for line in sbs["table"]:
+            w(line)
+        w("")
+
     # ----------------------------------------------------------------- 2. lockstep
     w("## 2. Lockstep over topics\n")
     if stack:

@@ -168,8 +168,21 @@ def main(argv=None) -> int:
                if k in m['run']}
         run['recorded'] = m.get('recorded')
         run['published'] = m.get('published')
+        lost = {t: n - (run['recorded'] or {}).get(t, 0) for t, n in (run['published'] or {}).items()}
+        run['lost_total'] = int(sum(max(v, 0) for v in lost.values()))
         print('\nrun: ' + ', '.join(f'{k} {v}' for k, v in run.items()
                                     if k not in ('recorded', 'published')))
+    session = args.out / 'case2_fontsm_dob' / 'session.mcap'
+    if session.is_file():
+        # the same figures as bench_stack's targets: from the DDS source timestamps of
+        # /joint_states k and /effort_command k in the recording
+        sys.path.insert(0, str(ROOT / 'bench'))
+        from bench_stack import recording_figures
+        from uam_control.config import load_config
+        run['from_recording'] = recording_figures(session, load_config().simulation.dt)
+        r = run['from_recording']
+        print(f"from the recording: {r.get('within_1ms', 0):.1%} of commands within 1 ms of "
+              f"their joint states, at {r.get('speed') or 0:.3f}x real time")
     frac = None
     if not args.skip_fractional:
         steps = int(round(duration / 1e-3))

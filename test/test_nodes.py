@@ -368,3 +368,41 @@ def test_spin_loop_wakes_at_the_deadline_after_in_process_deliveries():
     late = sorted(node.late)
     # before the fix each step came about `work` (12 ms) after its deadline
     assert late[len(late) // 2] < 0.004, late
+
+
+@pytest.mark.ros
+def test_planner_latches_the_run_and_one_held_point_past_the_plan():
+    """A run longer than the plan: /plan holds the plan's ticks and one held point, and every
+    tick of the run then gets exactly what simulate() samples (its grid over the run)."""
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from uam_control.config import load_config
+    from uam_control.ros.messages import PlanTable, plan_msg
+    from uam_control.ros.planner_node import PlannerNode
+    from uam_control.trajectory import plan_case
+    from uam_sim.arm import ArmModel
+    cfg = load_config()
+    dt = cfg.simulation.dt
+    T = cfg.case_params('case2').duration
+    started = not rclpy.ok()
+    if started:
+        rclpy.init()
+    try:
+        node = PlannerNode(parameter_overrides=[Parameter('case', value='case2'),
+                                                Parameter('duration', value=T + 2.0)])
+        grid = node.grid
+        node.destroy_node()
+    finally:
+        if started:
+            rclpy.shutdown()
+    K = int(round(T / dt)) + 1
+    N = int(round((T + 2.0) / dt)) + 1
+    assert grid.t.shape == (K + 1,)             # not N points
+    table = PlanTable(plan_msg(grid))
+    ref = plan_case(ArmModel(cfg.arm), cfg.case_params('case2'), name='case2').sample_grid(
+        dt, (N - 1) * dt)                        # what simulate() uses
+    for k in (0, K // 2, K - 1, K, K + 1, N - 1):
+        row = table.row(k)
+        for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d'):
+            assert np.array_equal(row[f], getattr(ref, f)[k]), (k, f)

@@ -1,12 +1,16 @@
-"""What every node shares: topics and their QoS, message <-> array helpers, parameters,
-the lockstep protocol and the spin loop.
+"""The protocol every node shares, and the names of its parts (re-exported from the modules
+that hold them: :mod:`~uam_control.ros.interface` names, types, QoS, status words, exit
+codes; :mod:`~uam_control.ros.messages` message <-> array helpers and stamps;
+:mod:`~uam_control.ros.localbus`; :mod:`~uam_control.ros.params`;
+:mod:`~uam_control.ros.node` RunNode; :mod:`~uam_control.ros.ticksync` lockstep and real
+time; :mod:`~uam_control.ros.runlog`; :mod:`~uam_control.ros.spin` the spin loop and main).
 
 Topics (all messages are standard common_interfaces types)
 ----------------------------------------------------------
 ========================  ==================================  =========================  ==========
 topic                     type                                publisher                  QoS
 ========================  ==================================  =========================  ==========
-/clock                    rosgraph_msgs/Clock                 plant                      STREAM
+/clock                    rosgraph_msgs/Clock                 plant (while subscribed)   STREAM
 /joint_states             sensor_msgs/JointState              plant                      STREAM
 /motor_states             sensor_msgs/JointState              plant                      STREAM
 /contact_wrench           geometry_msgs/WrenchStamped         plant                      STREAM
@@ -14,11 +18,11 @@ topic                     type                                publisher         
 /disturbance              geometry_msgs/WrenchStamped         plant                      STREAM
 /base_accel               geometry_msgs/AccelStamped          plant                      STREAM
 /plant_status             std_msgs/Float64MultiArray          plant                      STREAM
-/reference                trajectory_msgs/JointTrajectory     planner                    STREAM
+/reference                trajectory_msgs/JointTrajectory     planner (while subscribed) STREAM
 /plan                     trajectory_msgs/JointTrajectory     planner                    LATCHED
 /disturbance_estimate     geometry_msgs/WrenchStamped         observer                   STREAM
 /effort_command           sensor_msgs/JointState              controller                 STREAM
-/controller_state         std_msgs/Float64MultiArray          controller                 STREAM
+/controller_state         std_msgs/Float64MultiArray          controller (while subscr.) STREAM
 /run_status               std_msgs/String                     plant (any node on error)  STATUS
 ========================  ==================================  =========================  ==========
 
@@ -63,9 +67,9 @@ observer``). At the end every node waits until its publishers' last samples are
 acknowledged by every subscriber (``wait_for_all_acked``, up to 5 s with
 ``wait_for_recorder``, else 1 s: a recorder behind under load still gets them; Fast DDS
 acknowledges at its next heartbeat, up to 3 s later, while the samples themselves arrived
-at once), and
-logs ``published {topic: count, ...}`` (its stack publications), which ``uam-case``
-compares with what the recorder recorded.
+at once), logs ``published {topic: count, ...}`` (its stack publications, for people)
+and writes its end record (``end_record``: :func:`uam_control.ros.spin.end_record`), whose
+counts ``uam-case`` compares with what the recorder recorded.
 
 Stamps and ticks
 ----------------
@@ -79,12 +83,14 @@ vectors [x, z] go to the x and z fields of the geometry messages, y stays 0.
 
 Lockstep protocol
 -----------------
-The plant publishes tick k (``/clock`` first, then its measurements) and waits for the
-``/effort_command`` stamped k; the planner answers ``/clock`` k with ``/reference`` k, the
-observer answers the measurements k (after the command k-1) with
-``/disturbance_estimate`` k, the controller answers the full set of tick k with
-``/controller_state`` k and ``/effort_command`` k. Each node processes ticks strictly in
-order and caches its last answer: while the plant waits it re-publishes tick k every
+The plant publishes tick k (/joint_states and /contact_wrench first, then /clock and the
+other measurements, each only while someone subscribes) and waits for the
+``/effort_command`` stamped k; the observer answers the measurements k (after the command
+k-1) with ``/disturbance_estimate`` k, the controller answers the full set of tick k (its
+reference: point k of the latched ``/plan``) with ``/effort_command`` k and, while someone
+subscribes, ``/controller_state`` k; the planner, off this path, answers ``/clock`` k with
+``/reference`` k while someone subscribes to it. Each node processes ticks strictly in
+order (:class:`~uam_control.ros.ticksync.Lockstep`) and caches its last answer: while the plant waits it re-publishes tick k every
 ``resend_period`` s, and a node that sees a tick again re-publishes its cached answer (this
 covers the discovery race at start-up; in a healthy run nothing is re-sent after tick 0).
 Nothing for ``lockstep_timeout`` s (wall clock) ends the node with exit code 3 and a message

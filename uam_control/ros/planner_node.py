@@ -1,8 +1,9 @@
 """Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.plan_case`).
 
 At start it computes the plan on the tick grid of the run (``CartesianPlan.sample_grid``
-over ``duration``, the grid :func:`uam_sim.simulate.simulate` uses) and latches it on
-``/plan``: the controller takes the reference of each tick from it, so the planner is off
+over ``duration``, the grid :func:`uam_sim.simulate.simulate` uses; past the plan's own
+duration, where the plan is held at the goal, one held point stands for the rest) and
+latches it on ``/plan``: the controller takes the reference of each tick from it, so the planner is off
 the critical path of a tick. For recording and outside tools, each ``/clock`` t_k from the
 plant is answered with ``/reference`` stamped t_k while anyone subscribes to it
 (message-driven: under sim time a timer would fire once per clock jump, not once per
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
 from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
@@ -62,8 +64,7 @@ class PlannerNode(RunNode):
             raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
         cp = cfg.case_params()
         self.plan = plan_case(ArmModel(cfg.arm), cp, name=cfg.case)
-        N = n_ticks(cfg, cfg.case, float(duration) or None)
-        self.grid = self.plan.sample_grid(self.dt, (N - 1) * self.dt)   # as simulate()
+        self.grid = self._grid(n_ticks(cfg, cfg.case, float(duration) or None))
         self.n_grid = self.grid.t.shape[0]
         self.last_k = -1
         self.last_msg = None
@@ -79,6 +80,32 @@ class PlannerNode(RunNode):
         self._follow_listeners()
         self.pub_plan.publish(plan_msg(self.grid))
         self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
+
+    def _grid(self, N: int):
+        """The plan on the run's ticks 0..N-1, as :func:`uam_sim.simulate.simulate` samples it.
+
+        Past its own duration a plan is held at the goal (``CartesianPlan.sample``), so a run
+        longer than the plan gets the plan's grid and one point more, the held one, which the
+        controller keeps beyond the last point: a 10-minute run latches 5 thousand points,
+        not 600 thousand. Checked here at the run's last tick (bit for bit); a plan that is
+        not held would get every tick of the run instead.
+        """
+        from uam_control.trajectory import PlanSample
+        dt = self.dt
+        K = int(round(self.plan.duration / dt)) + 1      # the plan's own ticks
+        if N <= K + 1:
+            return self.plan.sample_grid(dt, (N - 1) * dt)
+        grid = self.plan.sample_grid(dt)
+        held = self.plan.sample(K * dt)
+        last = self.plan.sample((N - 1) * dt)
+        fields = ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d')
+        if not all(np.array_equal(getattr(held, f), getattr(last, f)) for f in fields):
+            self.get_logger().warning('the plan is not held after its duration: latching every '
+                                      f'tick of the run ({N})')
+            return self.plan.sample_grid(dt, (N - 1) * dt)
+        return PlanSample(t=np.append(grid.t, K * dt),
+                          **{f: np.vstack([getattr(grid, f), getattr(held, f)[None]])
+                             for f in fields})
 
     def _follow_listeners(self) -> None:
         """Subscribe to /clock while /reference has a subscriber (the recorder, a monitor),
