@@ -555,7 +555,9 @@ def side_by_side(trees: dict, T: float, repeats: int, work: Path, timeout: float
     alternating within a repeat (first one, then the other; the order flips every repeat) so
     that both see the same load. Returns {figure: {tree: [row, ...]}}."""
     res: dict = {f: {t: [] for t in trees} for f in SBS_FIGURES}
+    res["loads"] = []
     for rep in range(repeats):
+        res["loads"].append(os.getloadavg())
         for fig, (label, runner, mode, processes, extra) in SBS_FIGURES.items():
             if only and fig not in only:
                 continue
@@ -573,6 +575,17 @@ def side_by_side(trees: dict, T: float, repeats: int, work: Path, timeout: float
                     print(f"    FAILED: {row['error']}", flush=True)
                 row["load"] = os.getloadavg()[0]
                 res[fig][t].append(row)
+        if not only or "floor" in only:
+            # the floor rclpy sets, in the same session: bench/floor_chain.py
+            import floor_chain
+            for mode in ("lockstep", "realtime"):
+                print(f"  [{rep + 1}/{repeats}] floor: bare 3-process chain, {mode} ...", flush=True)
+                try:
+                    row = floor_chain.run(mode, ticks=int(round(T * 1000)), domain=next_domain())
+                except Exception as exc:  # noqa: BLE001
+                    row = {"error": f"{type(exc).__name__}: {exc}"}
+                row["load"] = os.getloadavg()[0]
+                res.setdefault("floor_" + mode, []).append(row)
     return res
 
 
@@ -606,6 +619,13 @@ def sbs_table(res: dict, trees: dict) -> list[str]:
                 cells.append(f"{_rng([r.get('within_1ms') for r in rows], pct)} at "
                              f"{_rng([r.get('speed') for r in rows])}x")
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    fl, fr = res.get("floor_lockstep", []), res.get("floor_realtime", [])
+    if fl or fr:
+        cell = (f"lockstep {_rng([r.get('ticks_per_s') for r in fl], '{:.0f}')} ticks/s; realtime "
+                f"{_rng([r.get('within_1ms') for r in fr], pct)} within 1 ms at "
+                f"{_rng([r.get('ticks_per_s') and r['ticks_per_s'] / 1000 for r in fr])}x")
+        lines.append("| floor: bare 3-process rclpy chain, no math (bench/floor_chain.py), same session | "
+                     + " | ".join([cell] * len(names)) + " |")
     for label, fig in (("lockstep, separate: CPU ms per tick, all processes", "ls_sep"),
                        ("realtime, separate: CPU ms per tick, all processes", "rt_sep")):
         cells = [_rng([sum(r["cpu_ms_per_tick"].values()) if r.get("cpu_ms_per_tick") else None

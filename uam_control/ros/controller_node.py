@@ -8,7 +8,7 @@ subscribes to it) its state. In lockstep it computes every tick in order once al
 inputs are in; in real time it computes the newest tick whose measurements (joint states,
 contact wrench) are in, skipping older ones, with the newest estimate it has (held,
 possibly from an earlier tick). Beyond the last point of the plan the reference holds
-that point (the planner's plan covers the run's ``duration``).
+that point (the planner's plan covers the run's ``duration``, ending with the held goal).
 
 Publishes
 ---------
@@ -38,8 +38,9 @@ sends nothing for such a tick: the plant holds the last command and, past its
 ``command_watchdog``, applies its safe torque (see the plant node). A rejected
 /disturbance_estimate of a tick is replaced by the last valid one (zero-order hold), in
 both modes. A rejected /plan is not used (the controller keeps the plan it has, or, with
-none, waits for one: no tick is computed without a reference). A command that would not be finite (the core's inputs are checked; this is a
-diverged state) is never sent: the run ends with exit 1 naming it.
+none, waits for one: no tick is computed without a reference). A command that would not
+be finite (the core's inputs are checked; this is a diverged state) is never sent: the run
+ends with exit 1 naming it.
 
 Subscribes
 ----------

@@ -32,8 +32,8 @@ controller state by its column ``k``):
   log does). The recording holds every controller state published; the plant's own npz log
   (``log_npz``) only those its depth-10 subscription kept, which under real-time load is
   fewer, so the two differ in real time. The command latency is measured sent to sent
-  (publish times of /clock k and /effort_command k); the plant's log measures state sent
-  to command received.
+  (publish times of /joint_states k, or of /clock k in older recordings, and of
+  /effort_command k); the plant's log measures state sent to command received.
 
 A message recorded twice for a tick (a lockstep re-send) counts once (the first). The run
 is analysed over its complete ticks: from the first tick that has every message to the last
@@ -145,7 +145,8 @@ class _Collector:
         self.factory = DecoderFactory()
         self.dt_ns = dt_ns
         self.values: dict[str, dict[int, Any]] = {t: {} for t in PER_TICK_TOPICS}
-        self.publish: dict[str, dict[int, int]] = {'/clock': {}, '/effort_command': {}}
+        self.publish: dict[str, dict[int, int]] = {'/clock': {}, '/joint_states': {},
+                                                   '/effort_command': {}}
         self.duplicates: dict[str, int] = {}
         self.off_grid: dict[str, int] = {}
         self.labels: dict[str, str] = {}
@@ -482,7 +483,10 @@ def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtim
     out: dict[str, Any] = {'case': session.get('case'), 'controller': session.get('controller'),
                            'mode': session.get('mode'), 'processes': session.get('processes'),
                            'sim_time': (M - 1) * dt}
-    clock = col.publish['/clock']
+    # the publication of each tick's /joint_states (the measurement a tick's loop starts
+    # from; /clock, off the loop, comes after it and only while anyone subscribes), else
+    # of its /clock (recordings before issue 12 published /clock first)
+    clock = col.publish['/joint_states'] or col.publish['/clock']
     first, last = int(ticks[0]), int(ticks[-1])
     if first in clock and last in clock and last > first:
         wall = (clock[last] - clock[first]) / 1e9
