@@ -100,7 +100,7 @@ that fails publishes ``failed <node>: <reason>`` and the others exit with code 4
 
 In-process delivery (composed)
 ------------------------------
-When the nodes share a process (``uam_control.ros.composed``), their messages to each other
+When the nodes share a process (``uam_sim.ros.composed``), their messages to each other
 go through a :class:`LocalBus`, as rclcpp's intra-process communication does: a publication
 is handed to the subscription callbacks of the nodes in the process directly (the same
 message object, read-only, no serialization, no DDS), queued and delivered by the spin

@@ -28,6 +28,14 @@ TOPIC_TABLE = {
     'ee_accel': ('/ee_accel', 'geometry_msgs/msg/AccelStamped', 'stream', 'plant'),
     'disturbance': ('/disturbance', 'geometry_msgs/msg/WrenchStamped', 'stream', 'plant'),
     'base_accel': ('/base_accel', 'geometry_msgs/msg/AccelStamped', 'stream', 'plant'),
+    # the plant's true joint states and contact force, published when its sensors are not
+    # exact (config sensing): what the metrics are computed on
+    'true_joint_states': ('/ground_truth/joint_states', 'sensor_msgs/msg/JointState', 'stream',
+                          'plant'),
+    'true_motor_states': ('/ground_truth/motor_states', 'sensor_msgs/msg/JointState', 'stream',
+                          'plant'),
+    'true_contact_wrench': ('/ground_truth/contact_wrench', 'geometry_msgs/msg/WrenchStamped',
+                            'stream', 'plant'),
     'plant_status': ('/plant_status', 'std_msgs/msg/Float64MultiArray', 'plant_status', 'plant'),
     'reference': ('/reference', 'trajectory_msgs/msg/JointTrajectory', 'stream', 'planner'),
     'plan': ('/plan', 'trajectory_msgs/msg/JointTrajectory', 'latched', 'planner'),

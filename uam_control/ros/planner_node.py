@@ -1,10 +1,10 @@
-"""Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.plan_case`).
+"""Planner node: the reference trajectory of the case (:func:`uam_control.trajectory.case_plan`).
 
 At start it computes the plan on the tick grid of the run (``CartesianPlan.sample_grid``
 over ``duration``, the grid :func:`uam_sim.simulate.simulate` uses; past the plan's own
 duration, where the plan is held at the goal, one held point stands for the rest) and
-latches it on ``/plan``: the controller takes the reference of each tick from it, so the planner is off
-the critical path of a tick. For recording and outside tools, each ``/clock`` t_k from the
+latches it on ``/plan``: the controller takes the reference of each tick from it, so the
+planner is off the critical path of a tick. For recording and outside tools, each ``/clock`` t_k from the
 plant is answered with ``/reference`` stamped t_k while anyone subscribes to it
 (message-driven: under sim time a timer would fire once per clock jump, not once per
 period). Beyond the grid (a plant told a longer duration) it samples the plan (held at the
@@ -47,8 +47,7 @@ from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     check_order, declare, declare_config, dt_nanoseconds,
                                     reference_msg, run_main, stamp_tick)
 from uam_control.ros.messages import plan_msg
-from uam_control.trajectory import plan_case
-from uam_sim.arm import ArmModel
+from uam_control.trajectory import case_plan
 from uam_sim.simulate import n_ticks
 
 
@@ -62,8 +61,7 @@ class PlannerNode(RunNode):
                            'duration (the plan covers the run)')
         if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
             raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
-        cp = cfg.case_params()
-        self.plan = plan_case(ArmModel(cfg.arm), cp, name=cfg.case)
+        self.plan = case_plan(cfg)
         self.grid = self._grid(n_ticks(cfg, cfg.case, float(duration) or None))
         self.n_grid = self.grid.t.shape[0]
         self.last_k = -1

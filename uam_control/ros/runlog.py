@@ -34,7 +34,9 @@ def load_run_log(path):
     n = arrays['q'].shape[0]
     arrays['t'] = np.arange(n) * float(meta['dt'])
     fields = {k: arrays[k] for k in SimResult.ARRAY_FIELDS}
-    extras = {k: v for k, v in arrays.items() if k not in SimResult.ARRAY_FIELDS}
+    fields.update({k: arrays[k] for k in SimResult.MEASURED_FIELDS if k in arrays})
+    known = set(SimResult.ARRAY_FIELDS) | set(SimResult.MEASURED_FIELDS)
+    extras = {k: v for k, v in arrays.items() if k not in known}
     slim = {k: v for k, v in meta.items() if k != 'config'}
     result = SimResult(case=meta['case'], controller=meta['controller'], meta=slim, **fields)
     return result, extras, meta
