@@ -48,7 +48,7 @@ from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     reference_msg, run_main, stamp_tick)
 from uam_control.ros.messages import plan_msg
 from uam_control.trajectory import case_plan
-from uam_sim.simulate import n_ticks
+from uam_control.trajectory import n_ticks
 
 
 class PlannerNode(RunNode):
