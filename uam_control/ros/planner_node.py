@@ -22,8 +22,9 @@ Publishes
 
 Subscribes
 ----------
-/clock (rosgraph_msgs/Clock, STREAM; only while /reference has a subscriber: otherwise the
-    planner only serves the latched plan and waits for the end of the run),
+/clock (rosgraph_msgs/Clock, STREAM; in a recorded run (``wait_for_recorder``) and composed
+    always, otherwise only while /reference has a subscriber: else the planner only serves
+    the latched plan and waits for the end of the run),
 /run_status (std_msgs/String, STATUS).
 A /clock between two ticks, older than the last one answered, or far ahead of it is
 rejected (common.py, "Bad messages"): no /reference is sent for it.
@@ -71,10 +72,15 @@ class PlannerNode(RunNode):
         self.pub_plan = self.create_publisher(JointTrajectory, TOPICS['plan'], QOS_LATCHED)
         #: /clock, subscribed only while anyone subscribes to /reference (in-process, on the
         #: bus, always: a delivery there costs a call); else the plant does not even build it
+        #: recorded (wait_for_recorder: the recorder will subscribe to /reference), subscribed
+        #: from the start, as every other subscription of a recorded run: a subscription made
+        #: once the recorder shows up could be matched by the plant's /clock publisher only
+        #: after tick 0 (seen: the first 34 ticks' /reference missing from a recording)
+        self.follow = self.bus is None and not self.run['wait_for_recorder']
         self.clock_sub = None
-        if self.bus is not None:
-            self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos)
-            self.clock_sub = True
+        if not self.follow:
+            self.clock_sub = self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos) \
+                or True
         self._follow_listeners()
         self.pub_plan.publish(plan_msg(self.grid))
         self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
@@ -107,8 +113,8 @@ class PlannerNode(RunNode):
 
     def _follow_listeners(self) -> None:
         """Subscribe to /clock while /reference has a subscriber (the recorder, a monitor),
-        unsubscribe when it has none any more."""
-        if self.bus is not None:
+        unsubscribe when it has none any more (unrecorded runs only, see :attr:`follow`)."""
+        if not self.follow:
             return
         want = self.pub_ref.get_subscription_count() > 0
         if want and self.clock_sub is None:
