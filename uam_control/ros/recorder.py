@@ -71,6 +71,8 @@ the recorder adds ``package_version`` and ``git_commit`` when absent and its own
 queue_depth (int, 1000), discovery_period (s, 0.5), flush_period (s, 0.5),
 chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
 expect_done (bool, false): a session without ``done`` on /run_status is cut short.
+end_record (string, default none): a JSON file (uam_control.ros.interface.write_end_record)
+with ``state: recording`` once it records, then ``state: ended``, the end reason and counts.
 """
 from __future__ import annotations
 
@@ -88,40 +90,13 @@ from typing import Any, Mapping, Sequence
 from uam_control import mcap_io
 from uam_control.stop import StopRequest
 
-#: The stack's topics and their types (uam_control.ros.common.TOPICS names them).
-STACK_TYPES = {
-    'clock': 'rosgraph_msgs/msg/Clock',
-    'joint_states': 'sensor_msgs/msg/JointState',
-    'motor_states': 'sensor_msgs/msg/JointState',
-    'contact_wrench': 'geometry_msgs/msg/WrenchStamped',
-    'ee_accel': 'geometry_msgs/msg/AccelStamped',
-    'disturbance': 'geometry_msgs/msg/WrenchStamped',
-    'base_accel': 'geometry_msgs/msg/AccelStamped',
-    'true_joint_states': 'sensor_msgs/msg/JointState',
-    'true_motor_states': 'sensor_msgs/msg/JointState',
-    'true_contact_wrench': 'geometry_msgs/msg/WrenchStamped',
-    'plant_status': 'std_msgs/msg/Float64MultiArray',
-    'reference': 'trajectory_msgs/msg/JointTrajectory',
-    'plan': 'trajectory_msgs/msg/JointTrajectory',
-    'disturbance_estimate': 'geometry_msgs/msg/WrenchStamped',
-    'effort_command': 'sensor_msgs/msg/JointState',
-    'controller_state': 'std_msgs/msg/Float64MultiArray',
-    'run_status': 'std_msgs/msg/String',
-}
-CLOCK_TOPIC = '/clock'
-RUN_STATUS_TOPIC = '/run_status'
-EXIT_OK, EXIT_ERROR = 0, 1
+from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, stack_topics,  # noqa: F401
+                                       write_end_record)
+
+CLOCK_TOPIC = TOPICS['clock']
+RUN_STATUS_TOPIC = TOPICS['run_status']
 BATCH_WAIT = 0.005  # s
 _MAX_TAKE = 100_000  # per subscription per wake-up: a bound, never reached in practice
-
-
-def stack_topics() -> list[str]:
-    """``/name:pkg/msg/Type`` of every topic of the stack."""
-    try:
-        from uam_control.ros.common import TOPICS
-    except Exception:  # the recorder must run even if the node code does not import
-        TOPICS = {k: '/' + k for k in STACK_TYPES}
-    return [f'{TOPICS[k]}:{t}' for k, t in STACK_TYPES.items() if k in TOPICS]
 
 
 def _yaml_quote(text: str) -> str:
@@ -272,6 +247,7 @@ class Recorder:
         chunk_size = int(p('chunk_size', 1 << 20))
         compression = p('compression', 'zstd')
         self.expect_done = bool(p('expect_done', False))
+        self.end_record = str(p('end_record', '') or '')
         self.run_status: str | None = None   # the last 'done' / 'failed ...' seen
         meta_text = p('session_metadata', '{}') or '{}'
         self.sim_time = bool(node.get_parameter('use_sim_time').value)
@@ -537,6 +513,7 @@ class Recorder:
         self.log.info(f'recording to {self.output} ({len(self.topics)} topics subscribed, '
                       f'{"all topics" if self.all_topics else "listed topics only"}, '
                       f'{"sim" if self.sim_time else "system"} time)')
+        self.write_record('recording')
         next_discovery = time.monotonic() + self.discovery_period
         next_flush = time.monotonic() + self.flush_period
         while self.stop.signal is None:
@@ -577,6 +554,21 @@ class Recorder:
                     f' ({self.run_status})' if self.run_status else '')
             print(f'recorder: {self.writer.message_count} messages on {len(counts)} topics '
                   f'-> {self.output} ({reason})', file=sys.stderr)
+            self.write_record('ended', reason=reason, failed=failed, cut_short=failed or not_done,
+                              counts=counts)
+
+    def write_record(self, state: str, **info) -> None:
+        """The recorder's run record (``end_record``): ``state`` ``recording`` once it
+        records (what ``uam-case`` waits for before it starts the nodes), then ``ended`` with
+        the end reason, cut_short and the messages recorded per topic."""
+        if not self.end_record:
+            return
+        try:
+            write_end_record(self.end_record, {'version': 1, 'process': 'recorder',
+                                               'state': state, 'output': str(self.output),
+                                               'nodes': [], **info})
+        except OSError as exc:
+            self.log.warning(f'cannot write the end record {self.end_record!r}: {exc}')
 
 
 def qos_dict(q) -> dict[str, Any]:

@@ -3,8 +3,8 @@
 The plant is the clock of a run. Once it is ready (with ``wait_for_recorder`` or
 ``wait_for_nodes``: the recorder subscribes to its topics and every node of
 ``wait_for_nodes`` said ``ready``, see ``uam_control.ros.common``, "Recording"; else at
-once) it publishes tick k (``/clock`` first, then every measurement of tick k, all stamped
-``t_k = k dt``), then
+once) it publishes tick k (the measurements the loop waits for first, /joint_states and
+/contact_wrench, then ``/clock`` and the others, all stamped ``t_k = k dt``), then
 
 * ``mode: lockstep`` (default): waits for the ``/effort_command`` stamped k, applies it
   over one period and publishes tick k+1. Deterministic: the same numbers as the
@@ -36,7 +36,8 @@ transitions are logged; the ticks under the safe torque are counted (``safe_tick
 flagged in the log (``safe_torque``, and ``cmd_tick`` -1).
 
 After the last tick (``duration``) it writes the log ``log_npz`` (if set), publishes
-``done`` on ``/run_status`` and exits 0.
+``done`` on ``/run_status`` and exits 0; its end record (``end_record``) carries the run's
+figures (``run``: the log's meta without the configuration).
 
 The log (:func:`uam_control.ros.common.save_run_log`, read back by ``load_run_log`` as a
 SimResult): per tick k, the plant's own signals (X, Xdot, F_e, q, qdot, theta, disturbance,
@@ -51,7 +52,7 @@ tick the controller skipped holds the previous controller state.
 Publishes
 ---------
 /clock (rosgraph_msgs/Clock, STREAM)
-    t_k, before the measurements of tick k.
+    t_k, after /joint_states and /contact_wrench of tick k (while anyone subscribes).
 /joint_states (sensor_msgs/JointState, STREAM)
     joint_1..3: position q (rad), velocity qdot (rad/s), effort = motor torque applied
     over the period that ended at t_k (N m, after the saturation).
@@ -75,7 +76,8 @@ Subscribes
 ----------
 /effort_command (sensor_msgs/JointState, STREAM): joint_1..3 effort = motor torque command
     (N m) for the period starting at its stamp.
-/controller_state (std_msgs/Float64MultiArray, STREAM): logged (X_d, X_r, u, s, phi_hat ...).
+/controller_state (std_msgs/Float64MultiArray, STREAM): logged (X_d, X_r, u, s, phi_hat ...);
+    subscribed only with ``log_npz`` (nothing else reads it here).
 /run_status (std_msgs/String, STATUS).
 
 Parameters
@@ -161,7 +163,6 @@ class PlantNode(RunNode):
         self.dt = cfg.simulation.dt
         self.dt_ns = dt_nanoseconds(self.dt)
         self.N = n_ticks(cfg, self.case, float(duration) or None)
-        self.realtime = self.run['mode'] == 'realtime'
         self.watchdog_ticks = max(1, int(round(self.watchdog / self.dt)))
         plan = case_plan(cfg, self.case)
         self.plant = Plant(cfg, plan.q_start)
@@ -185,8 +186,12 @@ class PlantNode(RunNode):
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
         self.subscribe(JointState, TOPICS['effort_command'], self._on_command, q)
-        self.subscribe(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
-                       QOS_STREAM)
+        #: whether the log takes the controller's state (only a log needs it: no delivery
+        #: per tick otherwise)
+        self.logs_ctrl_state = bool(self.log_npz)
+        if self.logs_ctrl_state:
+            self.subscribe(Float64MultiArray, TOPICS['controller_state'], self._on_ctrl_state,
+                           QOS_STREAM)
 
         N = self.N
         self.log = {name: np.full((N, n), np.nan) for name, n in _STATE_FIELDS.items()}
@@ -239,10 +244,17 @@ class PlantNode(RunNode):
 
     # ------------------------------------------------------------------ publishing
     def _publish_tick(self) -> None:
-        """Measure tick self.k, log it and publish it (clock first)."""
+        """Measure tick self.k, publish it (the loop's measurements first) and log it."""
         k = self.k
         m = self.plant.measure()
         stamp = tick_stamp(k, self.dt_ns)
+        self._m, self._stamp = m, stamp
+        self.sim_k = k
+        now = time.perf_counter()
+        if self.t0_wall is None:
+            self.t0_wall = now
+        self.t_pub[k] = now
+        self._send()       # (first: the log can wait, the loop cannot)
         row = self.log
         # the run log holds the truth, as simulate() records it, and what the sensors said
         row['X'][k], row['Xdot'][k], row['F_e'][k] = m['X'], m['Xd'], m['F_e_true']
@@ -250,27 +262,22 @@ class PlantNode(RunNode):
         row['thetad'][k] = m['thetad_true']
         row['q_meas'][k], row['qdot_meas'][k], row['F_e_meas'][k] = m['q'], m['qd'], m['F_e']
         row['disturbance'][k], row['base_accel'][k] = m['disturbance'][:2], m['disturbance'][2:]
-        self._m, self._stamp = m, stamp
-        now = time.perf_counter()
-        if self.t0_wall is None:
-            self.t0_wall = now
-        self.t_pub[k] = now
-        self.log['wall'][k] = now - self.t0_wall
-        self._send()
+        row['wall'][k] = now - self.t0_wall
         if k % self.status_every == 0:
             self._publish_status()
 
     def _send(self) -> None:
-        """Publish the current tick: /clock, /joint_states, /contact_wrench always; the other
-        measurements and the ground truth only while someone subscribes (a count costs 3 us,
-        a message 20-40 us)."""
+        """Publish the current tick: /joint_states and /contact_wrench (what the loop waits
+        for) first, always; /clock and the other measurements and the ground truth only while
+        someone subscribes (a count costs 3 us, a message 20-40 us)."""
         m, stamp = self._m, self._stamp
-        clock = ClockMsg()
-        clock.clock = stamp
-        self.pub_clock.publish(clock)
         self.pub_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'],
                                                 self.plant.tau_applied))
         self.pub_wrench.publish(wrench_msg(stamp, m['F_e']))
+        if self.wanted(self.pub_clock):
+            clock = ClockMsg()
+            clock.clock = stamp
+            self.pub_clock.publish(clock)
         if self.wanted(self.pub_accel):
             self.pub_accel.publish(accel_msg(stamp, m['Xdd']))
         if self.wanted(self.pub_motors):
@@ -296,7 +303,7 @@ class PlantNode(RunNode):
         self.pub_status.publish(labelled_msg('plant_status', PLANT_STATUS_FIELDS, {
             'k': self.k, 't': self.k * self.dt, 'duration': (self.N - 1) * self.dt,
             'ticks': self.k, 'on_time': c['on_time'], 'late': c['late'], 'missing': c['missing'],
-            'resent': c['resent'], 'wall': wall, 'realtime': float(self.realtime),
+            'resent': c['resent'], 'wall': wall, 'realtime': float(self.sync.paced),
             'startup_resent': c['startup_resent'], 'overruns': c['overruns']}))
 
     # ------------------------------------------------------------------ inputs
@@ -309,7 +316,7 @@ class PlantNode(RunNode):
         if kc > self.k:
             raise MessageError(f'{topic}: command stamped tick {kc} while the plant is at tick '
                                f'{self.k} (a second controller or a stale run?)', 'stamp_future')
-        if kc < 0 or (not self.realtime and kc < self.k and not self.cmd_seen[kc]):
+        if kc < 0 or (self.sync.older_is_fault and kc < self.k and not self.cmd_seen[kc]):
             raise MessageError(f'{topic}: command stamped tick {kc}, an earlier tick than the '
                                f'awaited {self.k} and never answered before (out of order)',
                                'stamp_stale')
@@ -324,11 +331,11 @@ class PlantNode(RunNode):
             self.t_run = time.perf_counter()
             self.get_logger().info(f'peers answered tick 0 after {self.counts["startup_resent"]} '
                                    're-sends; running')
-            if self.realtime:
+            if self.sync.paced:
                 self.latest = (kc, tau)
                 self.t_next = time.monotonic() + self.dt
                 return
-        if self.realtime:
+        if self.sync.paced:
             if kc < self.k:
                 self.counts['late'] += 1
             if kc > self.latest[0]:
@@ -339,7 +346,7 @@ class PlantNode(RunNode):
         self._step_to_next(tau, kc)
 
     def deadline(self) -> float | None:
-        return self.t_next if self.realtime and self.phase == 'running' else None
+        return self.t_next if self.sync.paced and self.phase == 'running' else None
 
     def on_deadline(self, now: float) -> None:
         """Real time: one period elapsed; step with the newest command (zero-order hold).
@@ -418,7 +425,7 @@ class PlantNode(RunNode):
             return ', '.join((['the recorder'] if self.run['wait_for_recorder'] else [])
                              + self.wait_for_nodes) + ' (to start tick 0)'
         k = self.k
-        what = 'any /effort_command' if self.realtime and self.phase == 'running' else \
+        what = 'any /effort_command' if self.sync.paced and self.phase == 'running' else \
             f'/effort_command stamped tick {k} (t = {k * self.dt:.3f} s)'
         return f'{what} from the controller (are planner, observer and controller running?)'
 
@@ -426,13 +433,13 @@ class PlantNode(RunNode):
         if self.exit_code is not None:
             return
         if self.phase == 'draining':
-            # the controller sends its state before its command: wait for the state of every
+            # the controller sends its state after its command: wait for the state of every
             # command that came (all ticks in lockstep), briefly
-            if self.ctrl_rows[self.cmd_seen].all() or \
+            if not self.logs_ctrl_state or self.ctrl_rows[self.cmd_seen].all() or \
                     now - self.t_drain > min(1.0, self.run['lockstep_timeout']):
                 self._write_and_finish()
             return
-        if self.phase == 'starting' or (self.phase == 'running' and not self.realtime):
+        if self.phase == 'starting' or (self.phase == 'running' and self.sync.resends):
             if now - self.t_sent >= self.resend_period:
                 self._send()
                 self.counts['startup_resent' if self.phase == 'starting' else 'resent'] += 1
@@ -449,7 +456,7 @@ class PlantNode(RunNode):
     def _write_and_finish(self) -> None:
         self.phase = 'ended'
         missing = int((~self.ctrl_rows).sum())
-        if missing and not self.realtime:
+        if missing and not self.sync.paced and self.logs_ctrl_state:
             self.get_logger().warning(f'{missing} ticks without /controller_state in the log '
                                       '(filled with the previous state)')
         self._fill_controller_state()
@@ -457,6 +464,7 @@ class PlantNode(RunNode):
         wall = float(self.t_end - self.t_run) if self.t_run is not None else 0.0
         lat = self.log['cmd_latency']
         meta = self.meta(wall, lat)
+        self.summary = {k: v for k, v in meta.items() if k != 'config'}
         if self.log_npz:
             try:
                 save_run_log(self.log_npz, self.log, meta)
@@ -468,7 +476,7 @@ class PlantNode(RunNode):
             f'({meta["speed"]:.3f} x real time)'
             + (f'; on time {self.counts["on_time"]}, missing {self.counts["missing"]}, late '
                f'{self.counts["late"]}, command within 1 ms {100 * meta["within_1ms"]:.1f} %'
-               if self.realtime else '')
+               if self.sync.paced else '')
             + (f'; wrote {self.log_npz}' if self.log_npz else ''))
         self.status_pub.publish(String(data=STATUS_DONE))
         self.flush_status(2.0)
@@ -504,6 +512,11 @@ class PlantNode(RunNode):
             'latency_p99': float(np.percentile(got, 99)) if got.size else float('nan'),
             'config': to_dict(self.cfg),
         }
+
+    def end_info(self) -> dict:
+        """The end record's ``run``: the log's meta without the configuration (speed,
+        wall and sim time, the real-time counts, within_1ms, latency p50/p99 ...)."""
+        return {'run': getattr(self, 'summary', None)}
 
     def interrupted(self) -> None:
         if self.exit_code is None and self.phase != 'ended':
