@@ -78,8 +78,8 @@ study: install
 # minutes, and it rewrites config/profile_tuned.yaml). The profilers are dev
 # tools, installed into the venv here only (not in setup.py: `make test` and
 # the package do not need them).
-BENCH_SCRIPTS := bench/bench_simulate.py bench/bench_fractional.py bench/bench_stack.py \
-                 bench/profile_hot.py
+BENCH_SCRIPTS := bench/bench_simulate.py bench/bench_core_stack.py bench/bench_fractional.py \
+                 bench/bench_stack.py bench/profile_hot.py
 BENCH_TOOLS_STAMP := $(VENV)/.uam-bench-tools-installed
 
 $(BENCH_TOOLS_STAMP): | $(VPY)

@@ -113,7 +113,19 @@ def main(argv=None) -> int:
     sim = _load(args.results, "simulate")
     frac = _load(args.results, "fractional")
     stack = _load(args.results, "stack")
-    sources = {"bench_simulate.py": sim, "bench_fractional.py": frac, "bench_stack.py": stack}
+    core = _load(args.results, "core_stack")
+    sources = {"bench_simulate.py": sim, "bench_fractional.py": frac, "bench_stack.py": stack,
+               "bench_core_stack.py": core}
+
+    def core_cells(mode, key, fmt):
+        """(baseline, current) ranges over the repeats of bench_core_stack.py."""
+        out = []
+        for who in ("baseline", "current"):
+            runs = core["results"][who][mode]
+            vals = [r["cpu_ms_per_tick"].get("composed") if key == "cpu" else r.get(key) for r in runs]
+            vals = [v for v in vals if v is not None]
+            out.append("-" if not vals else fmt.format(min(vals)) + "-" + fmt.format(max(vals)))
+        return out
     rows = {r["variant"]: r for r in (stack or {}).get("rows", [])}
 
     def srow(v):
@@ -133,6 +145,19 @@ def main(argv=None) -> int:
         mb = sim["many_runs"]["baseline"]["2"]["runs_per_minute"]
         summary.append((f"many runs (`uam_sim.batch.run_many`), 5 s case-2 runs per minute on 2 cores "
                         f"({sim['baseline']}: {mb:.0f})", ">= 2000", f"{mr:.0f}", mr >= 2000))
+        st = sim["startup_s"]
+        worst = max(st["current"][n] - st["baseline"][n] for n in st["current"])
+        best = min(st["current"][n] - st["baseline"][n] for n in st["current"])
+        summary.append((f"a node's core starts (import, objects, first tick) at most 0.3 s slower than at "
+                        f"{sim['baseline']}", "<= +0.3 s", f"{best:+.2f} to {worst:+.2f} s", worst <= 0.3))
+    if core:
+        b, c = core_cells("lockstep", "speed", "{:.2f}")
+        lo = min(r["speed"] for r in core["results"]["current"]["lockstep"])
+        summary.append((f"composed lockstep, no recorder, x real time ({core['baseline']}: {b})", ">= 5", c, lo >= 5))
+        b, c = core_cells("realtime", "cpu", "{:.3f}")
+        hi = max(r["cpu_ms_per_tick"].get("composed", 9) for r in core["results"]["current"]["realtime"])
+        summary.append((f"composed realtime 1 kHz, no recorder, CPU of the process per tick ({core['baseline']}: "
+                        f"{b} ms)", "<= 0.3 ms", c + " ms", hi <= 0.3))
     if stack:
         t = stack["targets"]
         for v, label in (("lockstep_separate_rec", "lockstep, separate processes, recorded (`uam-case`)"),
@@ -224,6 +249,19 @@ def main(argv=None) -> int:
         cc = sim["compile"]
         w(f"\nCompile cost: every kernel into an empty cache {cc['compile_all_s']:.1f} s; loaded from the "
           f"cache by a new process {cc['load_all_s']:.2f} s.\n")
+        if core:
+            w(f"The composed process without recorder (`bench/bench_core_stack.py`, {core['baseline']} and now "
+              f"alternating in one run, {len(core['results']['current']['lockstep'])} repeats):\n")
+            w(f"| figure | {core['baseline']} | now |")
+            w("|---|---:|---:|")
+            for label, mode, key, fmt in (("composed lockstep, no recorder, x real time", "lockstep", "speed", "{:.2f}"),
+                                          ("composed realtime, no recorder, CPU of the process per tick (ms)",
+                                           "realtime", "cpu", "{:.3f}"),
+                                          ("composed realtime, no recorder, commands within 1 ms", "realtime",
+                                           "within_1ms", "{:.1%}")):
+                b, c = core_cells(mode, key, fmt)
+                w(f"| {label} | {b} | {c} |")
+            w("")
     elif sim:
         w(f"Simulated seconds per wall second for the 5 s case, best of {sim['repeat']} interleaved runs "
           "(set-up included), target >= 20:\n")
