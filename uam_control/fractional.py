@@ -434,8 +434,9 @@ class FractionalIntegral(_FractionalBase):
     ``beta(z) = (z - 1 + e^(-z))/z^2``; it is stored shifted,
     ``H_k - dt beta g_m``, so one sample per step enters
     (coefficient ``dt ((1 - e^(-z))/z)^2``).  States and the window samples
-    form one vector advanced by a fixed matrix (one ``matmul`` per step, no
-    allocation besides the result), cost and memory independent of time.
+    form one vector advanced in place by the compiled
+    :func:`uam_control.kernels.frac_step` (O(K + L) per step and channel),
+    cost and memory independent of time.
 
     The kernel approximation comes from the trapezoid rule in ``x`` applied
     to ``t^(mu-1)/Gamma(mu) = sin(pi mu)/pi int_0^inf s^(-mu) e^(-s t) ds``
@@ -518,15 +519,10 @@ class FractionalIntegral(_FractionalBase):
 
         # State X (K + L + 1, channels): rows 0..K-1 the shifted exponential states
         # Hs_k(m) = H_k(m) - B_k g_m at m = n - L, rows K..K+L the samples g_{n-L}..g_n.
-        # One step is X <- M X, then the newest row := g_{n+1}; M is diagonal (E) on the
-        # state rows, F on the column of the oldest sample, and a shift on the delay line.
+        # One step (uam_control.kernels.frac_step): Hs_k <- E_k Hs_k + F_k g_{n-L}, the delay
+        # line shifts by one, the newest row := g_{n+1} (a matrix diagonal in E on the state
+        # rows, F on the column of the oldest sample, a shift on the delay line).
         N = K + L + 1
-        M = np.zeros((N, N))
-        M[np.arange(K), np.arange(K)] = E
-        M[:K, K] = F
-        M[np.arange(K, N - 1), np.arange(K + 1, N)] = 1.0
-        self._M = M
-        self._Bcol = B[:, None].copy()
         self._E, self._F, self._B = E.copy(), F.copy(), B.copy()
 
         # output weights over X (units of g * s^mu)
@@ -635,7 +631,7 @@ class FractionalIntegral(_FractionalBase):
         -------
         int
         """
-        arrs = (self._X, self._E, self._F, self._B, self._Bcol, self._wss, self._wst, self._s, self._w,
+        arrs = (self._X, self._E, self._F, self._B, self._wss, self._wst, self._s, self._w,
                 self._g0, self._value, self._previous, self._zero)
         return int(sum(a.nbytes for a in arrs))
 

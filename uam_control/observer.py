@@ -126,11 +126,6 @@ class DisturbanceObserver:
     def _a_prev(self):
         return self.state[kn.OB_A:kn.OB_A + 2].copy() if self.state[kn.OB_HAS_A] else None
 
-    def saturate(self, tau):
-        if self.tau_max is None:
-            return np.asarray(tau, dtype=float)
-        return self.tau_max * np.tanh(np.asarray(tau, dtype=float) / self.tau_max)
-
     def step(self, q, qd, Xdd=None):
         """Update with the measurement of this tick; returns (w_hat (2,) m/s^2, Phi_hat (2,) N).
 
