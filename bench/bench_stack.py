@@ -109,6 +109,16 @@ def stop_pids(procs: dict, grace: float = 5.0) -> None:
             time.sleep(0.02)
 
 
+def wait_main(procs: dict, main: str, timeout: float, grace: float = 10.0) -> int:
+    """Exit code of ``procs[main]`` (waited up to ``timeout`` s), after giving the others up to
+    ``grace`` s to end by themselves (stop_pids ends what is left)."""
+    rc = procs[main].wait(timeout)
+    deadline = time.monotonic() + grace
+    while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
+        time.sleep(0.05)
+    return rc
+
+
 def _cpu_ticks(pid: int) -> int | None:
     try:
         with open(f"/proc/{pid}/stat", "rb") as f:
@@ -247,10 +257,7 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
                     procs[n] = subprocess.Popen([sys.executable, "-m", MODULES[n], *flags, "--ros-args", *args],
                                                 env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                                 stderr=fe, start_new_session=True)
-            rc = procs[main].wait(timeout)
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
-                time.sleep(0.05)
+            rc = wait_main(procs, main, timeout)
     finally:
         stop_pids(procs)
     err = (d / f"{main}.err").read_text(errors="replace")
@@ -462,10 +469,7 @@ def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeo
                                                 env=env, stdin=subprocess.DEVNULL, cwd=str(tree),
                                                 stdout=subprocess.DEVNULL, stderr=fe,
                                                 start_new_session=True)
-            rc = procs[main].wait(timeout)
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and any(p.poll() is None for p in procs.values()):
-                time.sleep(0.05)
+            rc = wait_main(procs, main, timeout)
     finally:
         stop_pids(procs)
     if records:
