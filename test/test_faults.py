@@ -298,7 +298,7 @@ def test_plant_rejects_bad_commands_and_waits_in_lockstep(procs, peer, tmp_path)
                 and time.monotonic() < end:
             p.spin(0.01)
         if k == 1:
-            command(0, (9.0, 9.0, 9.0))      # a re-sent command of a tick applied: ignored
+            command(0, (0.5, 0.3, 0.1))      # a re-sent command of a tick applied: ignored
     assert procs.wait('plant', 30) == 0, procs.describe()
     err = procs.stderr('plant')
     topic = c.TOPICS['effort_command']
@@ -314,6 +314,44 @@ def test_plant_rejects_bad_commands_and_waits_in_lockstep(procs, peer, tmp_path)
     assert extras['cmd_tick'].tolist() == list(range(6))
     assert np.all(res.tau == [0.5, 0.3, 0.1])       # no bad or re-sent command was applied
     assert 'Traceback' not in err
+
+
+@pytest.mark.ros
+def test_plant_ends_a_lockstep_run_on_a_second_different_command_for_a_tick(procs, peer, tmp_path):
+    """Two different commands for one tick: one of them is not the run's controller's
+    (issue 13, the conflict no publisher count shows: one publisher sending both, or a stray
+    gone before the check). The run ends with exit 5 naming both commands; nothing of the
+    second was applied."""
+    from sensor_msgs.msg import JointState
+
+    from uam_control.ros import common as c
+    from uam_control.ros.interface import read_end_record
+
+    end = tmp_path / 'plant.end.json'
+    procs.start('plant', node_argv('plant', default_files(), case='case2', duration=0.01,
+                                   end_record=end, lockstep_timeout=60.0))
+    p = peer('fake_controller')
+    pub = p.publisher(JointState, c.TOPICS['effort_command'])
+    p.listen(JointState, c.TOPICS['joint_states'])
+    p.wait_matched(procs, 'plant')
+    states = p.got[c.TOPICS['joint_states']]
+
+    def at_tick():
+        return max((c.stamp_tick(m.header.stamp, DT_NS) for m in states), default=-1)
+
+    p.wait_for(c.TOPICS['joint_states'], 1)
+    for k, tau in ((0, (0.5, 0.3, 0.1)), (1, (0.5, 0.3, 0.1)), (0, (0.5, 0.3, 0.2))):
+        pub.publish(c.joint_state_msg(c.tick_stamp(k, DT_NS), c.JOINT_NAMES, effort=tau))
+        deadline = time.monotonic() + 10
+        while at_tick() < min(k + 1, 2) and procs.procs['plant'].poll() is None \
+                and time.monotonic() < deadline:
+            p.spin(0.01)
+    assert procs.wait('plant', 30) == 5, procs.describe()
+    err = procs.stderr('plant')
+    assert 'conflict on /effort_command' in err and \
+        'two different commands for tick 0: [0.5, 0.3, 0.1] applied, [0.5, 0.3, 0.2] now' in err, err
+    [node] = read_end_record(end)['nodes']
+    assert node['ended'] == 'conflict' and '/effort_command' in node['conflicts'], node
 
 
 # ----------------------------------------------------------------------------- plant, realtime

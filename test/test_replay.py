@@ -109,8 +109,9 @@ def test_replay_then_record_gives_the_same_messages(procs, tmp_path):
     procs.wait_for_output('recorder', 'recording to', STARTUP)
     procs.wait_for_output('recorder_sim', 'recording to', STARTUP)
     # --delay: seeing a subscriber does not mean it has matched us yet (see --help)
-    procs.start('replay', replay_argv(src, '--rate', rate, '--clock', '--wait-for-subscribers', 60,
-                                      '--min-subscribers', 2, '--delay', 1))
+    procs.start('replay', replay_argv(src, '--live', '--rate', rate, '--clock',
+                                      '--wait-for-subscribers', 60, '--min-subscribers', 2,
+                                      '--delay', 1))
     assert procs.wait('replay', STARTUP + 30) == 0
     assert f'published {3 * ticks} messages on 3 topics' in procs.stderr('replay')
     rec.send_signal(signal.SIGTERM)   # SIGTERM finishes the file too
@@ -175,7 +176,7 @@ def test_replay_of_a_cut_short_file_says_so_and_replays_what_is_there(procs, tmp
     there = info.message_counts
     assert there.get('/joint_states', 0) >= 100
     # /clock dropped, and only the topics asked for
-    procs.start('replay', replay_argv(src, '--rate', 50, '--no-clock', '--topics',
+    procs.start('replay', replay_argv(src, '--live', '--rate', 50, '--no-clock', '--topics',
                                       '/joint_states', '/clock', '/not_recorded'))
     assert procs.wait('replay', STARTUP) == 0
     err = procs.stderr('replay')
@@ -190,6 +191,10 @@ def test_replay_of_a_cut_short_file_says_so_and_replays_what_is_there(procs, tmp
 def test_replay_rejects_bad_arguments_and_files(tmp_path, capsys):
     from uam_control.tools.replay import main
     assert main(['--rate', '0', 'x.mcap']) == 2
+    assert main(['--namespace', 'no spaces', 'x.mcap']) == 2
+    assert main(['--namespace', '/', 'x.mcap']) == 2
+    with pytest.raises(SystemExit):   # argparse: --live and --namespace exclude each other
+        main(['--live', '--namespace', '/x', 'x.mcap'])
     assert main([str(tmp_path / 'missing.mcap')]) == 1
     (tmp_path / 'junk.mcap').write_bytes(b'not an mcap file at all')
     assert main([str(tmp_path / 'junk.mcap')]) == 1
@@ -198,6 +203,14 @@ def test_replay_rejects_bad_arguments_and_files(tmp_path, capsys):
 
 
 @pytest.mark.unit
+def test_replay_names_are_under_its_namespace_unless_live():
+    from uam_control.tools.replay import build_parser, out_name
+    p = build_parser()
+    assert out_name('/effort_command', p.parse_args(['f.mcap'])) == '/replay/effort_command'
+    assert out_name('/clock', p.parse_args(['f.mcap', '--namespace', '/old/'])) == '/old/clock'
+    assert out_name('/effort_command', p.parse_args(['f.mcap', '--live'])) == '/effort_command'
+
+
 def test_replay_qos_follows_the_recorded_offers():
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
     from uam_control.tools.replay import replay_qos

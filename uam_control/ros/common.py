@@ -125,6 +125,32 @@ of the node's last one; in real time there is no such limit: a node starved of C
 second legitimately finds the run that far ahead). A message of the tick a node computed last is a re-send (above), not a
 fault. What a node does instead of the rejected message (a safe command, a held
 estimate, the plant's command watchdog) is in each node's docstring.
+
+Loop integrity
+--------------
+Only a run's own nodes drive its loop (docs/decisions.md, "Loop integrity"). Each topic but
+/run_status has one publisher in a run (:data:`~uam_control.ros.interface.TOPIC_PUBLISHER`);
+every subscription of a node on such a topic (over DDS: in-process deliveries are the
+process's own) is watched:
+
+* a message that comes while more than one publisher is matched on its topic cannot be told
+  to be the run's (rclpy's message info has no publisher GID) and is never used; in
+  lockstep a second publisher matched during the run (checked on every message and every
+  ``poll``), or a second, different command for a tick the plant has applied, ends the run:
+  ``fail`` with EXIT_CONFLICT (5), ``conflict on <topic>: 2 publishers matched (<node>
+  (gid ...), ...); only the run's <owner> may publish it``, so the recording ends with that
+  on /run_status and is marked cut short. In real time the run goes on: the node says
+  ``conflict <node>: ...`` on /run_status once per topic, rejects the topic's messages while
+  the conflict lasts (kind ``conflict``), and a plant left without commands goes to its safe
+  torque (command watchdog);
+* once a second, the node looks at the graph's publishers of each watched topic and logs
+  once, with node name and GID, each one that is not the run's own (``foreign_publishers``
+  in its end record). Under ``uam-case`` these are never matched: the run's stack topics
+  are in a DDS partition of its own (the launcher's Fast DDS profile), which a stray
+  publisher cannot join by accident.
+
+Parameters are fixed for the run: declared read-only, and a set-parameters callback refuses
+the rest with the reason (:func:`uam_control.ros.params.refuse_changes`; docs/parameters.md).
 """
 from __future__ import annotations
 

@@ -53,6 +53,10 @@ TOPICS = {k: v[0] for k, v in TOPIC_TABLE.items()}
 TOPIC_TYPES = {k: v[1] for k, v in TOPIC_TABLE.items()}
 #: Every topic name of the stack.
 STACK_TOPIC_NAMES = frozenset(TOPICS.values())
+#: topic name -> the one node of a run that publishes it (every topic but /run_status). A
+#: node takes these topics from that publisher only: a second one matched during a run is a
+#: conflict (see :mod:`uam_control.ros.common`, "Loop integrity").
+TOPIC_PUBLISHER = {v[0]: v[3] for v in TOPIC_TABLE.values() if v[3] != 'any node'}
 
 
 def stack_topics() -> list[str]:
@@ -114,7 +118,19 @@ MODES = ('lockstep', 'realtime')
 MAX_AHEAD = 1000
 
 MESSAGE_ERROR_KINDS = ('non_finite', 'wrong_length', 'not_numbers', 'names', 'layout',
-                       'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid')
+                       'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid', 'conflict')
+
+# ----------------------------------------------------------------------------- isolation
+
+#: Prefix of the DDS partition of a run's stack topics (``uam-case``: one per run).
+PARTITION_PREFIX = 'uam_run_'
+
+
+def run_partition(run_id: str) -> str:
+    """The DDS partition of the run ``run_id`` (a random hex token of ``uam-case``)."""
+    if not run_id or not all(c in '0123456789abcdef' for c in run_id):
+        raise ValueError(f'run id {run_id!r}: must be lower-case hex digits')
+    return PARTITION_PREFIX + run_id
 
 # ----------------------------------------------------------------------------- status, exits
 
@@ -123,15 +139,18 @@ EXIT_OK = 0
 EXIT_ERROR = 1        # an error in this node (bad configuration, bad message, exception)
 EXIT_TIMEOUT = 3      # lockstep timeout: a peer is missing
 EXIT_ABORTED = 4      # another node reported a failure on /run_status
+EXIT_CONFLICT = 5     # a publisher that is not the run's own on a loop topic (lockstep)
 
-#: words on /run_status: ``ready <node>``, ``done``, ``failed <node>: <reason>``
+#: words on /run_status: ``ready <node>``, ``done``, ``failed <node>: <reason>``,
+#: ``conflict <node>: <what>`` (real time: a conflict the run goes on with, see common.py)
 STATUS_DONE = 'done'
 STATUS_FAILED = 'failed'
 STATUS_READY = 'ready'
+STATUS_CONFLICT = 'conflict'
 
 #: how a node ended, in its end record
 ENDED = {EXIT_OK: 'completed', EXIT_ERROR: 'error', EXIT_TIMEOUT: 'timeout',
-         EXIT_ABORTED: 'aborted'}
+         EXIT_ABORTED: 'aborted', EXIT_CONFLICT: 'conflict'}
 
 # ----------------------------------------------------------------------------- end record
 

@@ -9,9 +9,10 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from uam_control.ros.interface import (EXIT_ABORTED, EXIT_OK, EXIT_TIMEOUT,
-                                       PUBLISHER_DEPTH, QOS, STACK_TOPIC_NAMES, STATUS_DONE,
-                                       STATUS_FAILED, STATUS_READY, TOPICS, QosSpec)
+from uam_control.ros.interface import (EXIT_ABORTED, EXIT_CONFLICT, EXIT_OK, EXIT_TIMEOUT,
+                                       PUBLISHER_DEPTH, QOS, STACK_TOPIC_NAMES,
+                                       STATUS_CONFLICT, STATUS_DONE, STATUS_FAILED,
+                                       STATUS_READY, TOPIC_PUBLISHER, TOPICS, QosSpec)
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError, stamp_tick
 from uam_control.ros.params import declare_run_parameters
@@ -46,6 +47,31 @@ STOP = StopRequest()
 #: s an interrupted node waits for its last samples to be acknowledged (a peer killed
 #: mid-run is still matched and never acknowledges; the launcher ends the rest within 2 s)
 INTERRUPTED_ACK_WAIT = 0.1
+#: s between two looks at the ROS graph for publishers of the loop topics that are not
+#: the run's own (matched or not; see :meth:`RunNode.scan_publishers`)
+GRAPH_SCAN_PERIOD = 1.0
+#: the node names of a run (and of its recorder): the only subscribers a publisher waits to
+#: match before its node is ready (a listener of another partition never matches)
+RUN_NODE_NAMES = frozenset({'plant', 'planner', 'observer', 'controller'})
+
+
+#: the node name of an endpoint whose participant's node list has not come yet
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+#: graph looks a foreign publisher's node name is awaited before it is logged without one
+NAME_WAIT_SCANS = 3
+
+
+def gid_text(gid) -> str:
+    """A publisher's GID as rclpy prints it (``01.0f.78...``)."""
+    return '.'.join(format(int(x), '02x') for x in gid)
+
+
+def endpoint_text(info) -> str:
+    """``/ns/node (gid ...)`` of a TopicEndpointInfo."""
+    if info.node_name == UNKNOWN_NODE:
+        return f'a node not yet known to the graph (gid {gid_text(info.endpoint_gid)})'
+    ns = info.node_namespace.rstrip('/')
+    return f'{ns}/{info.node_name} (gid {gid_text(info.endpoint_gid)})'
 
 
 class RunNode(Node):
@@ -84,6 +110,14 @@ class RunNode(Node):
         #: whether the last samples were acknowledged at the end (None: not waited yet)
         self.acknowledged: bool | None = None
         self._clock_k = -1
+        #: loop topic -> its DDS subscription (see "Loop integrity" in common.py)
+        self.guarded: dict = {}
+        #: loop topic -> what the conflict on it was (the first time it was seen)
+        self.conflicts: dict[str, str] = {}
+        #: loop topic -> GIDs of the publishers that are not the run's own (seen in the graph)
+        self.foreign: dict[str, dict[str, str]] = {}
+        self._own_gids: dict[str, frozenset] = {}
+        self._graph_next = 0.0
         self._drop_clock_subscription()
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
@@ -118,8 +152,17 @@ class RunNode(Node):
     # -- bad messages ----------------------------------------------------------------------
     def subscribe(self, msg_type, topic: str, callback, qos_profile):
         """create_subscription whose callback's MessageError rejects the message
-        (:meth:`reject`) instead of ending the node."""
-        def guarded(msg, _cb=callback, _topic=topic):
+        (:meth:`reject`) instead of ending the node. On a loop topic (one the run's own
+        publisher only may publish, :data:`~uam_control.ros.interface.TOPIC_PUBLISHER`) a
+        message that comes while more than one publisher is matched is a conflict
+        (:meth:`conflict`), never used."""
+        cell = []
+
+        def guarded(msg, _cb=callback, _topic=topic, _cell=cell):
+            if _cell and _cell[0].get_publisher_count() > 1:
+                self.conflict(_topic, 'a message came while more than one publisher was '
+                                      'matched: it cannot be told whose it is')
+                return
             try:
                 _cb(msg)
             except MessageError as exc:
@@ -135,7 +178,84 @@ class RunNode(Node):
             # may exist, it needs the durability the bus does not have.)
             self.bus.add(topic, guarded, newest_only=getattr(qos_profile, 'depth', 0) == 1)
             return None
-        return self.create_subscription(msg_type, topic, guarded, qos_profile)
+        sub = self.create_subscription(msg_type, topic, guarded, qos_profile)
+        if sub.topic_name in TOPIC_PUBLISHER:
+            cell.append(sub)
+            self.guarded[sub.topic_name] = sub
+        return sub
+
+    # -- loop integrity --------------------------------------------------------------------
+    def publishers_text(self, topic: str) -> str:
+        """The publishers of ``topic`` the graph knows, for a message."""
+        infos = self.get_publishers_info_by_topic(topic)
+        return ', '.join(endpoint_text(i) for i in infos) or 'none known to the graph'
+
+    def conflict(self, topic: str, what: str) -> None:
+        """A publisher that is not the run's own is matched on the loop topic ``topic``.
+
+        Lockstep (:attr:`TickSync.conflict_ends_run`): the run fails with EXIT_CONFLICT,
+        naming the topic and its publishers. Real time: the run goes on; the conflict is
+        said once on /run_status (``conflict <node>: ...``) and logged, and every message
+        on the topic is rejected (kind ``conflict``) while it lasts: a plant without valid
+        commands goes to its safe torque (command watchdog)."""
+        if self.exit_code is not None:
+            return
+        sub = self.guarded.get(topic)
+        n = sub.get_publisher_count() if sub is not None else 0
+        owner = TOPIC_PUBLISHER.get(topic, 'one node')
+        if self.sync.conflict_ends_run or topic not in self.conflicts:
+            text = (f'conflict on {topic}: {n} publishers matched ({self.publishers_text(topic)}); '
+                    f"only the run's {owner} may publish it ({what})")
+        if self.sync.conflict_ends_run:
+            self.conflicts.setdefault(topic, text)
+            self.fail(EXIT_CONFLICT, text)
+            return
+        key = f'{topic} conflict'
+        if what.startswith('a message'):
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+        if topic not in self.conflicts:
+            self.conflicts[topic] = text
+            self.get_logger().error(text + '; its messages are rejected while it lasts')
+            self.status_pub.publish(String(data=f'{STATUS_CONFLICT} {self.get_name()}: {text}'))
+
+    def scan_publishers(self) -> None:
+        """Look at the graph's publishers of each loop topic: a matched second one is a
+        conflict (:meth:`conflict`); one that is not matched (of another partition: another
+        run, or a participant without this run's profile) is foreign: logged once with its
+        node name and GID and kept in :attr:`foreign` (the end record), harmless. The run's
+        own are those of the first look with a publisher matched at which the graph knows
+        no more than are matched, or as many of the owner's node name as are matched."""
+        for topic, sub in self.guarded.items():
+            matched = sub.get_publisher_count()
+            if matched > 1:
+                self.conflict(topic, f'{matched} publishers matched')
+            infos = self.get_publishers_info_by_topic(topic)
+            gids = {gid_text(i.endpoint_gid): i for i in infos}
+            own = self._own_gids.get(topic)
+            if own is None:      # which are the run's own: known once they are matched
+                if matched == 0:
+                    continue
+                if len(infos) == matched:
+                    own = frozenset(gids)
+                else:            # more known than matched: the owner's by name, if that tells
+                    named = [g for g, i in gids.items() if i.node_name == TOPIC_PUBLISHER[topic]]
+                    if len(named) != matched:
+                        continue
+                    own = frozenset(named)
+                self._own_gids[topic] = own
+            seen = self.foreign.setdefault(topic, {})
+            waits = self.__dict__.setdefault('_name_waits', {})
+            for gid, info in gids.items():
+                if gid in own or gid in seen:
+                    continue
+                if info.node_name == UNKNOWN_NODE and waits.get(gid, 0) < NAME_WAIT_SCANS:
+                    waits[gid] = waits.get(gid, 0) + 1    # (its name comes a little later)
+                    continue
+                seen[gid] = endpoint_text(info) + (' (matched)' if matched > 1 else '')
+                self.get_logger().warning(
+                    f'{topic}: a publisher that is not this run\'s own: {seen[gid]}; '
+                    + (f'{matched} matched' if matched > 1 else
+                       'not matched (another partition: it cannot reach this run)'))
 
     def new_tick(self, stamp, topic: str, last_k: int) -> int | None:
         """The tick of a message on ``topic`` that a node whose last computed tick is
@@ -221,7 +341,7 @@ class RunNode(Node):
                 problems.append(f"the recorder ({self.run['recorder_node']}) does not record "
                                 f"{', '.join(miss)} yet")
         for p in pubs:
-            known = len(self.get_subscriptions_info_by_topic(p.topic_name))
+            known = self.run_subscriptions(p.topic_name)
             matched = p.get_subscription_count()
             if matched < known:
                 problems.append(f'{p.topic_name}: {matched} of {known} subscriptions matched')
@@ -230,6 +350,27 @@ class RunNode(Node):
                     and sub.get_publisher_count() == 0:
                 problems.append(f'no publisher of {sub.topic_name} matched')
         return problems
+
+    def run_subscriptions(self, topic: str) -> int:
+        """How many subscriptions of the run's nodes (and recorder) the graph shows on
+        ``topic``: what this node's publisher must have matched before it is ready.
+
+        Only nodes of the run's names count (a listener outside the run's partition never
+        matches). Another run's nodes of the same names on the domain (their own partition:
+        they never match either) are told apart by their participants (the first 12 bytes
+        of a GID): per node name the fewest subscriptions of any one participant count."""
+        run_nodes = RUN_NODE_NAMES | {self.run['recorder_node']}
+        per_name: dict[str, dict[bytes, int]] = {}
+        for i in self.get_subscriptions_info_by_topic(topic):
+            if i.node_name in run_nodes:
+                part = bytes(i.endpoint_gid[:12])
+                seen = per_name.setdefault(i.node_name, {})
+                seen[part] = seen.get(part, 0) + 1
+        if any(len(v) > 1 for v in per_name.values()):
+            self.log_once(f'other-run {topic}', f'{topic}: nodes of another run on this domain '
+                          '(the same node names in other processes): '
+                          + ', '.join(n for n, v in per_name.items() if len(v) > 1))
+        return sum(min(v.values()) for v in per_name.values())
 
     def peers_missing(self) -> list[str]:
         """Nodes whose ``ready`` this node waits for and has not had (the plant's)."""
@@ -302,10 +443,19 @@ class RunNode(Node):
         self.status_pub.publish(String(data=f'{STATUS_FAILED} {self.get_name()}: {message}'))
 
     def check(self, now: float) -> None:
-        """Readiness and time limits (wall clock); called by the spin loop."""
+        """Readiness, loop integrity and time limits (wall clock); called by the spin loop."""
         self._sim_clock()
         if self.exit_code is not None:
             return
+        if self.guarded:
+            for topic, sub in self.guarded.items():   # (0.8 us a look)
+                if sub.get_publisher_count() > 1:
+                    self.conflict(topic, 'a second publisher was matched')
+            if now >= self._graph_next:
+                self._graph_next = now + GRAPH_SCAN_PERIOD
+                self.scan_publishers()
+            if self.exit_code is not None:
+                return
         if not self.ready and not self.started:   # (once the run is on, it no longer matters)
             self.poll_ready(now)
         if not self.started:

@@ -50,7 +50,7 @@ def declare_config(node: Node, sections: Sequence[str]):
     profile = node.declare_parameter(
         'profile', 'tuned', ParameterDescriptor(
             description='gain profile whose shipped defaults the parameters start from: '
-                        'tuned, paper or none (config/uam.yaml alone)')).value
+                        'tuned, paper or none (config/uam.yaml alone)', read_only=True)).value
     base = load_config(profile=None if profile in ('none', '') else profile)
     flat = flatten(to_dict(base))
     for key in sorted(flat):
@@ -58,15 +58,44 @@ def declare_config(node: Node, sections: Sequence[str]):
             continue
         unit, desc = _UNITS.get(key, ('', ''))
         descriptor = ParameterDescriptor(description=f'{desc} [{unit}]' if unit else desc,
-                                         dynamic_typing=True)
+                                         dynamic_typing=True, read_only=True)
         flat[key] = _plain(node.declare_parameter(key, flat[key], descriptor).value)
     return from_dict(unflatten(flat))
 
 
 def declare(node: Node, name: str, default, description: str):
-    """Declare one run-level parameter and return its value."""
-    descriptor = ParameterDescriptor(description=description, dynamic_typing=True)
+    """Declare one run-level parameter (read-only, see :func:`refuse_changes`) and return
+    its value."""
+    descriptor = ParameterDescriptor(description=description, dynamic_typing=True,
+                                     read_only=True)
     return _plain(node.declare_parameter(name, default, descriptor).value)
+
+
+#: why a node refuses every parameter change (docs/parameters.md, "Changes at run time")
+REFUSAL = ('fixed for the run: a run is what its configuration says (recorded at the start, '
+           'reproduced from it); set it in a params file or with -p and start a new run')
+
+
+def refuse_changes(node: Node) -> None:
+    """Refuse every parameter change on ``node`` once it runs, with the reason named.
+
+    Every parameter of the stack is declared read-only (``ros2 param describe`` says so, and
+    rclpy refuses a set with "Trying to set a read-only parameter"); this callback refuses
+    the rest too (``use_sim_time``, which rclpy declares itself), naming the parameter:
+    ``ros2 param set /controller use_sim_time false`` answers "Setting parameter failed:
+    use_sim_time: fixed for the run ...". The refusals are counted in ``node.refused``.
+    """
+    from rcl_interfaces.msg import SetParametersResult
+    node.refused = {}
+
+    def refuse(params):
+        names = [p.name for p in params]
+        for n in names:
+            node.refused[n] = node.refused.get(n, 0) + 1
+        node.get_logger().warning(f'refused a change of {", ".join(names)}: {REFUSAL}')
+        return SetParametersResult(successful=False,
+                                   reason=f'{", ".join(names)}: {REFUSAL}')
+    node.add_on_set_parameters_callback(refuse)
 
 
 def declare_run_parameters(node: Node) -> dict[str, Any]:

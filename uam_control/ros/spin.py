@@ -37,8 +37,11 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     The result is the first failing node's code, else 0. Raises KeyboardInterrupt through.
     """
     import rclpy
+    from uam_control.ros.params import refuse_changes
     executor = executor or make_executor()
     for n in nodes:
+        if hasattr(n, 'add_on_set_parameters_callback'):
+            refuse_changes(n)  # (after every declaration: rclpy runs it on declarations too)
         executor.add_node(n)
     next_check = 0.0
     failed_at = None
@@ -218,7 +221,11 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
         out.append({'node': n.get_name(), 'exit_code': c, 'ended': ended,
                     'reason': n.reason or ('interrupted' if interrupted and c is None else ''),
                     'published': dict(n.publish_counts), 'rejected': dict(n.rejected),
-                    'acknowledged': getattr(n, 'acknowledged', None), **n.end_info()})
+                    'acknowledged': getattr(n, 'acknowledged', None),
+                    'conflicts': dict(n.conflicts),
+                    'parameters_refused': dict(getattr(n, 'refused', {})),
+                    'foreign_publishers': {t: sorted(v.values()) for t, v in n.foreign.items() if v},
+                    **n.end_info()})
     if error:
         ended = 'error'
     elif interrupted:

@@ -79,6 +79,9 @@ class TickSync:
     older_is_fault = False
     #: ticks ahead of the last computed one beyond which a stamp is a fault (None: none)
     max_ahead: int | None = None
+    #: a publisher that is not the run's own on a loop topic ends the run (else the run
+    #: goes on, rejecting that topic's messages while it lasts; RunNode.conflict)
+    conflict_ends_run = False
 
     def __init__(self):
         #: Realtime: the newest value of each held input
@@ -112,6 +115,7 @@ class Lockstep(TickSync):
     resends = True
     older_is_fault = True
     max_ahead = MAX_AHEAD
+    conflict_ends_run = True
 
     def next(self, buf, last_k, held=(), first_without=()):
         if last_k >= 0:

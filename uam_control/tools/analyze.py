@@ -74,6 +74,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from uam_control import mcap_io
+from uam_control.ros.interface import STATUS_CONFLICT
 
 CASES = ('case1', 'case2')
 METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
@@ -478,6 +479,10 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
             f'{t} {n}' for t, n in sorted(col.duplicates.items())))
 
     run = _run_figures(session, col, ticks, dt, realtime, M)
+    # real time: a conflict the run went on with (a publisher not the run's own matched)
+    conflicts = [x for x in col.run_status if x.startswith(STATUS_CONFLICT + ' ')]
+    run['conflicts'] = conflicts
+    warnings += [f'{x} (the run went on)' for x in conflicts]
     ends = [x for x in col.run_status if x == 'done' or x.startswith('failed')]
     run.update(ticks=M, expected_ticks=expected, cut_short=bool(reasons),
                run_status=end['run_status'] if 'run_status' in end else

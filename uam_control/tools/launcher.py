@@ -36,14 +36,16 @@ import os
 import signal
 import site
 import subprocess
+import secrets
 import sys
 import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, config_dir, load_config, profile_path
-from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_ERROR, EXIT_OK,
-                                       EXIT_TIMEOUT, MODES, read_end_record)
+from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_CONFLICT,
+                                       EXIT_ERROR, EXIT_OK, EXIT_TIMEOUT, MODES, STACK_TOPIC_NAMES,
+                                       read_end_record, run_partition)
 
 PROCESSES = ('separate', 'composed')
 RECORDER_MODULE = 'uam_control.ros.recorder'
@@ -76,14 +78,37 @@ def _die_with_launcher():
     return setup
 
 
-#: Fast DDS participant announcements of a run (FASTRTPS_DEFAULT_PROFILES_FILE, unless the
-#: environment gives a profile of its own): 10 at 0.1 s, then every 0.5 s instead of Fast
-#: DDS's 5 and 3 s. Nodes started at once miss each other's first announcements on this
-#: loaded machine, and an endpoint matched only at the next announcement held tick 0 back by
-#: 2-3 s. Discovery and transports otherwise stay as ROS_AUTOMATIC_DISCOVERY_RANGE makes
-#: them (LOCALHOST: checked, no packet on the external interface).
+#: Fast DDS profile of a run (FASTRTPS_DEFAULT_PROFILES_FILE, unless the environment gives
+#: a profile of its own), :func:`fastdds_profile`:
+#:
+#: * participant announcements 10 at 0.1 s, then every 0.5 s instead of Fast DDS's 5 and 3
+#:   s. Nodes started at once miss each other's first announcements on this loaded machine,
+#:   and an endpoint matched only at the next announcement held tick 0 back by 2-3 s.
+#:   Discovery and transports otherwise stay as ROS_AUTOMATIC_DISCOVERY_RANGE makes them
+#:   (LOCALHOST: checked, no packet on the external interface);
+#: * every stack topic, its writers and its readers, in a DDS partition of the run's own
+#:   (:func:`uam_control.ros.interface.run_partition` of a random token of this launcher
+#:   process, so one process's runs, which never overlap, share it): a publisher or a
+#:   listener without this profile (``ros2 topic pub`` from another shell, another run, a
+#:   replay, a second controller) is never matched with the run's endpoints. The graph
+#:   still shows it; the nodes log it as foreign (docs/decisions.md, "Loop integrity").
+#:   Services, /parameter_events and /rosout stay in the default partition.
 FASTDDS_PROFILES_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
-FAST_DISCOVERY_XML = """<?xml version="1.0" encoding="UTF-8"?>
+#: The run token of this launcher process (its partition's name).
+RUN_TOKEN = secrets.token_hex(8)
+
+
+def fastdds_profile(partition: str | None) -> str:
+    """The Fast DDS XML profile of a run (see above); ``partition`` None: none."""
+    endpoints = ''
+    if partition is not None:
+        for topic in sorted(STACK_TOPIC_NAMES):
+            for kind in ('data_writer', 'data_reader'):
+                endpoints += (f'    <{kind} profile_name="{topic}">\n'
+                              f'      <qos><partition><names><name>{partition}</name></names>'
+                              f'</partition></qos>\n'
+                              f'    </{kind}>\n')
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <participant profile_name="uam_fast_discovery" is_default_profile="true">
@@ -99,14 +124,16 @@ FAST_DISCOVERY_XML = """<?xml version="1.0" encoding="UTF-8"?>
         </builtin>
       </rtps>
     </participant>
-  </profiles>
+{endpoints}  </profiles>
 </dds>
 """
 
 
 EXIT_MEANING = {EXIT_ERROR: f'failed (exit {EXIT_ERROR}: an error)',
                 EXIT_TIMEOUT: f'timed out (exit {EXIT_TIMEOUT}: a peer is missing)',
-                EXIT_ABORTED: f'aborted (exit {EXIT_ABORTED}: another node failed)'}
+                EXIT_ABORTED: f'aborted (exit {EXIT_ABORTED}: another node failed)',
+                EXIT_CONFLICT: f'ended the run on a conflict (exit {EXIT_CONFLICT}: a publisher '
+                               "that is not the run's own)"}
 
 
 class RunError(RuntimeError):
@@ -192,10 +219,13 @@ class _Monitor:
         except ImportError as exc:
             print(f'uam-case: no progress display ({exc})', file=sys.stderr)
             return
-        saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')}
-        try:  # the monitor's participant gets the same isolation as the nodes
+        saved = {k: os.environ.get(k) for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID',
+                                                FASTDDS_PROFILES_VARIABLE)}
+        try:  # the monitor's participant gets the same isolation as the nodes (the profile:
+            # when it is the first of this process; Fast DDS reads it once a process)
             for k in saved:
-                os.environ[k] = env[k]
+                if env.get(k):
+                    os.environ[k] = env[k]
             self.ctx = Context()
             rclpy.init(context=self.ctx, domain_id=int(env['ROS_DOMAIN_ID']),
                        signal_handler_options=SignalHandlerOptions.NO)
@@ -343,6 +373,28 @@ def published_counts(paths: Sequence[Path]) -> dict[str, int]:
             for topic, n in (node.get('published') or {}).items():
                 total[topic] = total.get(topic, 0) + int(n)
     return dict(sorted(total.items()))
+
+
+def integrity_report(paths: Sequence[Path]) -> dict[str, dict]:
+    """What the nodes of a run saw of publishers that are not the run's own, from their
+    end records: ``conflicts`` (topic -> the first conflict seen, real time: the run went
+    on; topic -> node -> what it saw), ``foreign_publishers`` (topic -> the node and GID of
+    each, ``(matched)`` when it was) and
+    ``parameters_refused`` (node -> {parameter: refusals})."""
+    conflicts: dict[str, dict[str, str]] = {}
+    foreign: dict[str, list[str]] = {}
+    refused: dict[str, dict[str, int]] = {}
+    for path in paths:
+        for node in (read_end_record(path) or {}).get('nodes', ()):
+            for topic, text in (node.get('conflicts') or {}).items():
+                conflicts.setdefault(topic, {})[node.get('node')] = text
+            for topic, who in (node.get('foreign_publishers') or {}).items():
+                have = foreign.setdefault(topic, [])
+                have.extend(w for w in who if w not in have)
+            if node.get('parameters_refused'):
+                refused[node.get('node')] = dict(node['parameters_refused'])
+    return {'conflicts': conflicts, 'foreign_publishers': dict(sorted(foreign.items())),
+            'parameters_refused': refused}
 
 
 def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
@@ -501,9 +553,11 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     for stale in log_dir.glob('*.*'):
         stale.unlink(missing_ok=True)
     env = run_environment(env, domain_id, run_dir / 'ros_log')
+    partition = None
     if not env.get(FASTDDS_PROFILES_VARIABLE):
-        xml = run_dir / 'fastdds_discovery.xml'
-        xml.write_text(FAST_DISCOVERY_XML)
+        partition = run_partition(RUN_TOKEN)
+        xml = run_dir / 'fastdds.xml'
+        xml.write_text(fastdds_profile(partition))
         env[FASTDDS_PROFILES_VARIABLE] = str(xml)
     if processes == 'composed':
         names = ['composed']
@@ -529,13 +583,17 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     label = f'{case}/{controller} ({mode}, {processes})'
     commands = {n: node_argv(NODE_MODULES[n], ros_args + [
         '-p', f"{END_RECORD_PARAMETER}:='{end_record_path(log_dir, n)}'"], python) for n in names}
-    iso = ' '.join(f'{k}={env[k]}' for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID'))
+    iso = ' '.join(f'{k}={env[k]}' for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
+                   + ((FASTDDS_PROFILES_VARIABLE,) if partition else ()))
     (run_dir / 'commands.txt').write_text(f'# environment: {iso}\n' + ''.join(
         f'{n}: ' + ' '.join(commands[n]) + '\n' for n in names)
         + 'recorder: ' + ' '.join(rec_cmd) + '\n')
     if progress:
         print(f'uam-case: {label}, {duration:g} s, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, '
-              f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}', file=sys.stderr)
+              f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}'
+              + (f', partition {partition} (to watch it: export ROS_DOMAIN_ID='
+                 f'{env["ROS_DOMAIN_ID"]} {FASTDDS_PROFILES_VARIABLE}={env[FASTDDS_PROFILES_VARIABLE]})'
+                 if partition else ''), file=sys.stderr)
 
     procs: dict[str, subprocess.Popen] = {}
     rec: subprocess.Popen | None = None
@@ -606,10 +664,18 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
         if failed:
             # the first to fail is the culprit, except a node that only reports another's
             # failure (and the recorder gone makes no node fail: it is the culprit then)
-            time.sleep(0.3)
-            for n, p in procs.items():
-                if p.poll() is not None and all(n != e[0] for e in exits):
-                    exits.append((n, p.returncode))
+            # (a node that relays another's failure (4) often exits first: the culprit
+            # lingers 2 s for the others to hear it, so wait for it a little longer)
+            wait_until = time.monotonic() + (3.0 if all(rc == EXIT_ABORTED for _, rc in failed)
+                                             else 0.3)
+            while True:
+                time.sleep(0.05)
+                for n, p in procs.items():
+                    if p.poll() is not None and all(n != e[0] for e in exits):
+                        exits.append((n, p.returncode))
+                if time.monotonic() > wait_until or len(exits) == len(procs) or \
+                        any(rc not in (0, EXIT_ABORTED) for _, rc in exits):
+                    break
             primary = [(n, rc) for n, rc in exits if n == 'recorder'] or \
                 [(n, rc) for n, rc in exits if rc not in (0, 4)] or failed
             name, rc = primary[0]
@@ -668,11 +734,30 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
         raise RunError(f'{label}: the recorder lost messages (topic: published, recorded): '
                        + ', '.join(f'{t}: {n}, {r}' for t, (n, r) in lost.items())
                        + f'\n  recording: {recording}', 'recorder')
+    integrity = integrity_report([end_record_path(log_dir, n) for n in names])
+    alien = {t: (published.get(t, 0), r) for t, r in analysis.counts.items()
+             if t in STACK_TOPIC_NAMES and r > published.get(t, 0)}
+    if alien:
+        text = ('the recording holds messages that no node of the run published (topic: '
+                'published, recorded): ' + ', '.join(f'{t}: {n}, {r}' for t, (n, r) in alien.items()))
+        if not integrity['conflicts']:   # (a conflict the run went on with says why)
+            raise RunError(f'{label}: {text}; a publisher outside the run reached it\n'
+                           f'  recording: {recording}', 'recorder')
+        print(f'uam-case: {label}: {text} (the conflict below)', file=sys.stderr)
+    integrity['alien_messages'] = {t: r - n for t, (n, r) in alien.items()}
+    for topic, seen in integrity['conflicts'].items():
+        for node, text in seen.items():
+            print(f'uam-case: {label}: CONFLICT (the run went on, real time): {node}: {text}',
+                  file=sys.stderr)
+    for topic, who in integrity['foreign_publishers'].items():
+        print(f"uam-case: {label}: {topic}: publishers that are not the run's own: "
+              f'{"; ".join(who)}', file=sys.stderr)
     if analysis.metrics_error:
         print(f'uam-case: {label}: no metrics: {analysis.metrics_error}', file=sys.stderr)
     row = {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
            'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
            'published': published, 'recorded': analysis.counts,
+           'partition': partition, **integrity,
            'launcher_wall_time': wall}
     (run_dir / 'metrics.json').write_text(json.dumps(row, indent=2, default=float) + '\n')
     return {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
@@ -680,7 +765,7 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
             'logs': {n: log_dir / f'{n}.err' for n in names + ['recorder']},
             'exit_codes': exit_codes, 'analysis': analysis, 'result': analysis.result,
             'meta': analysis.run, 'metrics': analysis.metrics, 'published': published,
-            'recorded': analysis.counts, 'wall': wall}
+            'recorded': analysis.counts, 'wall': wall, 'partition': partition, **integrity}
 
 
 # ----------------------------------------------------------------------------- report

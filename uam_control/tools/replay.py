@@ -1,6 +1,16 @@
 """uam-replay: republish a recorded session with its recorded timing.
 
-``uam-replay FILE.mcap [--rate X] [--topics T ...] [--loop] [--clock | --no-clock]``
+``uam-replay FILE.mcap [--rate X] [--topics T ...] [--loop] [--clock | --no-clock]
+[--namespace NS | --live]``
+
+Names: by default every topic goes out under the namespace ``/replay`` (``/joint_states``
+as ``/replay/joint_states``, /clock as ``/replay/clock``), so that a replay cannot drive a
+live run by accident (a recorded /effort_command on /effort_command would be a second
+controller to a plant on the same domain; see docs/decisions.md, "Loop integrity").
+``--namespace NS`` picks another namespace; ``--live`` publishes on the recorded names, for
+deliberate use (feeding a tool that listens there). A run started by ``uam-case`` is out of
+reach either way (its topics are in a DDS partition of its own); nodes started by hand on
+the same domain end a lockstep run on the conflict.
 
 Messages go out in log_time order, message i at ``start + (log_time_i - log_time_0) / rate``
 on the wall clock, as the recorded CDR bytes (raw publishers: nothing is deserialized),
@@ -36,6 +46,8 @@ from uam_control import mcap_io
 from uam_control.stop import StopRequest
 
 CLOCK_TOPIC = '/clock'
+#: where a replay publishes unless told otherwise (``--namespace``, ``--live``)
+DEFAULT_NAMESPACE = '/replay'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 
 
@@ -68,7 +80,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--qos-depth', type=int, default=1000, metavar='N',
                    help='keep_last depth of the publishers (default 1000)')
     p.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
+    names = p.add_mutually_exclusive_group()
+    names.add_argument('--namespace', default=DEFAULT_NAMESPACE, metavar='NS',
+                       help=f'publish every topic under NS (default {DEFAULT_NAMESPACE}: a replay '
+                            'never drives a live run by accident)')
+    names.add_argument('--live', action='store_true',
+                       help='publish on the recorded topic names (deliberate use: a node of a '
+                            'run on this domain would take these messages as its inputs)')
     return p
+
+
+def out_name(topic: str, args) -> str:
+    """The name ``topic`` is replayed on: itself with ``--live``, else under the namespace."""
+    if args.live:
+        return topic
+    return args.namespace.rstrip('/') + topic
 
 
 @dataclass
@@ -135,10 +161,10 @@ def replay(node, args, info: mcap_io.RecordingInfo, stop: StopRequest) -> dict[s
     for t in chosen:
         typ = topics[t]
         qos = replay_qos(profiles.get(t, []), args.qos_depth)
-        outs[t] = _Out(t, typ, node.create_publisher(msg_class(typ), t, qos))
+        outs[t] = _Out(t, typ, node.create_publisher(msg_class(typ), out_name(t, args), qos))
     synth_clock = None
     if args.clock == 'on' and CLOCK_TOPIC not in topics:
-        synth_clock = node.create_publisher(msg_class(CLOCK_TYPE), CLOCK_TOPIC,
+        synth_clock = node.create_publisher(msg_class(CLOCK_TYPE), out_name(CLOCK_TOPIC, args),
                                             replay_qos([], args.qos_depth))
     all_pubs = [o.pub for o in outs.values()] + ([synth_clock] if synth_clock else [])
 
@@ -206,6 +232,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.qos_depth < 1:
         print('uam-replay: --qos-depth must be >= 1', file=sys.stderr)
         return 2
+    if not args.live:
+        from rclpy.validate_namespace import validate_namespace
+        from rclpy.exceptions import InvalidNamespaceException
+        try:
+            validate_namespace(args.namespace)
+        except InvalidNamespaceException as exc:
+            print(f'uam-replay: --namespace {args.namespace!r}: {exc}', file=sys.stderr)
+            return 2
+        if args.namespace.rstrip('/') == '':
+            print("uam-replay: --namespace '/': that is --live (say so)", file=sys.stderr)
+            return 2
     try:
         info = mcap_io.scan(args.file)
     except (OSError, mcap_io.McapError) as exc:
@@ -223,6 +260,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'uam-replay: {args.file} is marked cut_short (a recovered recording); '
               f'replaying its {total} messages', file=sys.stderr)
 
+    if not args.quiet:
+        print('uam-replay: publishing on the recorded names (--live)' if args.live else
+              f'uam-replay: publishing under {args.namespace.rstrip("/")}/ (--live: on the '
+              'recorded names)', file=sys.stderr)
     stop = StopRequest()
     saved = stop.install()   # restored at the end (main() called from a Python program)
     import rclpy

@@ -320,6 +320,11 @@ class PlantNode(RunNode):
             raise MessageError(f'{topic}: command stamped tick {kc}, an earlier tick than the '
                                f'awaited {self.k} and never answered before (out of order)',
                                'stamp_stale')
+        if kc < self.k and self.cmd_seen[kc] and not self.sync.paced and \
+                not np.array_equal(tau, self.log['tau'][kc]):
+            self.conflict(topic, f'two different commands for tick {kc}: '
+                                 f'{self.log["tau"][kc].tolist()} applied, {tau.tolist()} now')
+            return
         self.touch()
         self.cmd_seen[kc] = True
         if np.isnan(self.log['cmd_latency'][kc]):
