@@ -1,6 +1,7 @@
 """uam-analyze: metrics, tables and figures of recorded sessions, from the recordings alone.
 
-``uam-analyze FILE.mcap... [--out DIR] [--no-plots]``
+``uam-analyze FILE.mcap... [--out DIR] [--no-plots] [--animate [--fps N]
+[--animation-format gif|mp4|html] [--max-frames N]]``
 
 Each FILE is a session recorded by ``uam-case`` (its recorder: ``uam_control.ros.recorder``).
 Nothing but the file is read: the session description (the ``uam_session`` record: case,
@@ -50,8 +51,10 @@ Writes to ``--out`` (default ``results/uam-analyze``): ``metrics.md``, ``metrics
 the run's speed and real-time figures, every metric), the paper's figures per case
 (``figures/``, :func:`uam_control.plots.plot_case` with every controller of the case) and,
 when case 2 was recorded with all three controllers, the comparison with the paper
-(``reduction.md``, ``reduction.json``). Prints the tables, what was cut short and the time
-taken.
+(``reduction.md``, ``reduction.json``). With ``--animate``, an animation per session
+(``animations/<case>_<controller>.gif``, :func:`write_animations`: the arm, the target and
+its tether, X_d, X_r, X and F_e, drawn with the session's own parameters). Prints the
+tables, what was cut short and the time taken.
 
 Exit status: 0 done; 2 bad input (a file that is missing, not an MCAP file, or not a
 session of this stack, or without one complete tick), with one message per such file and
@@ -646,6 +649,55 @@ def describe(a: SessionAnalysis) -> str:
     return '\n'.join(lines)
 
 
+# ----------------------------------------------------------------------------- animation
+
+def write_animations(analyses: Sequence[SessionAnalysis], out: str | os.PathLike, *,
+                     fmt: str = 'gif', fps: float | None = None, max_frames: int | None = None,
+                     prog: str = 'uam-analyze', log=None) -> list[Path]:
+    """Write OUT/animations/<case>_<controller>.<fmt>, one per session
+    (:mod:`uam_control.animation`), from the recording alone: the run rebuilt by
+    :func:`load_session` and the arm, grasp and tether parameters recorded in the session
+    (not the installed defaults). Twins (the same case and controller twice) get the run's
+    folder or file name appended. Progress and one line per file go to ``log`` (default
+    stderr); return the files written. Raises :class:`uam_control.animation.AnimationError`
+    (an unknown format, mp4 without ffmpeg)."""
+    from uam_control import animation
+    from uam_control.metrics import CONTROLLER_LABELS
+
+    log = log or (lambda text: print(text, file=sys.stderr, flush=True))
+    fps = animation.DEFAULT_FPS if fps is None else fps
+    max_frames = animation.DEFAULT_MAX_FRAMES if max_frames is None else max_frames
+    folder = Path(out) / 'animations'
+    names: list[str] = []
+    for a in analyses:
+        name = f'{a.case}_{a.controller}'
+        if sum(1 for b in analyses if (b.case, b.controller) == (a.case, a.controller)) > 1:
+            name += '_' + (a.path.parent.name if a.path.stem == 'session' else a.path.stem)
+        while name in names:
+            name += '_'
+        names.append(name)
+    written = []
+    for n, (a, name) in enumerate(zip(analyses, names)):
+        cfg = _session_config(a.path, a.session)
+        title = (f'{a.case} / {CONTROLLER_LABELS.get(a.controller, a.controller)} '
+                 f'({a.run.get("mode")}, {a.run.get("processes")})'
+                 + (', cut short' if a.cut_short else ''))
+        scene = animation.scene_from_result(a.result, cfg, title=title)
+        last = [time.perf_counter()]
+
+        def progress(done, total, name=name):
+            if time.perf_counter() - last[0] > 3.0 and done < total:
+                last[0] = time.perf_counter()
+                log(f'{prog}: animation {name}: {done}/{total} frames')
+        info = animation.write_animation(scene, folder / f'{name}.{fmt}', fmt=fmt, fps=fps,
+                                         max_frames=max_frames, progress=progress)
+        log(f'{prog}: animation {n + 1}/{len(analyses)} {info.path}: {info.frames} frames at '
+            f'{info.fps:g} fps ({scene.t[-1] - scene.t[0]:.2f} s simulated), '
+            f'written in {info.seconds:.2f} s')
+        written.append(info.path)
+    return written
+
+
 # ----------------------------------------------------------------------------- CLI
 
 def build_parser() -> argparse.ArgumentParser:
@@ -657,7 +709,63 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default='results/uam-analyze', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--no-plots', action='store_true', help='skip the figures')
+    add_animation_arguments(p, default_on=False)
     return p
+
+
+def add_animation_arguments(p: argparse.ArgumentParser, default_on: bool) -> None:
+    """The animation options of uam-analyze (off unless asked) and uam-case (on)."""
+    from uam_control import animation
+    g = p.add_argument_group('animation (uam_control.animation, written to OUT/animations/)')
+    if default_on:
+        g.add_argument('--animate', action=argparse.BooleanOptionalAction, default=None,
+                       help='an animation of each run (default: on, but off with --no-plots '
+                            'unless an option below is given)')
+    else:
+        g.add_argument('--animate', action='store_true', default=None,
+                       help='an animation of each session (implied by the options below)')
+    g.add_argument('--fps', '--animation-fps', dest='animation_fps', type=_positive_float,
+                   metavar='N', help=f'frames per second of simulated time (default: '
+                                     f'{animation.DEFAULT_FPS:g}; played at real time)')
+    g.add_argument('--animation-format', choices=animation.FORMATS, metavar='FMT',
+                   help='gif (default), mp4 (needs ffmpeg) or html')
+    g.add_argument('--max-frames', dest='animation_max_frames', type=_positive_int, metavar='N',
+                   help=f'at most N frames, evenly over the run (default: '
+                        f'{animation.DEFAULT_MAX_FRAMES})')
+
+
+def animation_requested(args: argparse.Namespace, default: bool = False) -> bool:
+    """--animate (--no-animate: no), else whether an animation option was given, else
+    ``default`` (uam-case: on unless --no-plots)."""
+    if args.animate is not None:
+        return bool(args.animate)
+    given = (args.animation_format, args.animation_fps, args.animation_max_frames)
+    return any(v is not None for v in given) or default
+
+
+def animation_problem(args: argparse.Namespace, default: bool = False) -> str | None:
+    """Why the animation asked for cannot be written (mp4 without ffmpeg), else None."""
+    if animation_requested(args, default) and args.animation_format == 'mp4':
+        from uam_control.animation import ffmpeg_available
+        if not ffmpeg_available():
+            return '--animation-format mp4 needs ffmpeg on PATH (not found here): use gif or html'
+    return None
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r} is not a number') from None
+    if not (v > 0 and v < float('inf')):
+        raise argparse.ArgumentTypeError(f'{text!r}: must be > 0')
+    return v
+
+
+def _positive_int(text: str) -> int:
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f'{text!r}: must be an integer >= 1')
+    return int(text)
 
 
 def session_files(paths: Sequence[str | os.PathLike]) -> list[Path]:
@@ -678,6 +786,11 @@ def session_files(paths: Sequence[str | os.PathLike]) -> list[Path]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    animate = animation_requested(args)
+    fmt = args.animation_format or 'gif'
+    if animation_problem(args):
+        print(f'uam-analyze: {animation_problem(args)}', file=sys.stderr)
+        return 2
     t0 = time.perf_counter()
     analyses, bad = [], []
     try:
@@ -699,10 +812,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(describe(a), file=sys.stderr)
     text = write_report(analyses, args.out, plots=not args.no_plots)
     print(text)
+    if animate:
+        write_animations(analyses, args.out, fmt=fmt, fps=args.animation_fps,
+                         max_frames=args.animation_max_frames)
     total = time.perf_counter() - t0
     print(f'uam-analyze: {len(analyses)} session(s) read in {t_read:.2f} s, report '
-          f'{"" if args.no_plots else "and figures "}in {total - t_read:.2f} s; results in '
-          f'{Path(args.out).resolve()}', file=sys.stderr)
+          f'{"" if args.no_plots else "and figures "}{"and animations " if animate else ""}'
+          f'in {total - t_read:.2f} s; results in {Path(args.out).resolve()}', file=sys.stderr)
     cut = [a for a in analyses if a.cut_short]
     if cut:
         print(f'uam-analyze: {len(cut)} session(s) cut short: '

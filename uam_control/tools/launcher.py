@@ -19,9 +19,11 @@ sequential; the first failure (a node or the recorder that exits non-zero, is ki
 times out, or the recording of a completed run that is incomplete) stops the batch, and
 the launcher exits 1 naming it (the recording of the failed run stays, cut short). At the
 end it writes, from the recordings, ``OUT/metrics.{md,csv,json}``, the figures of each
-case (``OUT/figures``) and, when all three controllers ran case 2, the comparison with the
-paper (``OUT/reduction.{md,json}``), and prints the tables. SIGINT or SIGTERM ends
-everything the same way (exit 130); the recording is then finished, marked cut short.
+case (``OUT/figures``), an animation of each run (``OUT/animations/<case>_<controller>.gif``;
+``--no-animate``, or ``--no-plots`` alone, skips it) and, when all three controllers ran
+case 2, the comparison with the paper (``OUT/reduction.{md,json}``), and prints the
+tables. SIGINT or SIGTERM ends everything the same way (exit 130); the recording is then
+finished, marked cut short.
 
 Without arguments: both cases, all three controllers, separate processes, lockstep.
 ROS isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, and a
@@ -733,6 +735,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--domain-id', type=_domain, metavar='N', help='ROS_DOMAIN_ID of the nodes')
     p.add_argument('--no-plots', action='store_true', help='skip the figures')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
+    from uam_control.tools.analyze import add_animation_arguments
+    add_animation_arguments(p, default_on=True)
     return p
 
 
@@ -750,6 +754,10 @@ def main(argv=None) -> int:
         if not Path(f).is_file():
             print(f'uam-case: --params-file {f}: no such file', file=sys.stderr)
             return 2
+    from uam_control.tools.analyze import animation_problem
+    if animation_problem(args, default=not args.no_plots):
+        print(f'uam-case: {animation_problem(args, default=not args.no_plots)}', file=sys.stderr)
+        return 2
     results = []
     t0 = time.monotonic()
     try:
@@ -774,6 +782,11 @@ def main(argv=None) -> int:
         return 130
     t_runs = time.monotonic() - t0
     print(write_report(results, args.out, plots=not args.no_plots))
+    from uam_control.tools.analyze import animation_requested, write_animations
+    if animation_requested(args, default=not args.no_plots):
+        write_animations([r['analysis'] for r in results], args.out,
+                         fmt=args.animation_format or 'gif', fps=args.animation_fps,
+                         max_frames=args.animation_max_frames, prog='uam-case')
     print(f'uam-case: {len(results)} run(s) in {t_runs:.1f} s ('
           + ', '.join(f"{r['case']}/{r['controller']} {r['wall']:.1f} s" for r in results)
           + f'), report in {time.monotonic() - t0 - t_runs:.1f} s; results in '
