@@ -364,13 +364,15 @@ class AnimationFigure:
         self.arrow = ax.quiver([0.0], [0.0], [0.0], [0.0], angles="xy", scale_units="xy",
                                scale=1.0 / self.scale, color=_FORCE_COLOR, width=0.006,
                                zorder=6)
-        self.key = ax.quiverkey(self.arrow, 0.86, 0.05, self.f_ref,
-                                f"$F_e$ {self.f_ref:g} N ({self.scale * 1000 * self.f_ref:g} mm)",
-                                labelpos="W", coordinates="axes", color=_FORCE_COLOR,
+        # the force scale and the time label in the right-hand column, off the scene
+        self.key = ax.quiverkey(self.arrow, 0.80, 0.2, self.f_ref,
+                                f"{self.f_ref:g} N ({self.scale * 1000 * self.f_ref:g} mm)",
+                                labelpos="E", coordinates="figure", color=_FORCE_COLOR,
                                 fontproperties={"size": 8})
-        self.label = ax.text(0.02, 0.03, "", transform=ax.transAxes, va="bottom", ha="left",
-                             fontsize=9, family="monospace",
-                             bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
+        fig.text(0.75, 0.26, "$F_e$ scale:", fontsize=8, va="bottom")
+        self.label = fig.text(0.75, 0.86, "", va="top", ha="left", fontsize=9,
+                              family="monospace",
+                              bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
         ax.set_xlim(*self._limits(ticks)[0])
         ax.set_ylim(*self._limits(ticks)[1][::-1])     # z down, drawn down
         ax.set_aspect("equal", adjustable="box")
@@ -381,7 +383,7 @@ class AnimationFigure:
         handles, labels = ax.get_legend_handles_labels()
         handles.append(Line2D([], [], color=_FORCE_COLOR, lw=2.5, marker=">", ms=6))
         labels.append("$F_e$ contact force")
-        fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.74, 0.5), fontsize=8,
+        fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.74, 0.52), fontsize=8,
                    frameon=False)
         self.moving = [self.tether, self.target, self.xr_trail, self.x_trail, self.links,
                        self.gripper, self.xd_now, self.arrow, self.label]
@@ -451,7 +453,7 @@ def _gif_frames(af: AnimationFigure, ticks, progress) -> list:
         canvas.restore_region(background)
         af.draw(i)
         for a in moving:
-            af.ax.draw_artist(a)
+            af.fig.draw_artist(a)
         return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
     rgb = [render(int(i)) for i in (ticks[0], ticks[len(ticks) // 2], ticks[-1])]
