@@ -53,7 +53,7 @@ from matplotlib.patches import Circle
 
 __all__ = ["FORMATS", "DEFAULT_FPS", "DEFAULT_MAX_FRAMES", "AnimationError", "Scene",
            "scene_from_result", "target_positions", "frame_ticks", "frame_geometry",
-           "force_scale", "AnimationFigure", "write_animation", "render_frame",
+           "force_scale", "AnimationFigure", "AnimationInfo", "write_animation", "render_frame",
            "ffmpeg_available"]
 
 FORMATS = ("gif", "mp4", "html")
@@ -332,14 +332,13 @@ class AnimationFigure:
         half = 0.35 * r
         rotor = 0.16 * r
         lift = 0.04 * r
-        quad = [ax.plot([-half, half], [0, 0], color=_QUAD_COLOR, lw=5, solid_capstyle="round",
-                        label="quadrotor (schematic)")[0]]
+        ax.plot([-half, half], [0, 0], color=_QUAD_COLOR, lw=5, solid_capstyle="round",
+                label="quadrotor (schematic)")
         for sx in (-half, half):
-            quad.append(ax.plot([sx, sx], [0, -lift], color=_QUAD_COLOR, lw=2)[0])
-            quad.append(ax.plot([sx - rotor, sx + rotor], [-lift, -lift], color=_QUAD_COLOR,
-                                lw=2.5, alpha=0.7)[0])
+            ax.plot([sx, sx], [0, -lift], color=_QUAD_COLOR, lw=2)
+            ax.plot([sx - rotor, sx + rotor], [-lift, -lift], color=_QUAD_COLOR, lw=2.5, alpha=0.7)
         bx, bz = scene.base
-        quad.append(ax.plot([bx, bx], [0, bz], color=_QUAD_COLOR, lw=3)[0])
+        ax.plot([bx, bx], [0, bz], color=_QUAD_COLOR, lw=3)       # the arm's mount
         self._quad_extent = np.array([[-half - rotor, -lift], [half + rotor, 0.0]])
         # the whole plan, dashed; the anchor
         ax.plot(scene.Xd[:, 0], scene.Xd[:, 1], color=_XD_COLOR, ls="--", lw=1, alpha=0.5,
@@ -355,9 +354,9 @@ class AnimationFigure:
         self.xr_trail, = ax.plot([], [], color=_XR_COLOR, ls="-.", lw=1.2,
                                  label="$X_r$ impedance-shaped")
         self.x_trail, = ax.plot([], [], color=xcolor, lw=1.6, label="$X$ actual (trail)")
-        self.links, = ax.plot([], [], color=_ARM_COLOR, lw=4, marker="o", ms=7, mfc="white",
-                              mec=_ARM_COLOR, mew=1.5, solid_capstyle="round", zorder=4,
-                              label="arm (joints 1-3)")
+        self.links, = ax.plot([], [], color=_ARM_COLOR, lw=4, marker="o", markevery=[0, 1, 2],
+                              ms=7, mfc="white", mec=_ARM_COLOR, mew=1.5, solid_capstyle="round",
+                              zorder=4, label="arm (joints 1-3)")
         self.gripper, = ax.plot([], [], color=_ARM_COLOR, lw=2.5, zorder=4)
         self.xd_now, = ax.plot([], [], ls="none", marker="x", ms=9, mew=2, color=_XD_COLOR,
                                zorder=5, label="$X_d$ now")
@@ -373,8 +372,9 @@ class AnimationFigure:
         self.label = fig.text(0.75, 0.86, "", va="top", ha="left", fontsize=9,
                               family="monospace",
                               bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
-        ax.set_xlim(*self._limits(ticks)[0])
-        ax.set_ylim(*self._limits(ticks)[1][::-1])     # z down, drawn down
+        xlim, zlim = self._limits(ticks)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(zlim[1], zlim[0])      # z down, drawn down
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x (forward) [m]")
         ax.set_ylabel("z (down) [m]")

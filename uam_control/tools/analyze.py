@@ -58,7 +58,8 @@ tables, what was cut short and the time taken.
 
 Exit status: 0 done; 2 bad input (a file that is missing, not an MCAP file, or not a
 session of this stack, or without one complete tick), with one message per such file and
-nothing written.
+nothing written; 2 also for ``--animation-format mp4`` without ffmpeg, before anything is
+read.
 """
 from __future__ import annotations
 
