@@ -105,9 +105,13 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
                                      'use_sim_time', 'false'])
     assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
     assert procs.wait('param', 30) == 0, procs.describe(['param'])
-    for name in ('intruder_effort_command', 'intruder_joint_states', 'intruder_reference'):
+    # nothing of the run matched them (the second controller, a stray too, may have taken
+    # the /joint_states intruder's messages: that is its business)
+    for name, most in (('intruder_effort_command', 0), ('intruder_joint_states', 1),
+                       ('intruder_reference', 0)):
         procs.wait(name, 30)
-        assert 'matched 0' in procs.stdout(name), procs.describe([name])
+        said = procs.stdout(name)
+        assert int(said.split('matched ')[1]) <= most, procs.describe([name])
     # the second controller never got a tick: it ends on its own start-up timeout (3)
     assert procs.wait('controller2', 30) == 3, procs.describe(['controller2'])
 
@@ -136,6 +140,11 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     plant = _end(run_dir, 'plant')
     assert plant['conflicts'] == {} and not any('conflict' in k for k in plant['rejected'])
     assert "/effort_command: publishers that are not the run's own" in procs.stderr('uam-case')
+    print('\nstrays during a uam-case lockstep run: '
+          + '; '.join(f'{n}: {procs.stdout(n).strip()}' for n in
+                      ('intruder_effort_command', 'intruder_joint_states', 'intruder_reference'))
+          + f'; second controller exit 3; parameters: {said.strip()!r}; foreign publishers '
+          f'named: {json.dumps(foreign)}; ticks {session.ticks}, equal to simulate()')
     assert '(matched)' not in json.dumps(foreign)
 
 
@@ -170,6 +179,9 @@ def test_a_stray_matched_in_lockstep_ends_the_run_naming_the_conflict(procs, tmp
     assert any('conflict on ' + topic in r for r in session.cut_reasons), session.cut_reasons
     assert 10 < session.ticks < 4001
     _equal_to_simulate(session.result, session.ticks - 1, 4.0)
+    print(f'\nstray on {topic}, shared partition: {procs.stdout("intruder").strip()}; '
+          f'{detector} ended the run at tick {session.ticks} of 4001 with exit 5; '
+          f'recording cut short: {session.cut_reasons[0][:160]}')
 
 
 def test_realtime_a_stray_out_of_the_partition_changes_nothing(procs, tmp_path):
@@ -187,6 +199,8 @@ def test_realtime_a_stray_out_of_the_partition_changes_nothing(procs, tmp_path):
     plant = _end(run_dir, 'plant')
     assert not any('conflict' in k for k in plant['rejected']), plant
     assert np.isfinite(row['metrics']['rmse_x'])
+    print(f'\nreal-time stray, own partition: {procs.stdout("intruder").strip()}; safe ticks '
+          f"{plant['run']['safe_ticks']}, within 1 ms {plant['run']['within_1ms']:.3f}")
 
 
 def test_realtime_a_matched_stray_goes_into_the_status_and_the_plant_to_its_safe_torque(
@@ -219,3 +233,7 @@ def test_realtime_a_matched_stray_goes_into_the_status_and_the_plant_to_its_safe
     assert any(s.startswith('conflict plant: conflict on /effort_command')
                for s in session.run['conflicts']), session.run
     assert any('conflict plant' in w for w in session.warnings), session.warnings
+    print(f'\nreal-time stray, shared partition: {procs.stdout("intruder").strip()}; plant '
+          f"rejected {plant['rejected'].get('/effort_command conflict')} commands as "
+          f"conflicted, {plant['run']['safe_ticks']} ticks of safe torque, "
+          f"{row['alien_messages']} foreign messages recorded")
