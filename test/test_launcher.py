@@ -200,7 +200,11 @@ def test_signal_to_uam_case_ends_every_process_and_finishes_the_recording(procs,
     run = out / 'case2_fontsm'
     plant_log = run / 'logs' / 'plant.err'
     _wait_running(procs, plant_log)
-    time.sleep(0.5)
+    # until the run is 0.2 s in (its progress line), however slow the machine
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any(
+            float(t) >= 0.2 for t in re.findall(r't = (\d+\.\d+) /', procs.stderr('uam-case'))):
+        time.sleep(0.05)
     os.kill(procs.procs['uam-case'].pid, sig)
     assert procs.wait('uam-case', 60) == 130
     err = procs.stderr('uam-case')
