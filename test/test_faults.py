@@ -256,30 +256,39 @@ def test_realtime_controller_catches_up_after_a_stall(procs, peer):
 
 # ----------------------------------------------------------------------------- plant, lockstep
 
-@pytest.mark.slow
-def test_plant_rejects_bad_commands_and_waits_in_lockstep(procs, peer, tmp_path):
-    from builtin_interfaces.msg import Time
+def _fake_controller(procs, peer):
+    """A peer in the controller's place of the plant started as ``procs``' 'plant':
+    (peer, its /effort_command publisher, at_tick() = the newest tick the plant published)."""
     from sensor_msgs.msg import JointState
 
     from uam_control.ros import common as c
-
-    npz = tmp_path / 'run.npz'
-    procs.start('plant', node_argv('plant', default_files(), case='case2', duration=0.005,
-                                   log_npz=npz, lockstep_timeout=60.0))
     p = peer('fake_controller')
     pub = p.publisher(JointState, c.TOPICS['effort_command'])
     p.listen(JointState, c.TOPICS['joint_states'])
     p.wait_matched(procs, 'plant')
     states = p.got[c.TOPICS['joint_states']]
 
+    def at_tick():
+        return max((c.stamp_tick(m.header.stamp, DT_NS) for m in states), default=-1)
+    return p, pub, at_tick
+
+
+@pytest.mark.slow
+def test_plant_rejects_bad_commands_and_waits_in_lockstep(procs, peer, tmp_path):
+    from builtin_interfaces.msg import Time
+
+    from uam_control.ros import common as c
+
+    npz = tmp_path / 'run.npz'
+    procs.start('plant', node_argv('plant', default_files(), case='case2', duration=0.005,
+                                   log_npz=npz, lockstep_timeout=60.0))
+    p, pub, at_tick = _fake_controller(procs, peer)
+
     def command(k, effort=(0.0, 0.0, 0.0), names=c.JOINT_NAMES, stamp=None):
         m = c.joint_state_msg(stamp or c.tick_stamp(k, DT_NS), c.JOINT_NAMES)
         m.name = list(names)
         m.effort = list(effort)
         pub.publish(m)
-
-    def at_tick():
-        return max((c.stamp_tick(m.header.stamp, DT_NS) for m in states), default=-1)
 
     p.wait_for(c.TOPICS['joint_states'], 1)
     for _ in range(10):
@@ -322,23 +331,13 @@ def test_plant_ends_a_lockstep_run_on_a_second_different_command_for_a_tick(proc
     (issue 13, the conflict no publisher count shows: one publisher sending both, or a stray
     gone before the check). The run ends with exit 5 naming both commands; nothing of the
     second was applied."""
-    from sensor_msgs.msg import JointState
-
     from uam_control.ros import common as c
     from uam_control.ros.interface import read_end_record
 
     end = tmp_path / 'plant.end.json'
     procs.start('plant', node_argv('plant', default_files(), case='case2', duration=0.01,
                                    end_record=end, lockstep_timeout=60.0))
-    p = peer('fake_controller')
-    pub = p.publisher(JointState, c.TOPICS['effort_command'])
-    p.listen(JointState, c.TOPICS['joint_states'])
-    p.wait_matched(procs, 'plant')
-    states = p.got[c.TOPICS['joint_states']]
-
-    def at_tick():
-        return max((c.stamp_tick(m.header.stamp, DT_NS) for m in states), default=-1)
-
+    p, pub, at_tick = _fake_controller(procs, peer)
     p.wait_for(c.TOPICS['joint_states'], 1)
     for k, tau in ((0, (0.5, 0.3, 0.1)), (1, (0.5, 0.3, 0.1)), (0, (0.5, 0.3, 0.2))):
         pub.publish(c.joint_state_msg(c.tick_stamp(k, DT_NS), c.JOINT_NAMES, effort=tau))
