@@ -114,7 +114,60 @@ MODES = ('lockstep', 'realtime')
 MAX_AHEAD = 1000
 
 MESSAGE_ERROR_KINDS = ('non_finite', 'wrong_length', 'not_numbers', 'names', 'layout',
-                       'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid')
+                       'stamp_off_grid', 'stamp_stale', 'stamp_future', 'invalid', 'frame')
+
+# ----------------------------------------------------------------------------- ros2_control
+
+#: the ``interface`` parameter of the plant, the observer and the controller: the stack's
+#: own topics (``native``) or the ros2_control conventions (:mod:`uam_control.ros.ros2_control`)
+INTERFACES = ('native', 'ros2_control')
+
+#: parameters of the ros2_control interface: name -> (default, nodes that declare it,
+#: description). One place for the defaults: the nodes, the launcher and docs/parameters.md
+#: take them from here.
+ROS2_CONTROL_PARAMETERS = {
+    'joints': (list(JOINT_NAMES), ('plant', 'observer', 'controller'),
+               "the robot's names of the arm's joints 1, 2, 3 (shoulder to wrist), in that "
+               'order; matched by name in the joint states (other joints there are ignored)'),
+    'command_joints': ('', ('plant', 'controller'),
+                       'joint order of the command array: the effort controller\'s `joints`; '
+                       'a permutation of `joints`; empty: `joints`'),
+    'motor_joints': (list(MOTOR_NAMES), ('plant',),
+                     'names of the motor-side joints (theta, thetadot of motors 1, 2, 3) the '
+                     'plant adds to its joint states'),
+    'joint_states_topic': ('/joint_states', ('plant', 'observer', 'controller'),
+                           'sensor_msgs/JointState of every joint (joint_state_broadcaster)'),
+    'wrench_topic': ('/force_torque_sensor_broadcaster/wrench', ('plant', 'controller'),
+                     'geometry_msgs/WrenchStamped of the wrist force sensor '
+                     '(force_torque_sensor_broadcaster publishes `/<its name>/wrench`)'),
+    'wrench_frame': (BODY_FRAME, ('controller',),
+                     'header.frame_id the wrench must carry (the broadcaster\'s `frame_id`): '
+                     'the force of the gripper on the target in the body frame, x forward, '
+                     'z down, in force.x and force.z; another frame is rejected; empty: any'),
+    'command_topic': ('/effort_controller/commands', ('plant', 'controller'),
+                      'std_msgs/Float64MultiArray of the motor torques (N m) in '
+                      '`command_joints` order (effort_controllers/JointGroupEffortController '
+                      'takes `/<its name>/commands`)'),
+}
+
+
+
+def interface_parameters_markdown() -> str:
+    """The section of docs/parameters.md on the topic interface (node parameters, not Config)."""
+    rows = ['## The topic interface', '',
+            'ROS parameters of the plant, the observer and the controller, not of the Config '
+            '(`uam_control/ros/ros2_control.py`; defaults in `uam_control/ros/interface.py`). '
+            '`interface` selects the topics; the others apply to `ros2_control` only, which '
+            'runs in real time only (docs/decisions.md section 23).', '',
+            '| parameter | default | nodes | meaning |', '|---|---|---|---|',
+            f"| `interface` | `native` | plant, observer, controller | {' or '.join(INTERFACES)}: "
+            "the stack's own topics, or the ros2_control conventions (`/joint_states` by name, "
+            'the force sensor broadcaster\'s wrench, Float64MultiArray effort commands) |']
+    for name, (default, nodes, desc) in ROS2_CONTROL_PARAMETERS.items():
+        value = '[' + ', '.join(default) + ']' if isinstance(default, list) else (default or "''")
+        rows.append(f"| `{name}` | `{value}` | {', '.join(nodes)} | {desc} |")
+    return '\n'.join(rows) + '\n'
+
 
 # ----------------------------------------------------------------------------- status, exits
 

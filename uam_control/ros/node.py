@@ -61,6 +61,10 @@ class RunNode(Node):
         self.publish_counts: dict[str, int] = {}
         #: in-process delivery (composed), see :class:`LocalBus`
         self.bus = LocalBus.current
+        #: the topics this node counts, waits for and hands over in-process as the stack's:
+        #: STACK_TOPIC_NAMES, and the configurable topics of the ros2_control interface
+        #: (uam_control.ros.ros2_control adds them before the node creates them)
+        self.stack_topic_names = STACK_TOPIC_NAMES
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.reason = ''
@@ -128,7 +132,7 @@ class RunNode(Node):
                 if not self.context.ok():
                     return     # SIGINT/SIGTERM shut the context down under a publish: not a fault
                 raise
-        if self.bus is not None and topic in STACK_TOPIC_NAMES and \
+        if self.bus is not None and topic in self.stack_topic_names and \
                 getattr(qos_profile, 'durability', None) != DurabilityPolicy.TRANSIENT_LOCAL:
             # composed: from the nodes of this process only; keep_last 1 keeps the newest.
             # (A latched topic, /plan, stays on DDS: published once, before its subscribers
@@ -182,7 +186,7 @@ class RunNode(Node):
                                      durability=qos_profile.durability)
         pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
         name = pub.topic_name
-        if name in STACK_TOPIC_NAMES:
+        if name in self.stack_topic_names:
             counts = self.publish_counts
             counts.setdefault(name, 0)
             publish = pub.publish
@@ -208,7 +212,7 @@ class RunNode(Node):
 
     # -- readiness -----------------------------------------------------------------------
     def stack_publishers(self) -> list:
-        return [p for p in self.publishers if p.topic_name in STACK_TOPIC_NAMES]
+        return [p for p in self.publishers if p.topic_name in self.stack_topic_names]
 
     def readiness_problems(self) -> list[str]:
         """What keeps this node from being ready ([] when nothing); see the module docstring."""
@@ -226,7 +230,7 @@ class RunNode(Node):
             if matched < known:
                 problems.append(f'{p.topic_name}: {matched} of {known} subscriptions matched')
         for sub in self.subscriptions:
-            if sub.topic_name in STACK_TOPIC_NAMES and sub.topic_name != TOPICS['run_status'] \
+            if sub.topic_name in self.stack_topic_names and sub.topic_name != TOPICS['run_status'] \
                     and sub.get_publisher_count() == 0:
                 problems.append(f'no publisher of {sub.topic_name} matched')
         return problems
