@@ -48,12 +48,23 @@ Subscribes
 STREAM), /plan (trajectory_msgs/JointTrajectory, LATCHED), /disturbance_estimate
 (geometry_msgs/WrenchStamped, STREAM; FONTSM-DOB only), /run_status (std_msgs/String, STATUS).
 
+The ros2_control interface (``interface:=ros2_control``, real time only)
+--------------------------------------------------------------------------
+Instead of /joint_states with exactly joint_1..3 and /contact_wrench: ``joint_states_topic``
+(sensor_msgs/JointState, the arm's ``joints`` picked by name, other joints ignored) and
+``wrench_topic`` (geometry_msgs/WrenchStamped of frame ``wrench_frame``); the command goes
+first as std_msgs/Float64MultiArray on ``command_topic`` in ``command_joints`` order, then
+stamped on /effort_command while anyone subscribes (the observer, a recorder). See
+:mod:`uam_control.ros.ros2_control`.
+
 Parameters
 ----------
 controller.algorithm (string: fontsm_dob, fontsm or pd_leso) and the other Config sections
 arm.*, transmission.*, simulation.*, impedance.*, controller.* (``profile`` picks the shipped
 defaults). mode, lockstep_timeout, startup_timeout (see common.py). hold_limit (double, s,
-0.05): the longest run of held commands (above).
+0.05): the longest run of held commands (above). interface (native | ros2_control), joints,
+command_joints, joint_states_topic, wrench_topic, wrench_frame, command_topic
+(docs/parameters.md, "The topic interface").
 """
 from __future__ import annotations
 
@@ -70,9 +81,10 @@ from uam_control.config import ConfigError
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
                                     QOS_LATCHED, QOS_STREAM, TOPICS, MessageError, RunNode,
                                     TickBuffer, declare, declare_config, dt_nanoseconds,
-                                    joint_state_arrays, joint_state_msg, labelled_msg,
+                                    joint_state_msg, labelled_msg,
                                     run_main, tick_stamp, wrench_xz)
 from uam_control.ros.messages import PlanTable
+from uam_control.ros.ros2_control import declare_interface
 
 _SOURCES = {'q': '/joint_states from the plant', 'F_e': '/contact_wrench from the plant',
             'ref': '/plan from the planner', 'phi_hat': '/disturbance_estimate from the observer'}
@@ -103,12 +115,17 @@ class ControllerNode(RunNode):
         self.held_run = 0         # consecutive held ticks
         self.held_total = 0
         self.waiting_for = '/joint_states from the plant'
+        #: the topic interface (uam_control.ros.ros2_control): native or ros2_control
+        self.io = io = declare_interface(self, 'controller')
         q = self.qos
+        #: ros2_control: the robot's command (Float64MultiArray); native: None
+        self.pub_robot = self.create_publisher(Float64MultiArray, io.command_topic, q) \
+            if io.ros2_control else None
         self.pub_cmd = self.create_publisher(JointState, TOPICS['effort_command'], q)
         self.pub_state = self.create_publisher(Float64MultiArray, TOPICS['controller_state'],
                                                QOS_STREAM)
-        self.subscribe(JointState, TOPICS['joint_states'], self._on_joints, q)
-        self.subscribe(WrenchStamped, TOPICS['contact_wrench'], self._on_wrench, q)
+        self.subscribe(JointState, io.joint_states_topic, self._on_joints, q)
+        self.subscribe(WrenchStamped, io.wrench_topic, self._on_wrench, q)
         self.subscribe(JointTrajectory, TOPICS['plan'], self._on_plan, QOS_LATCHED)
         if self.uses_observer:
             self.subscribe(WrenchStamped, TOPICS['disturbance_estimate'], self._on_estimate, q)
@@ -117,17 +134,18 @@ class ControllerNode(RunNode):
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
-        return self.new_tick(stamp, topic, self.last_k)   # (common.py, "Bad messages")
+        # (common.py, "Bad messages"; io.grid: a ros2_control robot's stamp to its tick)
+        return self.new_tick(self.io.grid(stamp), topic, self.last_k)
 
     def _on_joints(self, msg: JointState) -> None:
-        topic = TOPICS['joint_states']
+        topic = self.io.joint_states_topic
         k = self._tick(msg.header.stamp, topic)
         if k is None:  # the plant re-sent a tick: answer again with the last command
             for pub, out in self.last_out:
                 pub.publish(out)
             return
         try:
-            v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), topic)
+            v = self.io.joint_arrays(msg, ('position', 'velocity'), topic)
         except MessageError:
             self._hold(k, topic)
             raise
@@ -135,11 +153,11 @@ class ControllerNode(RunNode):
         self._arrived(k)
 
     def _on_wrench(self, msg: WrenchStamped) -> None:
-        topic = TOPICS['contact_wrench']
+        topic = self.io.wrench_topic
         k = self._tick(msg.header.stamp, topic)
         if k is not None:
             try:
-                f = wrench_xz(msg, topic)
+                f = self.io.wrench_xz(msg, topic)
             except MessageError:
                 self._hold(k, topic)
                 raise
@@ -225,15 +243,14 @@ class ControllerNode(RunNode):
                          'its state diverged. Not sent.')
             return
         # the command first: it is what the plant waits for
-        cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
-        self.pub_cmd.publish(cmd)
+        sent = self._send_command(stamp, tau)
         self.last_k = k
         self.last_tau = tau
         if phi_in is not None:
             self.last_valid['phi_hat'] = phi_in
         self.held_run = 0
         if not self.wanted(self.pub_state):
-            self.last_out = ((self.pub_cmd, cmd),)
+            self.last_out = sent
             return
         info = self.ctrl.info
         zeros = np.zeros(2)
@@ -244,7 +261,23 @@ class ControllerNode(RunNode):
             's': info.get('s', zeros), 'phi_hat': phi_hat, 'w_hat': info.get('w_hat', zeros),
             'q_d': ref.q_d, 'tau': tau})
         self.pub_state.publish(state)
-        self.last_out = ((self.pub_cmd, cmd), (self.pub_state, state))
+        self.last_out = sent + ((self.pub_state, state),)
+
+    def _send_command(self, stamp, tau) -> tuple:
+        """Publish the command of the tick stamped ``stamp``; return the (publisher,
+        message) pairs sent. Native: /effort_command. ros2_control: the robot's command
+        array first, then the same command stamped on /effort_command while anyone
+        subscribes (the observer, the recorder: the array has no tick)."""
+        cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
+        if self.pub_robot is None:
+            self.pub_cmd.publish(cmd)
+            return ((self.pub_cmd, cmd),)
+        robot = self.io.command_msg(tau)
+        self.pub_robot.publish(robot)
+        if not self.wanted(self.pub_cmd):
+            return ((self.pub_robot, robot),)
+        self.pub_cmd.publish(cmd)
+        return ((self.pub_robot, robot), (self.pub_cmd, cmd))
 
     def interrupted(self) -> None:
         super().interrupted()

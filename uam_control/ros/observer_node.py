@@ -25,10 +25,17 @@ in lockstep the observer answers that tick with its last estimate, re-stamped (i
 does not advance over the tick); in real time it skips the tick (the controller holds the
 last estimate it has).
 
+With ``interface:=ros2_control`` (real time only, :mod:`uam_control.ros.ros2_control`) the
+joint states come on ``joint_states_topic``, the arm's ``joints`` picked by name (other
+joints ignored); the command is still the controller's stamped /effort_command (the
+robot's command array has no tick).
+
 Parameters
 ----------
 arm.*, transmission.*, simulation.*, controller.dob.* (Config sections; ``profile`` picks
-the shipped defaults). mode, lockstep_timeout, startup_timeout (see common.py).
+the shipped defaults). mode, lockstep_timeout, startup_timeout (see common.py). interface
+(native | ros2_control), joints, joint_states_topic (docs/parameters.md, "The topic
+interface").
 """
 from __future__ import annotations
 
@@ -42,6 +49,7 @@ from uam_control.ros.common import (JOINT_NAMES, NODE_SECTIONS, TOPICS, MessageE
                                     declare_config, dt_nanoseconds, joint_state_arrays,
                                     run_main, stamp_tick, tick_stamp, wrench_msg)
 from uam_control.observer import make_observer
+from uam_control.ros.ros2_control import declare_interface
 
 
 class ObserverNode(RunNode):
@@ -58,8 +66,10 @@ class ObserverNode(RunNode):
         self.last_msg = None
         self.last_phi = None      # the last estimate (held for a tick whose input was rejected)
         self.waiting_for = '/joint_states from the plant'
+        #: the topic interface (uam_control.ros.ros2_control): native or ros2_control
+        self.io = declare_interface(self, 'observer')
         self.pub = self.create_publisher(WrenchStamped, TOPICS['disturbance_estimate'], self.qos)
-        self.subscribe(JointState, TOPICS['joint_states'], self._on_joints, self.qos)
+        self.subscribe(JointState, self.io.joint_states_topic, self._on_joints, self.qos)
         if self.paper:
             self.subscribe(AccelStamped, TOPICS['ee_accel'], self._on_accel, self.qos)
         self.subscribe(JointState, TOPICS['effort_command'], self._on_command, self.qos)
@@ -67,17 +77,18 @@ class ObserverNode(RunNode):
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
-        return self.new_tick(stamp, topic, self.last_k)   # (common.py, "Bad messages")
+        # (common.py, "Bad messages"; io.grid: a ros2_control robot's stamp to its tick)
+        return self.new_tick(self.io.grid(stamp), topic, self.last_k)
 
     def _on_joints(self, msg: JointState) -> None:
-        topic = TOPICS['joint_states']
+        topic = self.io.joint_states_topic
         k = self._tick(msg.header.stamp, topic)
         if k is None:  # the plant re-sent a tick: answer again
             if self.last_msg is not None:
                 self.pub.publish(self.last_msg)
             return
         try:
-            v = joint_state_arrays(msg, JOINT_NAMES, ('position', 'velocity'), topic)
+            v = self.io.joint_arrays(msg, ('position', 'velocity'), topic)
         except MessageError:
             self._hold(k)
             raise
@@ -113,7 +124,7 @@ class ObserverNode(RunNode):
 
     def _on_command(self, msg: JointState) -> None:
         topic = TOPICS['effort_command']
-        j = stamp_tick(msg.header.stamp, self.dt_ns, topic)
+        j = stamp_tick(self.io.grid(msg.header.stamp), self.dt_ns, topic)
         if j <= self.last_cmd:
             return                       # applied already (or a re-send of one)
         ahead = self.sync.max_ahead

@@ -80,6 +80,20 @@ Subscribes
     subscribed only with ``log_npz`` (nothing else reads it here).
 /run_status (std_msgs/String, STATUS).
 
+The ros2_control interface (``interface:=ros2_control``, real time only)
+--------------------------------------------------------------------------
+The plant speaks the conventions of a ros2_control robot (:mod:`uam_control.ros.ros2_control`):
+``joint_states_topic`` carries ``joints`` (q, qdot, applied torque) and ``motor_joints``
+(theta, thetadot, the same torque) by name, instead of /joint_states and /motor_states;
+F_e goes to ``wrench_topic`` (frame body) instead of /contact_wrench; commands come as
+std_msgs/Float64MultiArray on ``command_topic`` in ``command_joints`` order, without a stamp:
+each is taken as the command of the tick published last (see ``_on_robot_command``: the
+on-time count then means a new command during the period, ``late`` stays 0, and the
+latencies of the log are approximate; the recording's stamped /effort_command has the exact
+ones). The other topics are unchanged. Its parameters: interface (native | ros2_control),
+joints, command_joints, motor_joints, joint_states_topic, wrench_topic, command_topic
+(docs/parameters.md, "The topic interface").
+
 Parameters
 ----------
 case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulation.*
@@ -118,6 +132,7 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_N
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
 from uam_control.trajectory import case_plan
+from uam_control.ros.ros2_control import declare_interface
 from uam_sim.plant import Plant
 from uam_sim.safety import safe_torque
 from uam_control.trajectory import n_ticks
@@ -170,10 +185,14 @@ class PlantNode(RunNode):
         self.hold = self.plant.arm.gravity(plan.q_start)
 
         q = self.qos
+        #: the topic interface (uam_control.ros.ros2_control): native or ros2_control
+        self.io = io = declare_interface(self, 'plant')
         self.pub_clock = self.create_publisher(ClockMsg, TOPICS['clock'], q)
-        self.pub_joints = self.create_publisher(JointState, TOPICS['joint_states'], q)
-        self.pub_motors = self.create_publisher(JointState, TOPICS['motor_states'], q)
-        self.pub_wrench = self.create_publisher(WrenchStamped, TOPICS['contact_wrench'], q)
+        self.pub_joints = self.create_publisher(JointState, io.joint_states_topic, q)
+        # (ros2_control: the motors are joints of /joint_states)
+        self.pub_motors = None if io.ros2_control else \
+            self.create_publisher(JointState, TOPICS['motor_states'], q)
+        self.pub_wrench = self.create_publisher(WrenchStamped, io.wrench_topic, q)
         self.pub_accel = self.create_publisher(AccelStamped, TOPICS['ee_accel'], q)
         self.pub_dist = self.create_publisher(WrenchStamped, TOPICS['disturbance'], q)
         self.pub_base = self.create_publisher(AccelStamped, TOPICS['base_accel'], q)
@@ -185,7 +204,10 @@ class PlantNode(RunNode):
             self.pub_true_wrench = self.create_publisher(WrenchStamped, TOPICS['true_contact_wrench'], q)
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
-        self.subscribe(JointState, TOPICS['effort_command'], self._on_command, q)
+        if io.ros2_control:
+            self.subscribe(Float64MultiArray, io.command_topic, self._on_robot_command, q)
+        else:
+            self.subscribe(JointState, TOPICS['effort_command'], self._on_command, q)
         #: whether the log takes the controller's state (only a log needs it: no delivery
         #: per tick otherwise)
         self.logs_ctrl_state = bool(self.log_npz)
@@ -271,8 +293,7 @@ class PlantNode(RunNode):
         for) first, always; /clock and the other measurements and the ground truth only while
         someone subscribes (a count costs 3 us, a message 20-40 us)."""
         m, stamp = self._m, self._stamp
-        self.pub_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'],
-                                                self.plant.tau_applied))
+        self.pub_joints.publish(self.io.plant_joint_state(stamp, m, self.plant.tau_applied))
         self.pub_wrench.publish(wrench_msg(stamp, m['F_e']))
         if self.wanted(self.pub_clock):
             clock = ClockMsg()
@@ -280,7 +301,7 @@ class PlantNode(RunNode):
             self.pub_clock.publish(clock)
         if self.wanted(self.pub_accel):
             self.pub_accel.publish(accel_msg(stamp, m['Xdd']))
-        if self.wanted(self.pub_motors):
+        if self.pub_motors is not None and self.wanted(self.pub_motors):
             self.pub_motors.publish(joint_state_msg(stamp, MOTOR_NAMES, m['theta'], m['thetad']))
         if self.wanted(self.pub_dist):
             self.pub_dist.publish(wrench_msg(stamp, m['disturbance'][:2]))
@@ -344,6 +365,29 @@ class PlantNode(RunNode):
         if kc < self.k:
             return  # a re-sent command of a tick already applied
         self._step_to_next(tau, kc)
+
+    def _on_robot_command(self, msg: Float64MultiArray) -> None:
+        """ros2_control (real time only): a command array, which has no stamp. It is taken
+        as the command of the tick published last: the newest command is applied (zero-order
+        hold), as a ros2_control hardware loop applies what its effort controller holds.
+        So a command is counted on time when it came during its period; one that came a
+        period late counts as the next tick's, and ``late`` stays 0 (the recording's
+        stamped /effort_command gives the exact latencies, see uam-analyze)."""
+        if self.phase in ('waiting', 'draining', 'ended'):
+            return
+        tau = self.io.command_tau(msg, self.io.command_topic)
+        kc = self.k
+        self.touch()
+        self.cmd_seen[kc] = True
+        if np.isnan(self.log['cmd_latency'][kc]):
+            self.log['cmd_latency'][kc] = time.perf_counter() - self.t_pub[kc]
+        if self.phase == 'starting':
+            self.phase = 'running'
+            self.t_run = time.perf_counter()
+            self.get_logger().info(f'peers answered tick 0 after {self.counts["startup_resent"]} '
+                                   're-sends; running')
+            self.t_next = time.monotonic() + self.dt
+        self.latest = (kc, tau)
 
     def deadline(self) -> float | None:
         return self.t_next if self.sync.paced and self.phase == 'running' else None
