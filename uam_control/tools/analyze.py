@@ -146,10 +146,20 @@ def _stamp_ns(data: bytes) -> int:
 class _Collector:
     """Per topic and tick, the values a SimResult needs (first message of each tick)."""
 
-    def __init__(self, dt_ns: int):
+    def __init__(self, dt_ns: int, ros2_control: Mapping[str, Any] | None = None):
         from mcap_ros2.decoder import DecoderFactory
         self.factory = DecoderFactory()
         self.dt_ns = dt_ns
+        #: a session over the ros2_control interface (its record's ``ros2_control``): its
+        #: topics are read as the native ones (the wrench as /contact_wrench), and its joint
+        #: states, every joint by name, as /joint_states (joints 1..3) and /motor_states
+        self.alias: dict[str, str] = {}
+        self.joint_names = self.motor_names = None
+        if ros2_control:
+            self.alias = {ros2_control['wrench_topic']: '/contact_wrench',
+                          ros2_control['joint_states_topic']: '/joint_states'}
+            self.joint_names = list(ros2_control['joints'])
+            self.motor_names = list(ros2_control['motor_joints'])
         self.values: dict[str, dict[int, Any]] = {t: {} for t in PER_TICK_TOPICS}
         self.publish: dict[str, dict[int, int]] = {'/clock': {}, '/joint_states': {},
                                                    '/effort_command': {}}
@@ -168,7 +178,7 @@ class _Collector:
         return int(k)
 
     def __call__(self, channel, schema, rec) -> None:
-        topic = channel.topic
+        topic = self.alias.get(channel.topic, channel.topic)
         try:
             if topic in self.values:
                 self._per_tick(topic, channel, schema, rec)
@@ -211,7 +221,11 @@ class _Collector:
             return
         if topic in self.publish:
             self.publish[topic][k] = rec.publish_time
-        if topic in _STAMPED_FLOATS:
+        if topic == '/joint_states' and self.joint_names is not None:
+            msg = self._decode(channel, schema, rec.data)
+            store[k] = _by_name(msg, self.joint_names)
+            self.values['/motor_states'][k] = _by_name(msg, self.motor_names)
+        elif topic in _STAMPED_FLOATS:
             msg = self._decode(channel, schema, rec.data)
             store[k] = (list(msg.position), list(msg.velocity), list(msg.effort))
         elif topic in ('/contact_wrench', '/disturbance', '/ground_truth/contact_wrench'):
@@ -234,6 +248,17 @@ class _Collector:
                 out.setdefault(c.split('.', 1)[0], []).append(i)
             cls._col_cache[label] = out
         return cls._col_cache[label]
+
+
+def _by_name(msg, names: Sequence[str]) -> tuple[list, list, list]:
+    """(position, velocity, effort) of the joints ``names`` of a JointState, in that order
+    (a joint it lacks: no values, which the analysis reports as a wrong length)."""
+    where = {n: i for i, n in enumerate(msg.name)}
+    if not all(n in where for n in names):
+        return [], [], []
+    idx = [where[n] for n in names]
+    return tuple([f[i] for i in idx] if len(f) == len(msg.name) else []
+                 for f in (list(msg.position), list(msg.velocity), list(msg.effort)))
 
 
 def _session_config(path: Path, session: Mapping[str, Any]):
@@ -277,7 +302,8 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     cfg = _session_config(path, session)
     dt = cfg.simulation.dt
     dt_ns = int(round(dt * 1e9))
-    col = _Collector(dt_ns)
+    col = _Collector(dt_ns, session.get('ros2_control')
+                     if session.get('interface') == 'ros2_control' else None)
     try:
         info = mcap_io.scan(path, on_message=col)
     except OSError as exc:

@@ -44,6 +44,7 @@ from typing import Any, Mapping, Sequence
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, config_dir, load_config, profile_path
 from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_ERROR, EXIT_OK,
                                        EXIT_TIMEOUT, MODES, read_end_record)
+from uam_control.ros.interface import INTERFACES, ROS2_CONTROL_PARAMETERS
 
 PROCESSES = ('separate', 'composed')
 RECORDER_MODULE = 'uam_control.ros.recorder'
@@ -358,9 +359,25 @@ def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
     return None, ''
 
 
+def interface_arguments(interface: str) -> tuple[list[str], dict[str, Any]]:
+    """The nodes' ``-p`` of the topic interface and its description for the session record
+    (``interface`` and, for ros2_control, ``ros2_control``: every parameter of it, each
+    given explicitly so that the record says what the nodes used, whatever the params files
+    say)."""
+    if interface == 'native':
+        return [], {'interface': 'native'}
+    values = {k: v[0] for k, v in ROS2_CONTROL_PARAMETERS.items()}
+    args = ['-p', f'interface:={interface}']
+    for k, v in values.items():
+        text = '[' + ','.join(v) + ']' if isinstance(v, list) else (v or "''")
+        args += ['-p', f'{k}:={text}']
+    return args, {'interface': interface, 'ros2_control': values}
+
+
 def session_description(*, case: str, controller: str, mode: str, processes: str,
                         duration: float, ticks: int, cfg, profile: str,
-                        files: Sequence[Path], nodes: Sequence[str]) -> dict[str, Any]:
+                        files: Sequence[Path], nodes: Sequence[str],
+                        interface: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The ``uam_session`` record of a run: what a recording alone needs to be analysed."""
     from uam_control import mcap_io
     from uam_control.config import to_dict
@@ -373,6 +390,7 @@ def session_description(*, case: str, controller: str, mode: str, processes: str
         'package_version': mcap_io.package_version(), 'git_commit': git_commit(),
         'nodes': list(nodes), 'launcher': 'uam-case',
         'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+        **(interface or {'interface': 'native'}),
     }
 
 
@@ -424,7 +442,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
              params_files: Sequence[str | os.PathLike] | None = None, profile: str = 'tuned',
              lockstep_timeout: float = 5.0, startup_timeout: float = 30.0,
              domain_id: int | None = None, env: Mapping[str, str] | None = None,
-             progress: bool = True, python: str | None = None) -> dict[str, Any]:
+             progress: bool = True, python: str | None = None,
+             interface: str = 'native') -> dict[str, Any]:
     """Run one case with one controller over ROS, record it and analyse the recording.
 
     The recorder starts first (``OUT/<case>_<controller>/session.mcap``, with the session
@@ -450,6 +469,9 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     env : environment of the nodes (default os.environ), isolation added
     progress : show the simulated time on stderr
     python : interpreter of the nodes (default sys.executable)
+    interface : 'native' (the stack's topics) or 'ros2_control' (/joint_states by name, the
+        force sensor broadcaster's wrench, Float64MultiArray commands; real time only:
+        uam_control.ros.ros2_control)
 
     Returns
     -------
@@ -473,9 +495,14 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     from uam_control.trajectory import n_ticks
 
     for name, value, allowed in (('case', case, CASES), ('controller', controller, CONTROLLERS),
-                                 ('mode', mode, MODES), ('processes', processes, PROCESSES)):
+                                 ('mode', mode, MODES), ('processes', processes, PROCESSES),
+                                 ('interface', interface, INTERFACES)):
         if value not in allowed:
             raise ConfigError(f'{name} = {value!r}: must be one of {", ".join(allowed)}')
+    if interface == 'ros2_control' and mode != 'realtime':
+        raise ConfigError(f'interface = ros2_control needs mode = realtime (mode = {mode!r}): '
+                          'its command array has no stamp, so lockstep cannot be had over it '
+                          '(docs/decisions.md section 23)')
     if profile not in PROFILES:   # a profile file (uam-study's tuning): absolute, for the nodes
         profile = str(profile_path(profile))
     for name, value in (('lockstep_timeout', lockstep_timeout), ('startup_timeout', startup_timeout)):
@@ -520,9 +547,12 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     # is a slow machine, and a re-sent tick would be recorded twice.
     ros_args += ['-p', 'wait_for_recorder:=true', '-p', f'wait_for_nodes:={",".join(hosted)}',
                  '-p', 'resend_period:=1.0']
+    interface_args, interface_record = interface_arguments(interface)
+    ros_args += interface_args
     session = session_description(case=case, controller=controller, mode=mode,
                                   processes=processes, duration=duration, ticks=ticks, cfg=cfg,
-                                  profile=profile, files=files, nodes=names)
+                                  profile=profile, files=files, nodes=names,
+                                  interface=interface_record)
     rec_cmd = node_argv(RECORDER_MODULE, [], python)[:-1] + recorder_arguments(
         recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
         exclude=['/parameter_events'], end_record=str(end_record_path(log_dir, 'recorder')))
@@ -671,12 +701,12 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     if analysis.metrics_error:
         print(f'uam-case: {label}: no metrics: {analysis.metrics_error}', file=sys.stderr)
     row = {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-           'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
+           'interface': interface, 'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
            'published': published, 'recorded': analysis.counts,
            'launcher_wall_time': wall}
     (run_dir / 'metrics.json').write_text(json.dumps(row, indent=2, default=float) + '\n')
     return {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-            'run_dir': run_dir, 'recording': recording,
+            'interface': interface, 'run_dir': run_dir, 'recording': recording,
             'logs': {n: log_dir / f'{n}.err' for n in names + ['recorder']},
             'exit_codes': exit_codes, 'analysis': analysis, 'result': analysis.result,
             'meta': analysis.run, 'metrics': analysis.metrics, 'published': published,
@@ -720,6 +750,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--controller', choices=CONTROLLERS + ('all',), default='all')
     p.add_argument('--mode', choices=MODES, default='lockstep')
     p.add_argument('--processes', choices=PROCESSES, default='separate')
+    p.add_argument('--interface', choices=INTERFACES, default='native',
+                   help='topics between the plant and the controller side: the stack\'s own '
+                        '(native) or the ros2_control conventions (real time only; default: '
+                        '%(default)s)')
     p.add_argument('--out', default='results/uam-case', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--duration', type=_positive, metavar='S', help="simulated time (default: the case's)")
@@ -760,7 +794,7 @@ def main(argv=None) -> int:
                     out=args.out, duration=args.duration, params_files=args.params_file,
                     profile=args.profile, lockstep_timeout=args.lockstep_timeout,
                     startup_timeout=args.startup_timeout, domain_id=args.domain_id,
-                    progress=not args.quiet))
+                    progress=not args.quiet, interface=args.interface))
     except ConfigError as exc:
         print(f'uam-case: {exc}', file=sys.stderr)
         return 2
