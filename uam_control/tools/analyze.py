@@ -13,7 +13,10 @@ in-process :func:`uam_sim.simulate.simulate` of the same case, controller and du
 How the run is rebuilt, per tick k (``k = round(stamp / dt)``, header stamps; the
 controller state by its column ``k``):
 
-* /joint_states: q (position), qdot (velocity); /motor_states: theta; /contact_wrench: F_e;
+* /joint_states: q (position), qdot (velocity); /motor_states: theta; /contact_wrench: F_e
+  (a session over the ros2_control interface, ``interface: ros2_control`` in its record:
+  the record's joint-state topic, its ``joints`` as q, qdot and its ``motor_joints`` as
+  theta, picked by name, and its wrench topic as F_e);
   /disturbance: the injected force, /base_accel: the hover acceleration (x and z fields);
 * /effort_command stamped k: tau; /controller_state (columns named in layout.dim[1].label):
   Xd (X_d), Xr (X_r), u, s, phi_hat, q_ref (q_d);
