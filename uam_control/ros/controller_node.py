@@ -117,6 +117,8 @@ class ControllerNode(RunNode):
         self.waiting_for = '/joint_states from the plant'
         #: the topic interface (uam_control.ros.ros2_control): native or ros2_control
         self.io = io = declare_interface(self, 'controller')
+        self.sources = dict(_SOURCES, q=f'{io.joint_states_topic} from the plant',
+                            F_e=f'{io.wrench_topic} from the plant')
         q = self.qos
         #: ros2_control: the robot's command (Float64MultiArray); native: None
         self.pub_robot = self.create_publisher(Float64MultiArray, io.command_topic, q) \
@@ -296,7 +298,7 @@ class ControllerNode(RunNode):
     def awaiting(self) -> str:
         k = self.last_k + 1
         missing = self.buf.missing(k) + (['ref'] if self.plan is None else [])
-        what = ', '.join(_SOURCES[m] for m in missing) if missing else 'the inputs'
+        what = ', '.join(self.sources[m] for m in missing) if missing else 'the inputs'
         return f'{what} for tick {k}'
 
 
