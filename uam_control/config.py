@@ -549,7 +549,9 @@ def parameters_markdown(cfg: Config | None = None) -> str:
            "| parameter | value | unit | meaning |", "|---|---|---|---|"]
     for name, unit, desc in describe_parameters():
         out.append(f"| `{name}` | `{flat[name]}` | {unit} | {desc} |")
-    return "\n".join(out) + "\n"
+    # the nodes' topic interface, not Config (a standard-library module of names: no ROS here)
+    from uam_control.ros.interface import interface_parameters_markdown
+    return "\n".join(out) + "\n\n" + interface_parameters_markdown()
 
 
 if __name__ == "__main__":  # pragma: no cover - documentation helper
