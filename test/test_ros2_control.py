@@ -376,6 +376,13 @@ def test_a_case_over_ros2_control_has_the_metrics_of_the_native_interface(tmp_pa
         assert not run['analysis'].cut_short and run['analysis'].ticks == TICKS
     assert '/effort_controller/commands' in r2c['recorded'] and '/contact_wrench' not in r2c['recorded']
     assert '/contact_wrench' in native['recorded'] and '/effort_controller/commands' not in native['recorded']
+    # uam-analyze, from the two recordings alone, tells them apart
+    from uam_control.tools.analyze import main as analyze
+    assert analyze([str(r2c['recording']), str(native['recording']), '--out',
+                    str(tmp_path / 'report'), '--no-plots']) == 0
+    rows = json.loads((tmp_path / 'report' / 'metrics.json').read_text())
+    assert [r['interface'] for r in rows] == ['ros2_control', 'native']
+    assert [r['rmse_x'] for r in rows] == [r2c['metrics']['rmse_x'], native['metrics']['rmse_x']]
 
     cfg = load_config(overrides={'case': 'case2', 'controller.algorithm': 'fontsm_dob'})
     m_lock = case_metrics(simulate(cfg, case='case2', controller='fontsm_dob', duration=DURATION))

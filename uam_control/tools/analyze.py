@@ -543,6 +543,7 @@ def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtim
     """Mode, speed and, in real time, the plant's counts and the command latency."""
     out: dict[str, Any] = {'case': session.get('case'), 'controller': session.get('controller'),
                            'mode': session.get('mode'), 'processes': session.get('processes'),
+                           'interface': session.get('interface', 'native'),
                            'sim_time': (M - 1) * dt}
     # the publication of each tick's /joint_states (the measurement a tick's loop starts
     # from; /clock, off the loop, comes after it and only while anyone subscribes), else
@@ -576,8 +577,9 @@ def session_row(a: SessionAnalysis) -> dict[str, Any]:
     """One row of the comparison table."""
     r = a.run
     row = {'case': a.case, 'controller': a.controller, 'mode': r.get('mode'),
-           'processes': r.get('processes'), 'ticks': a.ticks, 'expected_ticks': a.expected_ticks,
-           'cut_short': a.cut_short, 'sim_time': r.get('sim_time'), 'speed': r.get('speed')}
+           'processes': r.get('processes'), 'interface': r.get('interface'), 'ticks': a.ticks,
+           'expected_ticks': a.expected_ticks, 'cut_short': a.cut_short,
+           'sim_time': r.get('sim_time'), 'speed': r.get('speed')}
     if r.get('mode') == 'realtime':
         n = max(1, a.ticks - 1)
         row.update(on_time=r.get('on_time', 0) / n, within_1ms=r.get('within_1ms'),
@@ -594,7 +596,9 @@ def _keys(analyses: Sequence[SessionAnalysis]) -> list[str]:
         twins = [b for b in analyses if b.case == a.case and b.controller == a.controller]
         name = a.controller
         if len(twins) > 1:
-            name = f'{a.controller} ({a.run.get("mode")}, {a.run.get("processes")}, ' \
+            itf = '' if a.run.get('interface', 'native') == 'native' else \
+                f'{a.run.get("interface")}, '
+            name = f'{a.controller} ({a.run.get("mode")}, {a.run.get("processes")}, {itf}' \
                    f'{a.path.parent.name}/{a.path.name})'
         names.append(name)
     return names
