@@ -32,7 +32,8 @@ node refuses to start (docs/decisions.md §23). What stays stamped is between ou
 nodes: the controller still publishes its command, stamped with the tick, as
 ``/effort_command`` (after the robot's command, only while someone subscribes: the
 observer, which needs the command of tick k-1, and the recorder), and the observer its
-``/disturbance_estimate``.
+``/disturbance_estimate``. (The paper-form observer still takes /ee_accel, which no
+ros2_control broadcaster publishes as such; the default auxiliary form needs none.)
 
 Ticks: the robot stamps its messages with its own clock. In this interface a stamp's tick
 is counted from the first stamp a node receives (t = 0 of the run: where the plan starts)
