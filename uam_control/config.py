@@ -549,8 +549,9 @@ def parameters_markdown(cfg: Config | None = None) -> str:
            "| parameter | value | unit | meaning |", "|---|---|---|---|"]
     for name, unit, desc in describe_parameters():
         out.append(f"| `{name}` | `{flat[name]}` | {unit} | {desc} |")
-    out += ["", RUNTIME_CHANGES]
-    return "\n".join(out) + "\n"
+    # the nodes' topic interface, not Config (a standard-library module of names: no ROS here)
+    from uam_control.ros.interface import interface_parameters_markdown
+    return "\n".join(out) + "\n\n" + interface_parameters_markdown() + "\n" + RUNTIME_CHANGES + "\n"
 
 
 #: docs/parameters.md, after the table: what a node does with a parameter set while it runs.

@@ -87,6 +87,12 @@ class RunNode(Node):
         self.publish_counts: dict[str, int] = {}
         #: in-process delivery (composed), see :class:`LocalBus`
         self.bus = LocalBus.current
+        #: the topics this node counts, waits for and hands over in-process as the stack's:
+        #: STACK_TOPIC_NAMES, and the configurable topics of the ros2_control interface
+        #: (uam_control.ros.ros2_control adds them before the node creates them)
+        self.stack_topic_names = STACK_TOPIC_NAMES
+        #: topic -> the one node of the run that publishes it (a topic interface adds its own)
+        self.topic_owners = dict(TOPIC_PUBLISHER)
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.reason = ''
@@ -171,7 +177,7 @@ class RunNode(Node):
                 if not self.context.ok():
                     return     # SIGINT/SIGTERM shut the context down under a publish: not a fault
                 raise
-        if self.bus is not None and topic in STACK_TOPIC_NAMES and \
+        if self.bus is not None and topic in self.stack_topic_names and \
                 getattr(qos_profile, 'durability', None) != DurabilityPolicy.TRANSIENT_LOCAL:
             # composed: from the nodes of this process only; keep_last 1 keeps the newest.
             # (A latched topic, /plan, stays on DDS: published once, before its subscribers
@@ -179,7 +185,7 @@ class RunNode(Node):
             self.bus.add(topic, guarded, newest_only=getattr(qos_profile, 'depth', 0) == 1)
             return None
         sub = self.create_subscription(msg_type, topic, guarded, qos_profile)
-        if sub.topic_name in TOPIC_PUBLISHER:
+        if sub.topic_name in self.topic_owners:
             cell.append(sub)
             self.guarded[sub.topic_name] = sub
         return sub
@@ -202,7 +208,7 @@ class RunNode(Node):
             return
         sub = self.guarded.get(topic)
         n = sub.get_publisher_count() if sub is not None else 0
-        owner = TOPIC_PUBLISHER.get(topic, 'one node')
+        owner = self.topic_owners.get(topic, 'one node')
         if self.sync.conflict_ends_run or topic not in self.conflicts:
             text = (f'conflict on {topic}: {n} publishers matched ({self.publishers_text(topic)}); '
                     f"only the run's {owner} may publish it ({what})")
@@ -238,7 +244,7 @@ class RunNode(Node):
                 if len(infos) == matched:
                     own = frozenset(gids)
                 else:            # more known than matched: the owner's by name, if that tells
-                    named = [g for g, i in gids.items() if i.node_name == TOPIC_PUBLISHER[topic]]
+                    named = [g for g, i in gids.items() if i.node_name == self.topic_owners[topic]]
                     if len(named) != matched:
                         continue
                     own = frozenset(named)
@@ -302,7 +308,7 @@ class RunNode(Node):
                                      durability=qos_profile.durability)
         pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
         name = pub.topic_name
-        if name in STACK_TOPIC_NAMES:
+        if name in self.stack_topic_names:
             counts = self.publish_counts
             counts.setdefault(name, 0)
             publish = pub.publish
@@ -328,7 +334,7 @@ class RunNode(Node):
 
     # -- readiness -----------------------------------------------------------------------
     def stack_publishers(self) -> list:
-        return [p for p in self.publishers if p.topic_name in STACK_TOPIC_NAMES]
+        return [p for p in self.publishers if p.topic_name in self.stack_topic_names]
 
     def readiness_problems(self) -> list[str]:
         """What keeps this node from being ready ([] when nothing); see the module docstring."""
@@ -346,7 +352,7 @@ class RunNode(Node):
             if matched < known:
                 problems.append(f'{p.topic_name}: {matched} of {known} subscriptions matched')
         for sub in self.subscriptions:
-            if sub.topic_name in STACK_TOPIC_NAMES and sub.topic_name != TOPICS['run_status'] \
+            if sub.topic_name in self.stack_topic_names and sub.topic_name != TOPICS['run_status'] \
                     and sub.get_publisher_count() == 0:
                 problems.append(f'no publisher of {sub.topic_name} matched')
         return problems

@@ -14,7 +14,10 @@ in-process :func:`uam_sim.simulate.simulate` of the same case, controller and du
 How the run is rebuilt, per tick k (``k = round(stamp / dt)``, header stamps; the
 controller state by its column ``k``):
 
-* /joint_states: q (position), qdot (velocity); /motor_states: theta; /contact_wrench: F_e;
+* /joint_states: q (position), qdot (velocity); /motor_states: theta; /contact_wrench: F_e
+  (a session over the ros2_control interface, ``interface: ros2_control`` in its record:
+  the record's joint-state topic, its ``joints`` as q, qdot and its ``motor_joints`` as
+  theta, picked by name, and its wrench topic as F_e);
   /disturbance: the injected force, /base_accel: the hover acceleration (x and z fields);
 * /effort_command stamped k: tau; /controller_state (columns named in layout.dim[1].label):
   Xd (X_d), Xr (X_r), u, s, phi_hat, q_ref (q_d);
@@ -151,10 +154,20 @@ def _stamp_ns(data: bytes) -> int:
 class _Collector:
     """Per topic and tick, the values a SimResult needs (first message of each tick)."""
 
-    def __init__(self, dt_ns: int):
+    def __init__(self, dt_ns: int, ros2_control: Mapping[str, Any] | None = None):
         from mcap_ros2.decoder import DecoderFactory
         self.factory = DecoderFactory()
         self.dt_ns = dt_ns
+        #: a session over the ros2_control interface (its record's ``ros2_control``): its
+        #: topics are read as the native ones (the wrench as /contact_wrench), and its joint
+        #: states, every joint by name, as /joint_states (joints 1..3) and /motor_states
+        self.alias: dict[str, str] = {}
+        self.joint_names = self.motor_names = None
+        if ros2_control:
+            self.alias = {ros2_control['wrench_topic']: '/contact_wrench',
+                          ros2_control['joint_states_topic']: '/joint_states'}
+            self.joint_names = list(ros2_control['joints'])
+            self.motor_names = list(ros2_control['motor_joints'])
         self.values: dict[str, dict[int, Any]] = {t: {} for t in PER_TICK_TOPICS}
         self.publish: dict[str, dict[int, int]] = {'/clock': {}, '/joint_states': {},
                                                    '/effort_command': {}}
@@ -173,7 +186,7 @@ class _Collector:
         return int(k)
 
     def __call__(self, channel, schema, rec) -> None:
-        topic = channel.topic
+        topic = self.alias.get(channel.topic, channel.topic)
         try:
             if topic in self.values:
                 self._per_tick(topic, channel, schema, rec)
@@ -216,7 +229,11 @@ class _Collector:
             return
         if topic in self.publish:
             self.publish[topic][k] = rec.publish_time
-        if topic in _STAMPED_FLOATS:
+        if topic == '/joint_states' and self.joint_names is not None:
+            msg = self._decode(channel, schema, rec.data)
+            store[k] = _by_name(msg, self.joint_names)
+            self.values['/motor_states'][k] = _by_name(msg, self.motor_names)
+        elif topic in _STAMPED_FLOATS:
             msg = self._decode(channel, schema, rec.data)
             store[k] = (list(msg.position), list(msg.velocity), list(msg.effort))
         elif topic in ('/contact_wrench', '/disturbance', '/ground_truth/contact_wrench'):
@@ -239,6 +256,17 @@ class _Collector:
                 out.setdefault(c.split('.', 1)[0], []).append(i)
             cls._col_cache[label] = out
         return cls._col_cache[label]
+
+
+def _by_name(msg, names: Sequence[str]) -> tuple[list, list, list]:
+    """(position, velocity, effort) of the joints ``names`` of a JointState, in that order
+    (a joint it lacks: no values, which the analysis reports as a wrong length)."""
+    where = {n: i for i, n in enumerate(msg.name)}
+    if not all(n in where for n in names):
+        return [], [], []
+    idx = [where[n] for n in names]
+    return tuple([f[i] for i in idx] if len(f) == len(msg.name) else []
+                 for f in (list(msg.position), list(msg.velocity), list(msg.effort)))
 
 
 def _session_config(path: Path, session: Mapping[str, Any]):
@@ -282,7 +310,8 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     cfg = _session_config(path, session)
     dt = cfg.simulation.dt
     dt_ns = int(round(dt * 1e9))
-    col = _Collector(dt_ns)
+    col = _Collector(dt_ns, session.get('ros2_control')
+                     if session.get('interface') == 'ros2_control' else None)
     try:
         info = mcap_io.scan(path, on_message=col)
     except OSError as exc:
@@ -523,6 +552,7 @@ def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtim
     """Mode, speed and, in real time, the plant's counts and the command latency."""
     out: dict[str, Any] = {'case': session.get('case'), 'controller': session.get('controller'),
                            'mode': session.get('mode'), 'processes': session.get('processes'),
+                           'interface': session.get('interface', 'native'),
                            'sim_time': (M - 1) * dt}
     # the publication of each tick's /joint_states (the measurement a tick's loop starts
     # from; /clock, off the loop, comes after it and only while anyone subscribes), else
@@ -556,8 +586,9 @@ def session_row(a: SessionAnalysis) -> dict[str, Any]:
     """One row of the comparison table."""
     r = a.run
     row = {'case': a.case, 'controller': a.controller, 'mode': r.get('mode'),
-           'processes': r.get('processes'), 'ticks': a.ticks, 'expected_ticks': a.expected_ticks,
-           'cut_short': a.cut_short, 'sim_time': r.get('sim_time'), 'speed': r.get('speed')}
+           'processes': r.get('processes'), 'interface': r.get('interface'), 'ticks': a.ticks,
+           'expected_ticks': a.expected_ticks, 'cut_short': a.cut_short,
+           'sim_time': r.get('sim_time'), 'speed': r.get('speed')}
     if r.get('mode') == 'realtime':
         n = max(1, a.ticks - 1)
         row.update(on_time=r.get('on_time', 0) / n, within_1ms=r.get('within_1ms'),
@@ -574,7 +605,9 @@ def _keys(analyses: Sequence[SessionAnalysis]) -> list[str]:
         twins = [b for b in analyses if b.case == a.case and b.controller == a.controller]
         name = a.controller
         if len(twins) > 1:
-            name = f'{a.controller} ({a.run.get("mode")}, {a.run.get("processes")}, ' \
+            itf = '' if a.run.get('interface', 'native') == 'native' else \
+                f'{a.run.get("interface")}, '
+            name = f'{a.controller} ({a.run.get("mode")}, {a.run.get("processes")}, {itf}' \
                    f'{a.path.parent.name}/{a.path.name})'
         names.append(name)
     return names

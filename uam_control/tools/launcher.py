@@ -48,6 +48,7 @@ from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, config
 from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_CONFLICT,
                                        EXIT_ERROR, EXIT_OK, EXIT_TIMEOUT, MODES, STACK_TOPIC_NAMES,
                                        read_end_record, run_partition)
+from uam_control.ros.interface import INTERFACES, ROS2_CONTROL_PARAMETERS
 
 PROCESSES = ('separate', 'composed')
 RECORDER_MODULE = 'uam_control.ros.recorder'
@@ -100,11 +101,12 @@ FASTDDS_PROFILES_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 RUN_TOKEN = secrets.token_hex(8)
 
 
-def fastdds_profile(partition: str | None) -> str:
-    """The Fast DDS XML profile of a run (see above); ``partition`` None: none."""
+def fastdds_profile(partition: str | None, extra_topics: Sequence[str] = ()) -> str:
+    """The Fast DDS XML profile of a run (see above); ``partition`` None: none.
+    ``extra_topics``: more topics of the run in its partition (the ros2_control interface's)."""
     endpoints = ''
     if partition is not None:
-        for topic in sorted(STACK_TOPIC_NAMES):
+        for topic in sorted(STACK_TOPIC_NAMES | set(extra_topics)):
             for kind in ('data_writer', 'data_reader'):
                 endpoints += (f'    <{kind} profile_name="{topic}">\n'
                               f'      <qos><partition><names><name>{partition}</name></names>'
@@ -412,9 +414,25 @@ def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
     return None, ''
 
 
+def interface_arguments(interface: str) -> tuple[list[str], dict[str, Any]]:
+    """The nodes' ``-p`` of the topic interface and its description for the session record
+    (``interface`` and, for ros2_control, ``ros2_control``: every parameter of it, each
+    given explicitly so that the record says what the nodes used, whatever the params files
+    say)."""
+    if interface == 'native':
+        return [], {'interface': 'native'}
+    values = {k: v[0] for k, v in ROS2_CONTROL_PARAMETERS.items()}
+    args = ['-p', f'interface:={interface}']
+    for k, v in values.items():
+        text = '[' + ','.join(v) + ']' if isinstance(v, list) else (v or "''")
+        args += ['-p', f'{k}:={text}']
+    return args, {'interface': interface, 'ros2_control': values}
+
+
 def session_description(*, case: str, controller: str, mode: str, processes: str,
                         duration: float, ticks: int, cfg, profile: str,
-                        files: Sequence[Path], nodes: Sequence[str]) -> dict[str, Any]:
+                        files: Sequence[Path], nodes: Sequence[str],
+                        interface: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The ``uam_session`` record of a run: what a recording alone needs to be analysed."""
     from uam_control import mcap_io
     from uam_control.config import to_dict
@@ -427,6 +445,7 @@ def session_description(*, case: str, controller: str, mode: str, processes: str
         'package_version': mcap_io.package_version(), 'git_commit': git_commit(),
         'nodes': list(nodes), 'launcher': 'uam-case',
         'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+        **(interface or {'interface': 'native'}),
     }
 
 
@@ -478,7 +497,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
              params_files: Sequence[str | os.PathLike] | None = None, profile: str = 'tuned',
              lockstep_timeout: float = 5.0, startup_timeout: float = 30.0,
              domain_id: int | None = None, env: Mapping[str, str] | None = None,
-             progress: bool = True, python: str | None = None) -> dict[str, Any]:
+             progress: bool = True, python: str | None = None,
+             interface: str = 'native') -> dict[str, Any]:
     """Run one case with one controller over ROS, record it and analyse the recording.
 
     The recorder starts first (``OUT/<case>_<controller>/session.mcap``, with the session
@@ -504,6 +524,9 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     env : environment of the nodes (default os.environ), isolation added
     progress : show the simulated time on stderr
     python : interpreter of the nodes (default sys.executable)
+    interface : 'native' (the stack's topics) or 'ros2_control' (/joint_states by name, the
+        force sensor broadcaster's wrench, Float64MultiArray commands; real time only:
+        uam_control.ros.ros2_control)
 
     Returns
     -------
@@ -527,9 +550,14 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     from uam_control.trajectory import n_ticks
 
     for name, value, allowed in (('case', case, CASES), ('controller', controller, CONTROLLERS),
-                                 ('mode', mode, MODES), ('processes', processes, PROCESSES)):
+                                 ('mode', mode, MODES), ('processes', processes, PROCESSES),
+                                 ('interface', interface, INTERFACES)):
         if value not in allowed:
             raise ConfigError(f'{name} = {value!r}: must be one of {", ".join(allowed)}')
+    if interface == 'ros2_control' and mode != 'realtime':
+        raise ConfigError(f'interface = ros2_control needs mode = realtime (mode = {mode!r}): '
+                          'its command array has no stamp, so lockstep cannot be had over it '
+                          '(docs/decisions.md section 24)')
     if profile not in PROFILES:   # a profile file (uam-study's tuning): absolute, for the nodes
         profile = str(profile_path(profile))
     for name, value in (('lockstep_timeout', lockstep_timeout), ('startup_timeout', startup_timeout)):
@@ -555,11 +583,13 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     for stale in log_dir.glob('*.*'):
         stale.unlink(missing_ok=True)
     env = run_environment(env, domain_id, run_dir / 'ros_log')
+    interface_args, interface_record = interface_arguments(interface)
     partition = None
     if not env.get(FASTDDS_PROFILES_VARIABLE):
         partition = run_partition(RUN_TOKEN)
         xml = run_dir / 'fastdds.xml'
-        xml.write_text(fastdds_profile(partition))
+        xml.write_text(fastdds_profile(partition, extra_topics=[
+            v for k, v in interface_record.get('ros2_control', {}).items() if k.endswith('_topic')]))
         env[FASTDDS_PROFILES_VARIABLE] = str(xml)
     if processes == 'composed':
         names = ['composed']
@@ -576,9 +606,11 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     # is a slow machine, and a re-sent tick would be recorded twice.
     ros_args += ['-p', 'wait_for_recorder:=true', '-p', f'wait_for_nodes:={",".join(hosted)}',
                  '-p', 'resend_period:=1.0']
+    ros_args += interface_args
     session = session_description(case=case, controller=controller, mode=mode,
                                   processes=processes, duration=duration, ticks=ticks, cfg=cfg,
-                                  profile=profile, files=files, nodes=names)
+                                  profile=profile, files=files, nodes=names,
+                                  interface=interface_record)
     rec_cmd = node_argv(RECORDER_MODULE, [], python)[:-1] + recorder_arguments(
         recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
         exclude=['/parameter_events'], end_record=str(end_record_path(log_dir, 'recorder')))
@@ -757,13 +789,13 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     if analysis.metrics_error:
         print(f'uam-case: {label}: no metrics: {analysis.metrics_error}', file=sys.stderr)
     row = {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-           'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
+           'interface': interface, 'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
            'published': published, 'recorded': analysis.counts,
            'partition': partition, **integrity,
            'launcher_wall_time': wall}
     (run_dir / 'metrics.json').write_text(json.dumps(row, indent=2, default=float) + '\n')
     return {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-            'run_dir': run_dir, 'recording': recording,
+            'interface': interface, 'run_dir': run_dir, 'recording': recording,
             'logs': {n: log_dir / f'{n}.err' for n in names + ['recorder']},
             'exit_codes': exit_codes, 'analysis': analysis, 'result': analysis.result,
             'meta': analysis.run, 'metrics': analysis.metrics, 'published': published,
@@ -807,6 +839,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--controller', choices=CONTROLLERS + ('all',), default='all')
     p.add_argument('--mode', choices=MODES, default='lockstep')
     p.add_argument('--processes', choices=PROCESSES, default='separate')
+    p.add_argument('--interface', choices=INTERFACES, default='native',
+                   help='topics between the plant and the controller side: the stack\'s own '
+                        '(native) or the ros2_control conventions (real time only; default: '
+                        '%(default)s)')
     p.add_argument('--out', default='results/uam-case', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--duration', type=_positive, metavar='S', help="simulated time (default: the case's)")
@@ -853,7 +889,7 @@ def main(argv=None) -> int:
                     out=args.out, duration=args.duration, params_files=args.params_file,
                     profile=args.profile, lockstep_timeout=args.lockstep_timeout,
                     startup_timeout=args.startup_timeout, domain_id=args.domain_id,
-                    progress=not args.quiet))
+                    progress=not args.quiet, interface=args.interface))
     except ConfigError as exc:
         print(f'uam-case: {exc}', file=sys.stderr)
         return 2
