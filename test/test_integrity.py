@@ -112,8 +112,11 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
         procs.wait(name, 30)
         said = procs.stdout(name)
         assert int(said.split('matched ')[1]) <= most, procs.describe([name])
-    # the second controller never got a tick: it ends on its own start-up timeout (3)
-    assert procs.wait('controller2', 30) == 3, procs.describe(['controller2'])
+    # the second controller never got a tick of the run: it commanded nothing and ends on
+    # its own start-up timeout (3), or on the 'done' of the --live replay (0), which it shares
+    # the default partition with
+    assert procs.wait('controller2', 30) in (0, 3), procs.describe(['controller2'])
+    assert '"/effort_command": 0' in procs.stderr('controller2'), procs.describe(['controller2'])
 
     # parameters: refused, with the parameter named and the reason
     said = procs.stdout('param')
@@ -143,7 +146,7 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     print('\nstrays during a uam-case lockstep run: '
           + '; '.join(f'{n}: {procs.stdout(n).strip()}' for n in
                       ('intruder_effort_command', 'intruder_joint_states', 'intruder_reference'))
-          + f'; second controller exit 3; parameters: {said.strip()!r}; foreign publishers '
+          + f"; second controller exit {procs.procs['controller2'].returncode}, 0 commands; parameters: {said.strip()!r}; foreign publishers '
           f'named: {json.dumps(foreign)}; ticks {session.ticks}, equal to simulate()')
     assert '(matched)' not in json.dumps(foreign)
 
