@@ -50,11 +50,15 @@ class Plant:
         by gravity, ``theta0 = q0 + K^-1 G(q0)``, the cylinder at the gripper and its tether
         anchor at the gripper point plus ``target.anchor_offset``.
 
-    The equations are the compiled kernels of :mod:`uam_sim.kernels`; this class holds their
-    parameter vector (:meth:`parameter_vector`) and the state. Its dynamics use the true
-    parameters (``truth``, the config's with the run's model error); :meth:`measure` reports
-    through the sensors and :meth:`actuate` applies a command through the actuators.
+    ``engine`` names the dynamics: 'builtin' here, 'mujoco' in the subclass
+    :class:`uam_sim.mujoco_plant.MujocoPlant`. The equations are the compiled kernels of
+    :mod:`uam_sim.kernels`; this class holds their parameter vector (:meth:`parameter_vector`)
+    and the state. Its dynamics use the true parameters (``truth``, the config's with the
+    run's model error); :meth:`measure` reports through the sensors and :meth:`actuate`
+    applies a command through the actuators.
     """
+
+    engine = 'builtin'
 
     def __init__(self, cfg: Config, q0):
         from uam_sim.realism import Sensors, actuation, true_config
@@ -204,3 +208,18 @@ class Plant:
             "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
             "disturbance": d,
         }
+
+
+#: The plant's engines: the built-in equations (:class:`Plant`) or MuJoCo's dynamics
+#: (:class:`uam_sim.mujoco_plant.MujocoPlant`, docs/decisions.md §23).
+ENGINES = ('builtin', 'mujoco')
+
+
+def make_plant(cfg: Config, q0, engine: str = 'builtin') -> Plant:
+    """The plant of ``engine`` ('builtin' or 'mujoco'; the same API, the same world)."""
+    if engine == 'builtin':
+        return Plant(cfg, q0)
+    if engine == 'mujoco':
+        from uam_sim.mujoco_plant import MujocoPlant   # imports mujoco only when used
+        return MujocoPlant(cfg, q0)
+    raise ValueError(f"engine = {engine!r}: must be one of {', '.join(ENGINES)}")

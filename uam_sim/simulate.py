@@ -7,6 +7,11 @@ One tick k (t_k = k dt), in the same order as the node stack in lockstep mode:
 3. the planner's reference at t_k and the measurements go to the controller, which returns
    tau_k;
 4. the plant applies delta(tau_k) over [t_k, t_k+1).
+
+:func:`simulate` runs the built-in plant's loop as one compiled kernel; :func:`simulate_ticks`
+runs the same loop tick by tick in Python over the objects' APIs (the plant's
+measure/actuate/advance, the observer's and the controller's step), for a plant the kernel
+cannot call: ``engine='mujoco'`` (:class:`uam_sim.mujoco_plant.MujocoPlant`).
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ from uam_control.observer import make_observer  # noqa: F401 - re-exported, as b
 from uam_control.result import SimResult
 from uam_control.trajectory import case_plan, n_ticks  # noqa: F401 - n_ticks re-exported
 from uam_sim import kernels as kn
-from uam_sim.plant import Plant
+from uam_sim.plant import Plant, make_plant
 
 #: Why closed_loop stopped early, by its status code.
 FAILURES = {1: "singular arm configuration at the controller (M_x not finite)",
@@ -40,7 +45,7 @@ class RunDiverged(FloatingPointError):
 
 def simulate(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
              duration: float | None = None,
-             progress: Callable[[int, int], None] | None = None) -> SimResult:
+             progress: Callable[[int, int], None] | None = None, engine: str = 'builtin') -> SimResult:
     """Run one case with one controller in-process.
 
     The whole loop is one compiled kernel (:func:`uam_sim.kernels.closed_loop`) calling the
@@ -58,6 +63,8 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
         Overrides the case duration.
     progress : callable(k, n), optional
         Called at the start and at the end (the run is one compiled call).
+    engine : 'builtin' or 'mujoco'
+        The plant's dynamics; 'mujoco' runs :func:`simulate_ticks` (a Python loop).
 
     Returns
     -------
@@ -70,6 +77,8 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
         The run stopped early; its ``result`` holds the ticks before the failure.
     """
     cfg = cfg or load_config()
+    if engine != 'builtin':
+        return simulate_ticks(cfg, case=case, controller=controller, duration=duration, engine=engine)
     case = case or cfg.case
     algorithm = controller or cfg.controller.algorithm
     dt = cfg.simulation.dt
@@ -97,6 +106,96 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     if status != 0:
         raise RunDiverged(FAILURES[status], tick, result)
     return result
+
+
+def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
+                   duration: float | None = None, engine: str = 'builtin') -> SimResult:
+    """:func:`simulate` tick by tick in Python, on the plant of ``engine`` (uam_sim.plant.make_plant).
+
+    The order of a tick and the record are those of :func:`uam_sim.kernels.closed_loop`; on
+    the built-in plant the result equals :func:`simulate`'s bit for bit (the same kernels, called
+    one by one: test_mujoco_plant.py). About 10x slower than the compiled loop on the
+    built-in plant; a MuJoCo run of case 2 (5 s) takes about a second.
+
+    Raises
+    ------
+    RunDiverged
+        As :func:`simulate` (a singular pose or a non-finite value).
+    """
+    from uam_control.controllers import Reference
+    cfg = cfg or load_config()
+    case = case or cfg.case
+    algorithm = controller or cfg.controller.algorithm
+    dt = cfg.simulation.dt
+    N = n_ticks(cfg, case, duration)
+    plan = case_plan(cfg, case)
+    plant = make_plant(cfg, plan.q_start, engine)
+    ctrl = make_controller(cfg, algorithm)
+    ctrl.reset()
+    obs = make_observer(cfg, ctrl.model) if ctrl.uses_observer else None
+    grid = plan.sample_grid(dt, (N - 1) * dt)
+    rec = np.zeros((N, kn.REC_SIZE))
+    meta = {"case": case, "controller": algorithm, "dt": dt, "seed": cfg.disturbance.seed,
+            "torque_limit": list(cfg.transmission.torque_limit), "engine": engine,
+            "sim_time": (N - 1) * dt}
+    t_wall = time.perf_counter()
+    k, status = 0, 0
+    try:
+        for k in range(N):
+            m = plant.measure()
+            phi = None
+            if obs is not None:
+                try:
+                    _, phi = obs.step(m["q"], m["qd"], m["Xdd"])
+                except ValueError:
+                    status = 2
+                    break
+            ref = Reference(grid.X_d[k], grid.Xd_d[k], grid.Xdd_d[k], grid.q_d[k])
+            try:
+                tau = ctrl.step(m["q"], m["qd"], m["F_e"], ref, phi_hat=phi)
+            except ValueError:
+                status = 1 if np.isfinite(m["q"]).all() else 3
+                break
+            if not np.isfinite(tau).all():
+                status = 3
+                break
+            if obs is not None:
+                obs.command(tau)
+            info = ctrl.info
+            ua = plant.actuate(tau)
+            d = m["disturbance"]
+            r = rec[k]
+            for name, value in (("X", m["X"]), ("Xdot", m["Xd"]), ("Xd", grid.X_d[k]), ("Xr", info["X_r"]),
+                                ("u", info["u"]), ("tau", tau), ("tau_applied", ua), ("F_e", m["F_e_true"]),
+                                ("q", m["q_true"]), ("qdot", m["qd_true"]), ("theta", m["theta_true"]),
+                                ("q_ref", grid.q_d[k]), ("disturbance", d[0:2]), ("base_accel", d[2:4]),
+                                ("phi_hat", phi if phi is not None else info["phi_hat"]), ("s", info["s"]),
+                                ("q_meas", m["q"]), ("qdot_meas", m["qd"]), ("F_e_meas", m["F_e"])):
+                at = _REC_AT[name]
+                r[at:at + len(value)] = value
+            if k < N - 1:
+                try:
+                    plant.advance()
+                except FloatingPointError:
+                    status = 4
+                    break
+    finally:
+        wall = time.perf_counter() - t_wall
+    meta["wall_time"] = wall
+    n = N if status == 0 else k
+    result = result_from_record(rec[:n], case, algorithm, dt, meta)
+    if status != 0:
+        raise RunDiverged(FAILURES[status], k, result)
+    return result
+
+
+#: Column of each field in a closed_loop record.
+_REC_AT = {}
+_at = 0
+for _name, _width in kn.REC_COLUMNS:
+    _REC_AT[_name] = _at
+    _at += _width
+del _at
 
 
 def run_kernel(ctrl, obs, plant, grid, rec):

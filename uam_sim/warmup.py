@@ -47,6 +47,10 @@ def warm(log=print) -> float:
             _ = ctrl.info
         plant.step(tau)
     plant.derivatives(0.0, plant.x, plant.tau_applied)
+    from uam_sim.mujoco_plant import MujocoPlant   # its passive-force kernel
+    mj = MujocoPlant(cfg, plan.q_start)
+    mj.measure()
+    mj.step(mj.tau_applied)
     saturate(np.zeros(3), cfg.transmission.torque_limit)
     f = FractionalIntegral(0.5, cfg.simulation.dt, channels=2)
     for _ in range(3):

@@ -1,0 +1,264 @@
+"""The simulated world in MuJoCo: :class:`MujocoPlant`, the API of :class:`uam_sim.plant.Plant`.
+
+The same world as the built-in plant (its equations: :mod:`uam_sim.plant`), with the
+dynamics of another code: MuJoCo (PyPI ``mujoco``) builds the model from the MJCF of
+:func:`uam_sim.mjcf.make_mjcf` (generated from the config, like the URDF) and integrates it
+with its own RK4 (``integrator="RK4"``, timestep dt / substeps). MuJoCo computes the arm's
+mass matrix, Coriolis and gravity terms (its recursive algorithms, not our closed forms),
+the rotors, the cable tendons, the tether (joint springs of the target) and the joint
+damping. What MJCF cannot state is applied as passive forces by a callback
+(``mjcb_passive``) evaluated at every RK4 stage from MuJoCo's state at that stage, with
+MuJoCo's own kinematics of the gripper site (``mj_jacSite``) and of the arm's centre of
+mass (``mj_jacSubtreeCom``):
+
+* the grasp spring-damper between the gripper point and the target,
+  F_e = k_g (X - p_o) + b_g (Xd - v_o), on both (it is not a spring along a line: its
+  damping acts on the whole relative velocity);
+* the disturbance force F_d(t) at the gripper;
+* the hover acceleration a_base(t) of the quadrotor, as the change of gravity on every link,
+  -m_i a_base at each centre of mass: -M J_com^T a_base for the subtree of link 1.
+
+The disturbance is evaluated at each stage's time (MuJoCo sets ``d.time`` for the stages),
+as the built-in plant does. Everything around the dynamics is the built-in plant's own code,
+inherited: the actuators (saturation of eq. 15, torque-constant error, delay:
+:func:`uam_sim.kernels.actuate`), the sensors (:class:`uam_sim.realism.Sensors`), the true
+parameters of a run with model error (:func:`uam_sim.realism.true_config`, from which the MJCF
+is generated), the initial state (equilibrium with the cables pre-loaded).
+
+MuJoCo's callbacks are process-wide: one passive callback serves every MujocoPlant of the
+process, by its model, and it is installed only around the plant's own MuJoCo calls (the one
+before restored after), so other MuJoCo models of the process see no force from it.
+"""
+from __future__ import annotations
+
+import math
+import weakref
+
+import mujoco
+import numpy as np
+
+from uam_control.jit import kernel
+from uam_sim import kernels as kn
+from uam_sim.kernels import disturbance_at
+from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
+from uam_sim.plant import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant
+
+#: Parameters of :func:`passive_forces`: grasp stiffness and damping, the arm's mass, the
+#: qvel indices of the target's two slides.
+PF_KG, PF_BG, PF_MASS, PF_TX, PF_TZ = 0, 1, 2, 3, 4
+PF_SIZE = 5
+#: Outputs of :func:`passive_forces`: F_e, X, Xd as in kernels.MS_* (at 2, 4, 6), then the
+#: disturbance (4,) at 8.
+PO_D = kn.MS_SIZE
+PO_SIZE = kn.MS_SIZE + 4
+
+
+@kernel
+def passive_forces(par, t, qpos, qvel, site_x, jp, js, weight, omega, phase, qfrc, out):
+    """Add the forces MJCF cannot state to ``qfrc`` (MuJoCo's qfrc_passive, nv):
+
+        grasp      F_e = k_g (X - p_o) + b_g (Xd - v_o): -F_e at the gripper, +F_e on the target
+        disturbance F_d(t) at the gripper, a_base(t) as -m a_base at the arm's centre of mass
+
+    from the gripper site's position ``site_x`` (3,) and Jacobian ``jp`` (3, nv), and the
+    Jacobian of the arm's centre of mass ``js`` (3, nv) (world x, z = rows 0, 2). Writes F_e,
+    X, Xd and the disturbance into ``out`` (PO_* layout)."""
+    d = out[PO_D:PO_D + 4]
+    disturbance_at(weight, omega, phase, t, d)
+    nv = qvel.shape[0]
+    xd = 0.0
+    zd = 0.0
+    for j in range(nv):
+        xd += jp[0, j] * qvel[j]
+        zd += jp[2, j] * qvel[j]
+    tx, tz = int(par[PF_TX]), int(par[PF_TZ])
+    X, Z = site_x[0], site_x[2]
+    fx = par[PF_KG] * (X - qpos[tx]) + par[PF_BG] * (xd - qvel[tx])
+    fz = par[PF_KG] * (Z - qpos[tz]) + par[PF_BG] * (zd - qvel[tz])
+    gx, gz = d[0] - fx, d[1] - fz
+    mx, mz = -par[PF_MASS] * d[2], -par[PF_MASS] * d[3]
+    for j in range(nv):
+        qfrc[j] += jp[0, j] * gx + jp[2, j] * gz + js[0, j] * mx + js[2, j] * mz
+    qfrc[tx] += fx
+    qfrc[tz] += fz
+    out[kn.MS_FE], out[kn.MS_FE + 1] = fx, fz
+    out[kn.MS_X], out[kn.MS_X + 1] = X, Z
+    out[kn.MS_XD], out[kn.MS_XD + 1] = xd, zd
+
+
+#: The plants of this process by id(model) (the callback's dispatch).
+_PLANTS: "weakref.WeakValueDictionary[int, MujocoPlant]" = weakref.WeakValueDictionary()
+
+
+def _passive(m, d) -> None:
+    plant = _PLANTS.get(id(m))
+    if plant is not None:
+        plant._passive(m, d)
+
+
+class _Forces:
+    """``with _Forces():`` the plants' passive callback is installed for the MuJoCo calls
+    inside, and the one before (normally none) restored after; MuJoCo calls the callback
+    from elsewhere too (compiling a model runs its forward dynamics, for a model that has no
+    Python object yet), so it is installed only around the plant's own steps."""
+
+    def __enter__(self):
+        self.prev = mujoco.get_mjcb_passive()
+        if self.prev is not _passive:
+            mujoco.set_mjcb_passive(_passive)
+
+    def __exit__(self, *exc):
+        if self.prev is not _passive:
+            mujoco.set_mjcb_passive(self.prev)
+
+
+class MujocoPlant(Plant):
+    """:class:`uam_sim.plant.Plant` with MuJoCo's dynamics (same constructor and methods).
+
+    ``model`` / ``data`` are MuJoCo's; ``mjcf`` the XML it was built from. ``x`` (16,) is
+    the state in the built-in plant's layout, copied from MuJoCo's after every step.
+    """
+
+    engine = 'mujoco'
+
+    def __init__(self, cfg, q0):
+        self.model = None
+        super().__init__(cfg, q0)
+
+    # ------------------------------------------------------------------ model
+    def _build(self) -> None:
+        self.mjcf = make_mjcf(self.truth, q0=self.q0, anchor=self.anchor)
+        m = self.model = mujoco.MjModel.from_xml_string(self.mjcf)
+        self.data = mujoco.MjData(m)
+        jadr = [int(m.joint(n).qposadr[0]) for n in JOINTS + MOTORS + TARGET_JOINTS]
+        vadr = [int(m.joint(n).dofadr[0]) for n in JOINTS + MOTORS + TARGET_JOINTS]
+        self._qadr = np.array(jadr)
+        self._vadr = np.array(vadr)
+        self._site = m.site('gripper').id
+        self._link1 = m.body('link_1').id
+        par = np.zeros(PF_SIZE)
+        tg = self.truth.target
+        par[PF_KG], par[PF_BG] = tg.grasp_stiffness, tg.grasp_damping
+        par[PF_MASS] = m.body_subtreemass[self._link1]
+        par[PF_TX], par[PF_TZ] = vadr[6], vadr[7]
+        self._par = par
+        self._jp = np.zeros((3, m.nv))
+        self._js = np.zeros((3, m.nv))
+        self._jd = np.zeros((3, m.nv))
+        self._po = np.zeros(PO_SIZE)
+        self._w = (self.dist.weight, self.dist._omega, self.dist.phase)
+        _PLANTS[id(m)] = self
+
+    def _passive(self, m, d) -> None:
+        mujoco.mj_jacSite(m, d, self._jp, None, self._site)
+        mujoco.mj_jacSubtreeCom(m, d, self._js, self._link1)
+        w, om, ph = self._w
+        passive_forces(self._par, d.time, d.qpos, d.qvel, d.site_xpos[self._site], self._jp, self._js,
+                       w, om, ph, d.qfrc_passive, self._po)
+
+    def _prime(self) -> None:
+        super()._prime()
+        d = mujoco.MjData(self.model)
+        self._put(self.x, d)
+        with _Forces():
+            mujoco.mj_step(self.model, d)   # the callback's kernel loads (or compiles) now
+
+    def _put(self, x, d) -> None:
+        d.qpos[self._qadr[0:3]] = x[SL_Q]
+        d.qpos[self._qadr[3:6]] = x[SL_TH]
+        d.qpos[self._qadr[6:8]] = x[SL_PO]
+        d.qvel[self._vadr[0:3]] = x[SL_QD]
+        d.qvel[self._vadr[3:6]] = x[SL_THD]
+        d.qvel[self._vadr[6:8]] = x[SL_VO]
+
+    def _get(self, d, x) -> None:
+        x[SL_Q] = d.qpos[self._qadr[0:3]]
+        x[SL_TH] = d.qpos[self._qadr[3:6]]
+        x[SL_PO] = d.qpos[self._qadr[6:8]]
+        x[SL_QD] = d.qvel[self._vadr[0:3]]
+        x[SL_THD] = d.qvel[self._vadr[3:6]]
+        x[SL_VO] = d.qvel[self._vadr[6:8]]
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        super().reset()
+        if self.model is None:
+            self._build()
+        mujoco.mj_resetData(self.model, self.data)
+        self._put(self.x, self.data)
+        self.data.time = 0.0
+
+    # ------------------------------------------------------------------ dynamics
+    def _forward(self, t: float, x, tau_applied) -> None:
+        """MuJoCo's forward dynamics at (t, x) under ``tau_applied``: the passive callback fills
+        F_e, X, Xd and the disturbance (``_po``); returns Xdd (2,)."""
+        d = self.data
+        self._put(x, d)
+        d.time = t
+        d.ctrl[:] = tau_applied
+        with _Forces():
+            mujoco.mj_forward(self.model, d)
+        jp, jd = self._jp, self._jd
+        mujoco.mj_jacSite(self.model, d, jp, None, self._site)
+        mujoco.mj_jacDot(self.model, d, jd, None, d.site_xpos[self._site], self.model.site_bodyid[self._site])
+        return (jp @ d.qacc + jd @ d.qvel)[[0, 2]]
+
+    def derivatives(self, t: float, x, tau_applied):
+        """State derivative (16,) and (qdd (3,), Xdd (2,), F_e (2,)) at time t, from MuJoCo."""
+        saved = self.x.copy()
+        Xdd = self._forward(float(t), np.asarray(x, dtype=float), np.asarray(tau_applied, dtype=float))
+        d = self.data
+        dx = np.zeros(STATE_SIZE)
+        dx[SL_Q] = d.qvel[self._vadr[0:3]]
+        dx[SL_TH] = d.qvel[self._vadr[3:6]]
+        dx[SL_PO] = d.qvel[self._vadr[6:8]]
+        dx[SL_QD] = d.qacc[self._vadr[0:3]]
+        dx[SL_THD] = d.qacc[self._vadr[3:6]]
+        dx[SL_VO] = d.qacc[self._vadr[6:8]]
+        F_e = self._po[kn.MS_FE:kn.MS_FE + 2].copy()
+        self._put(saved, d)
+        return dx, dx[SL_QD].copy(), Xdd, F_e
+
+    def advance(self) -> None:
+        """Advance the state over one control period with ``tau_applied`` held: MuJoCo's RK4,
+        ``substeps`` steps of dt / substeps."""
+        d = self.data
+        self._put(self.x, d)
+        d.time = self.k * self.dt
+        d.ctrl[:] = self.tau_applied
+        with _Forces():
+            mujoco.mj_step(self.model, d, self.substeps)
+        xn = np.empty(STATE_SIZE)
+        self._get(d, xn)
+        if not all(map(math.isfinite, xn.tolist())) or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+            d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
+            self._put(self.x, d)
+            raise FloatingPointError(f"the plant state is not finite after tick {self.k} "
+                                     f"(applied torque {list(self.tau_applied)})")
+        self.x = xn
+        self.k += 1
+        self.t = self.k * self.dt
+
+    # ------------------------------------------------------------------ outputs
+    def measure(self) -> dict:
+        """As :meth:`uam_sim.plant.Plant.measure`, the true values from MuJoCo."""
+        Xdd = self._forward(self.t, self.x, np.array(self.tau_applied, dtype=float))
+        po = self._po
+        ms = self._ms
+        ms[:] = po[:kn.MS_SIZE]
+        ms[kn.MS_XDD:kn.MS_XDD + 2] = Xdd
+        xa = self.x
+        mv = self._meas
+        self.sensors.read(self.k, xa, ms, self.dt, mv)
+        return {
+            "t": self.t, "k": self.k,
+            "q": mv[kn.SN_Q:kn.SN_Q + 3].copy(), "qd": mv[kn.SN_QD:kn.SN_QD + 3].copy(),
+            "theta": mv[kn.SN_T:kn.SN_T + 3].copy(), "thetad": mv[kn.SN_TD:kn.SN_TD + 3].copy(),
+            "F_e": mv[kn.SN_FE:kn.SN_FE + 2].copy(), "Xdd": mv[kn.SN_XDD:kn.SN_XDD + 2].copy(),
+            "q_true": xa[SL_Q].copy(), "qd_true": xa[SL_QD].copy(), "theta_true": xa[SL_TH].copy(),
+            "thetad_true": xa[SL_THD].copy(), "F_e_true": ms[kn.MS_FE:kn.MS_FE + 2].copy(),
+            "Xdd_true": ms[kn.MS_XDD:kn.MS_XDD + 2].copy(),
+            "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
+            "disturbance": po[PO_D:PO_D + 4].copy(),
+        }
+
