@@ -514,7 +514,7 @@ def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtim
     """Mode, speed and, in real time, the plant's counts and the command latency."""
     out: dict[str, Any] = {'case': session.get('case'), 'controller': session.get('controller'),
                            'mode': session.get('mode'), 'processes': session.get('processes'),
-                           'sim_time': (M - 1) * dt}
+                           'engine': session.get('engine', 'builtin'), 'sim_time': (M - 1) * dt}
     # the publication of each tick's /joint_states (the measurement a tick's loop starts
     # from; /clock, off the loop, comes after it and only while anyone subscribes), else
     # of its /clock (recordings before issue 12 published /clock first)

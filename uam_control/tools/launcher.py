@@ -46,6 +46,8 @@ from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_
                                        EXIT_TIMEOUT, MODES, read_end_record)
 
 PROCESSES = ('separate', 'composed')
+#: the plant node's engines (uam_sim.plant.ENGINES; not imported here: the launcher loads no kernels)
+ENGINES = ('builtin', 'mujoco')
 RECORDER_MODULE = 'uam_control.ros.recorder'
 NODE_MODULES = {
     'plant': 'uam_sim.ros.plant_node',
@@ -360,14 +362,15 @@ def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
 
 def session_description(*, case: str, controller: str, mode: str, processes: str,
                         duration: float, ticks: int, cfg, profile: str,
-                        files: Sequence[Path], nodes: Sequence[str]) -> dict[str, Any]:
+                        files: Sequence[Path], nodes: Sequence[str],
+                        engine: str = 'builtin') -> dict[str, Any]:
     """The ``uam_session`` record of a run: what a recording alone needs to be analysed."""
     from uam_control import mcap_io
     from uam_control.config import to_dict
     from uam_control.ros.recorder import git_commit
     return {
         'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-        'duration': duration, 'ticks': ticks, 'dt': cfg.simulation.dt,
+        'engine': engine, 'duration': duration, 'ticks': ticks, 'dt': cfg.simulation.dt,
         'seed': cfg.disturbance.seed, 'profile': profile,
         'params_files': [str(f) for f in files], 'parameters': to_dict(cfg),
         'package_version': mcap_io.package_version(), 'git_commit': git_commit(),
@@ -424,7 +427,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
              params_files: Sequence[str | os.PathLike] | None = None, profile: str = 'tuned',
              lockstep_timeout: float = 5.0, startup_timeout: float = 30.0,
              domain_id: int | None = None, env: Mapping[str, str] | None = None,
-             progress: bool = True, python: str | None = None) -> dict[str, Any]:
+             progress: bool = True, python: str | None = None,
+             engine: str = 'builtin') -> dict[str, Any]:
     """Run one case with one controller over ROS, record it and analyse the recording.
 
     The recorder starts first (``OUT/<case>_<controller>/session.mcap``, with the session
@@ -450,6 +454,7 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     env : environment of the nodes (default os.environ), isolation added
     progress : show the simulated time on stderr
     python : interpreter of the nodes (default sys.executable)
+    engine : the plant's dynamics, 'builtin' or 'mujoco' (the plant node's ``engine``)
 
     Returns
     -------
@@ -473,7 +478,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     from uam_control.trajectory import n_ticks
 
     for name, value, allowed in (('case', case, CASES), ('controller', controller, CONTROLLERS),
-                                 ('mode', mode, MODES), ('processes', processes, PROCESSES)):
+                                 ('mode', mode, MODES), ('processes', processes, PROCESSES),
+                                 ('engine', engine, ENGINES)):
         if value not in allowed:
             raise ConfigError(f'{name} = {value!r}: must be one of {", ".join(allowed)}')
     if profile not in PROFILES:   # a profile file (uam-study's tuning): absolute, for the nodes
@@ -522,12 +528,14 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
                  '-p', 'resend_period:=1.0']
     session = session_description(case=case, controller=controller, mode=mode,
                                   processes=processes, duration=duration, ticks=ticks, cfg=cfg,
-                                  profile=profile, files=files, nodes=names)
+                                  profile=profile, files=files, nodes=names, engine=engine)
     rec_cmd = node_argv(RECORDER_MODULE, [], python)[:-1] + recorder_arguments(
         recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
         exclude=['/parameter_events'], end_record=str(end_record_path(log_dir, 'recorder')))
-    label = f'{case}/{controller} ({mode}, {processes})'
-    commands = {n: node_argv(NODE_MODULES[n], ros_args + [
+    label = f'{case}/{controller} ({mode}, {processes}' + (f', {engine})' if engine != 'builtin' else ')')
+    # the plant's engine, to the process that hosts the plant
+    plant_args = {n: ['-p', f'engine:={engine}'] for n in ('plant', 'composed')}
+    commands = {n: node_argv(NODE_MODULES[n], ros_args + plant_args.get(n, []) + [
         '-p', f"{END_RECORD_PARAMETER}:='{end_record_path(log_dir, n)}'"], python) for n in names}
     iso = ' '.join(f'{k}={env[k]}' for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID'))
     (run_dir / 'commands.txt').write_text(f'# environment: {iso}\n' + ''.join(
@@ -671,12 +679,12 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     if analysis.metrics_error:
         print(f'uam-case: {label}: no metrics: {analysis.metrics_error}', file=sys.stderr)
     row = {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-           'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
+           'engine': engine, 'recording': str(recording), 'metrics': analysis.metrics, 'run': analysis.run,
            'published': published, 'recorded': analysis.counts,
            'launcher_wall_time': wall}
     (run_dir / 'metrics.json').write_text(json.dumps(row, indent=2, default=float) + '\n')
     return {'case': case, 'controller': controller, 'mode': mode, 'processes': processes,
-            'run_dir': run_dir, 'recording': recording,
+            'engine': engine, 'run_dir': run_dir, 'recording': recording,
             'logs': {n: log_dir / f'{n}.err' for n in names + ['recorder']},
             'exit_codes': exit_codes, 'analysis': analysis, 'result': analysis.result,
             'meta': analysis.run, 'metrics': analysis.metrics, 'published': published,
@@ -720,6 +728,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--controller', choices=CONTROLLERS + ('all',), default='all')
     p.add_argument('--mode', choices=MODES, default='lockstep')
     p.add_argument('--processes', choices=PROCESSES, default='separate')
+    p.add_argument('--engine', choices=ENGINES, default='builtin',
+                   help="the plant's dynamics: builtin or mujoco (default: builtin)")
     p.add_argument('--out', default='results/uam-case', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--duration', type=_positive, metavar='S', help="simulated time (default: the case's)")
@@ -757,6 +767,7 @@ def main(argv=None) -> int:
             for ctrl in controllers:
                 results.append(run_case(
                     case=case, controller=ctrl, mode=args.mode, processes=args.processes,
+                    engine=args.engine,
                     out=args.out, duration=args.duration, params_files=args.params_file,
                     profile=args.profile, lockstep_timeout=args.lockstep_timeout,
                     startup_timeout=args.startup_timeout, domain_id=args.domain_id,

@@ -45,7 +45,7 @@ base_accel; tau = the command applied at tick k, tau_applied after the saturatio
 controller's /controller_state of tick k (Xd, Xr, u, s, phi_hat, q_ref, w_hat,
 tau_controller); extras cmd_tick (tick of the command applied; -1: the safe torque), thetad, safe_torque, cmd_latency (s, state k
 sent -> command k received), wall (s), controller_state_received; ``meta`` (JSON): case,
-controller, dt, seed, torque_limit, mode, ticks, speed, wall_time, sim_time, the real-time
+controller, dt, seed, torque_limit, mode, engine, ticks, speed, wall_time, sim_time, the real-time
 counts, within_1ms, latency_p50/p99 and the plant's whole configuration. In real time a
 tick the controller skipped holds the previous controller state.
 
@@ -95,6 +95,9 @@ wait_for_recorder (bool, false), recorder_node (string, recorder), ready_settle 
 wait_for_nodes (string, comma-separated, default ''): nodes whose ``ready`` the plant
     awaits before tick 0 (``uam-case``: planner, observer, controller).
 log_npz (string, default ''): where to write the run log (see common.save_run_log).
+engine (string, builtin | mujoco, default builtin): the dynamics, :class:`uam_sim.plant.Plant`
+    or :class:`uam_sim.mujoco_plant.MujocoPlant` (the same world, topics and log; the
+    ``engine`` is in the log's meta and the end record).
 status_every (int, ticks, 100): period of /plant_status.
 """
 from __future__ import annotations
@@ -118,7 +121,7 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_N
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
 from uam_control.trajectory import case_plan
-from uam_sim.plant import Plant
+from uam_sim.plant import ENGINES, make_plant
 from uam_sim.safety import safe_torque
 from uam_control.trajectory import n_ticks
 
@@ -153,6 +156,9 @@ class PlantNode(RunNode):
         if not isinstance(peers, list) or not all(isinstance(x, str) for x in peers):
             raise ConfigError(f'wait_for_nodes = {peers!r}: must be node names, comma-separated')
         self.wait_for_nodes = [x.strip() for x in peers if x.strip()]
+        engine = declare(self, 'engine', 'builtin', 'dynamics of the plant: builtin | mujoco')
+        if engine not in ENGINES:
+            raise ConfigError(f'engine = {engine!r}: must be one of {", ".join(ENGINES)}')
         if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
             raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
         if self.status_every < 1 or self.resend_period <= 0:
@@ -165,7 +171,7 @@ class PlantNode(RunNode):
         self.N = n_ticks(cfg, self.case, float(duration) or None)
         self.watchdog_ticks = max(1, int(round(self.watchdog / self.dt)))
         plan = case_plan(cfg, self.case)
-        self.plant = Plant(cfg, plan.q_start)
+        self.plant = make_plant(cfg, plan.q_start, engine)
         # The torque that held the arm at rest before t = 0: the command until the first arrives.
         self.hold = self.plant.arm.gravity(plan.q_start)
 
@@ -503,7 +509,7 @@ class PlantNode(RunNode):
             'case': self.case, 'controller': self.algorithm, 'dt': self.dt,
             'seed': self.cfg.disturbance.seed, 'torque_limit': list(self.cfg.transmission.torque_limit),
             'wall_time': wall, 'sim_time': sim, 'speed': sim / wall if wall > 0 else float('inf'),
-            'mode': self.run['mode'], 'ticks': self.N, **self.counts,
+            'mode': self.run['mode'], 'engine': self.plant.engine, 'ticks': self.N, **self.counts,
             'controller_state_missing': int((~self.ctrl_rows).sum()),
             'rejected': dict(self.rejected),
             'commands_received': int(got.size),
