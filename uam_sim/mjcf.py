@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from uam_control.config import Config, load_config
 
@@ -160,6 +161,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     text = make_mjcf(load_config(*args.params_file, profile=None))
     if args.output:
+        Path(args.output).parent.mkdir(parents=True, exist_ok=True)
         with open(args.output, 'w') as f:
             f.write(text)
     else:
