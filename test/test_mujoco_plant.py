@@ -39,12 +39,13 @@ def _torques(plant, n, dt):
                                      0.6 * np.sin(2 * np.pi * 2.1 * t + 2.0)], axis=1)
 
 
-def _run_open_loop(cfg_a, cfg_b, seconds):
+def _run_open_loop(cfg_a, cfg_b, seconds, callback='compiled'):
     from uam_control.trajectory import case_plan
     from uam_sim.mujoco_plant import MujocoPlant
     from uam_sim.plant import Plant
     q0 = case_plan(cfg_a, 'case2').q_start
-    a, b = Plant(cfg_a, q0), MujocoPlant(cfg_b, q0)
+    a, b = Plant(cfg_a, q0), MujocoPlant(cfg_b, q0, callback=callback)
+    assert b.callback == callback     # the compiled callback is available here
     n = int(round(seconds / cfg_a.simulation.dt)) + 1
     tau = _torques(a, n, cfg_a.simulation.dt)
     keys = ('q', 'qd', 'theta', 'thetad', 'F_e', 'q_true', 'F_e_true', 'Xdd', 'disturbance')
@@ -62,11 +63,14 @@ def _run_open_loop(cfg_a, cfg_b, seconds):
 
 
 @pytest.mark.unit
-def test_the_same_torques_give_the_same_motion_over_2_s():
+@pytest.mark.parametrize('callback', ['compiled', 'python'])
+def test_the_same_torques_give_the_same_motion_over_2_s(callback):
+    """Both implementations of the passive forces (uam_sim.mujoco_callback, and
+    mujoco_plant.passive_forces called from Python)."""
     from uam_control.config import load_config
     cfg = load_config()
     assert np.any(cfg.disturbance.force_amplitude) and np.any(cfg.disturbance.base_accel_amplitude)
-    a, b = _run_open_loop(cfg, cfg, 2.0)
+    a, b = _run_open_loop(cfg, cfg, 2.0, callback)
     # the motion is not trivial: every joint and motor moves, the contact force changes,
     # the saturation acts, the disturbance is on
     assert np.all(np.ptp(a['q'], axis=0) > 0.05), np.ptp(a['q'], axis=0)
@@ -81,7 +85,7 @@ def test_the_same_torques_give_the_same_motion_over_2_s():
     # the gripper acceleration (the paper-form observer's input): 1e-9 of its range
     assert err['Xdd'] <= 1e-9 * np.ptp(a['Xdd']), err
     # and on a config whose every number differs (the MJCF follows the config)
-    a, b = _run_open_loop(_changed_config(), _changed_config(), 0.5)
+    a, b = _run_open_loop(_changed_config(), _changed_config(), 0.5, callback)
     assert np.max(np.abs(a['q'] - b['q'])) <= TOL_ANGLE and np.max(np.abs(a['F_e'] - b['F_e'])) <= TOL_FORCE
 
 
@@ -286,3 +290,21 @@ def test_uam_case_on_the_mujoco_plant_agrees_with_the_builtin_plant(procs, tmp_p
         assert np.max(np.abs(getattr(got, f) - getattr(mj, f))) <= 1e-9, f
     for f, tol in (('q', TOL_LOOP_Q), ('theta', TOL_LOOP_Q), ('X', TOL_LOOP_Q), ('F_e', 1e-6), ('tau', 1e-6)):
         assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= tol, f
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_uam_case_on_the_mujoco_plant_in_real_time(procs, tmp_path):
+    """Real time at 1 kHz, one process (the plant's 0.16 ms a tick fits the period): the run
+    completes, recorded, on the MuJoCo plant. No timing is asserted (a shared machine)."""
+    from uam_control.tools.analyze import load_session
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'pd_leso', '--engine', 'mujoco',
+                                        '--mode', 'realtime', '--processes', 'composed',
+                                        '--duration', '0.3', '--out', str(out), '--no-plots'])
+    assert procs.wait('uam-case', 180) == 0, procs.describe()
+    session = load_session(out / 'case2_pd_leso' / 'session.mcap')
+    assert not session.cut_short and session.ticks == 301
+    assert session.run['engine'] == 'mujoco' and session.run['mode'] == 'realtime'
+    assert session.metrics['rmse_x'] < 1e-3 and session.metrics['rmse_z'] < 1e-3

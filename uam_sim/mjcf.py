@@ -36,6 +36,7 @@ import sys
 from pathlib import Path
 
 from uam_control.config import Config, load_config
+from uam_sim.mujoco_callback import UD_SIZE
 
 JOINTS = ('joint_1', 'joint_2', 'joint_3')
 LINKS = ('link_1', 'link_2', 'link_3')
@@ -86,6 +87,7 @@ def make_mjcf(cfg: Config, q0=None, anchor=None, name: str = 'uam_world') -> str
         f'  <option timestep="{_f(h)}" integrator="RK4" gravity="{_v(gx, 0.0, gz)}">',
         '    <flag contact="disable" energy="disable"/>',
         '  </option>',
+        f'  <size nuserdata="{UD_SIZE}"/>   <!-- the plant\'s parameters for its passive forces -->',
         '  <default>',
         '    <geom contype="0" conaffinity="0" density="0"/>',
         '  </default>',

@@ -39,6 +39,7 @@ import numpy as np
 
 from uam_control.jit import kernel
 from uam_sim import kernels as kn
+from uam_sim import mujoco_callback
 from uam_sim.kernels import disturbance_at
 from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
 from uam_sim.plant import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant
@@ -97,19 +98,20 @@ def _passive(m, d) -> None:
 
 
 class _Forces:
-    """``with _Forces():`` the plants' passive callback is installed for the MuJoCo calls
+    """``with _Forces(cb):`` the passive callback ``cb`` is installed for the MuJoCo calls
     inside, and the one before (normally none) restored after; MuJoCo calls the callback
     from elsewhere too (compiling a model runs its forward dynamics, for a model that has no
     Python object yet), so it is installed only around the plant's own steps."""
 
+    def __init__(self, cb):
+        self.cb = cb
+
     def __enter__(self):
         self.prev = mujoco.get_mjcb_passive()
-        if self.prev is not _passive:
-            mujoco.set_mjcb_passive(_passive)
+        mujoco.set_mjcb_passive(self.cb)
 
     def __exit__(self, *exc):
-        if self.prev is not _passive:
-            mujoco.set_mjcb_passive(self.prev)
+        mujoco.set_mjcb_passive(self.prev)
 
 
 class MujocoPlant(Plant):
@@ -117,12 +119,18 @@ class MujocoPlant(Plant):
 
     ``model`` / ``data`` are MuJoCo's; ``mjcf`` the XML it was built from. ``x`` (16,) is
     the state in the built-in plant's layout, copied from MuJoCo's after every step.
+    ``callback``: 'compiled' (default, :mod:`uam_sim.mujoco_callback`; where it cannot be
+    had, the Python one) or 'python' (:func:`passive_forces` called from Python); the one in
+    use is ``self.callback``.
     """
 
     engine = 'mujoco'
 
-    def __init__(self, cfg, q0):
+    def __init__(self, cfg, q0, callback: str = 'compiled'):
+        if callback not in ('compiled', 'python'):
+            raise ValueError(f"callback = {callback!r}: must be 'compiled' or 'python'")
         self.model = None
+        self._want = callback
         super().__init__(cfg, q0)
 
     # ------------------------------------------------------------------ model
@@ -146,8 +154,21 @@ class MujocoPlant(Plant):
         self._js = np.zeros((3, m.nv))
         self._jd = np.zeros((3, m.nv))
         self._po = np.zeros(PO_SIZE)
-        self._w = (self.dist.weight, self.dist._omega, self.dist.phase)
+        self._w = tuple(np.ascontiguousarray(a, dtype=float)
+                        for a in (self.dist.weight, self.dist._omega, self.dist.phase))
         _PLANTS[id(m)] = self
+        cb = mujoco_callback.callback(self.data) if self._want == 'compiled' else None
+        self.callback = 'compiled' if cb is not None else 'python'
+        self._cb = cb if cb is not None else _passive
+
+    def _fill(self, d) -> None:
+        """The parameters the compiled callback reads from ``d.userdata``."""
+        m = self.model
+        bodies = [int(m.jnt_bodyid[m.joint(n).id]) for n in JOINTS]
+        mujoco_callback.fill_userdata(d, kg=self._par[PF_KG], bg=self._par[PF_BG], tx=self._par[PF_TX],
+                                      tz=self._par[PF_TZ], site=self._site, bodies=bodies,
+                                      subtree_mass=m.body_subtreemass[bodies], weight=self._w[0],
+                                      omega=self._w[1], phase=self._w[2], out=self._po)
 
     def _passive(self, m, d) -> None:
         mujoco.mj_jacSite(m, d, self._jp, None, self._site)
@@ -159,8 +180,9 @@ class MujocoPlant(Plant):
     def _prime(self) -> None:
         super()._prime()
         d = mujoco.MjData(self.model)
+        self._fill(d)
         self._put(self.x, d)
-        with _Forces():
+        with _Forces(self._cb):
             mujoco.mj_step(self.model, d)   # the callback's kernel loads (or compiles) now
 
     def _put(self, x, d) -> None:
@@ -185,6 +207,7 @@ class MujocoPlant(Plant):
         if self.model is None:
             self._build()
         mujoco.mj_resetData(self.model, self.data)
+        self._fill(self.data)
         self._put(self.x, self.data)
         self.data.time = 0.0
 
@@ -196,7 +219,7 @@ class MujocoPlant(Plant):
         self._put(x, d)
         d.time = t
         d.ctrl[:] = tau_applied
-        with _Forces():
+        with _Forces(self._cb):
             mujoco.mj_forward(self.model, d)
         jp, jd = self._jp, self._jd
         mujoco.mj_jacSite(self.model, d, jp, None, self._site)
@@ -226,7 +249,7 @@ class MujocoPlant(Plant):
         self._put(self.x, d)
         d.time = self.k * self.dt
         d.ctrl[:] = self.tau_applied
-        with _Forces():
+        with _Forces(self._cb):
             mujoco.mj_step(self.model, d, self.substeps)
         xn = np.empty(STATE_SIZE)
         self._get(d, xn)
