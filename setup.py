@@ -51,7 +51,7 @@ INSTALL_REQUIRES = [
     'matplotlib>=3.6',
     'numba>=0.60',               # compiled per-tick kernels (docs/decisions.md)
     'dask[distributed]>=2024.1', # uam-study on a LocalCluster or an existing cluster
-    'mujoco>=3.2',               # the MuJoCo plant, engine:=mujoco (docs/decisions.md §23; 4.0.1 tested)
+    'mujoco>=4.0',               # the MuJoCo plant, engine:=mujoco (docs/decisions.md §23; 4.0.1 tested)
     'ros-jazzy-rclpy[fastrtps]>=7.1',
     'ros-jazzy-common-interfaces>=5.3',
 ]
