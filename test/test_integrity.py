@@ -110,8 +110,8 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     for name, most in (('intruder_effort_command', 0), ('intruder_joint_states', 1),
                        ('intruder_reference', 0)):
         procs.wait(name, 30)
-        said = procs.stdout(name)
-        assert int(said.split('matched ')[1]) <= most, procs.describe([name])
+        line = procs.stdout(name)
+        assert int(line.split('matched ')[1]) <= most, procs.describe([name])
     # the second controller never got a tick of the run: it commanded nothing and ends on
     # its own start-up timeout (3), or on the 'done' of the --live replay (0), which it shares
     # the default partition with
@@ -146,8 +146,9 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     print('\nstrays during a uam-case lockstep run: '
           + '; '.join(f'{n}: {procs.stdout(n).strip()}' for n in
                       ('intruder_effort_command', 'intruder_joint_states', 'intruder_reference'))
-          + f"; second controller exit {procs.procs['controller2'].returncode}, 0 commands; parameters: {said.strip()!r}; foreign publishers '
-          f'named: {json.dumps(foreign)}; ticks {session.ticks}, equal to simulate()')
+          + f"; second controller exit {procs.procs['controller2'].returncode}, 0 commands; "
+          f'parameters: {said.strip()!r}; foreign publishers named: {json.dumps(foreign)}; '
+          f'ticks {session.ticks}, equal to simulate()')
     assert '(matched)' not in json.dumps(foreign)
 
 
