@@ -112,10 +112,10 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
         procs.wait(name, 30)
         line = procs.stdout(name)
         assert int(line.split('matched ')[1]) <= most, procs.describe([name])
-    # the second controller never got a tick of the run: it commanded nothing and ends on
-    # its own start-up timeout (3), or on the 'done' of the --live replay (0), which it shares
-    # the default partition with
-    assert procs.wait('controller2', 30) in (0, 3), procs.describe(['controller2'])
+    # the second controller never got a tick of the run: it commanded nothing. It ends on
+    # its own start-up timeout (3), on the 'done' of the --live replay (0), or on the
+    # conflict among the strays it shares the default partition with (5)
+    assert procs.wait('controller2', 30) in (0, 3, 5), procs.describe(['controller2'])
     assert '"/effort_command": 0' in procs.stderr('controller2'), procs.describe(['controller2'])
 
     # parameters: refused, with the parameter named and the reason

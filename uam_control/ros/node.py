@@ -261,7 +261,8 @@ class RunNode(Node):
                 self.get_logger().warning(
                     f'{topic}: a publisher that is not this run\'s own: {seen[gid]}; '
                     + (f'{matched} matched' if matched > 1 else
-                       'not matched (another partition: it cannot reach this run)'))
+                       'not matched (another partition, or a QoS that does not match: it '
+                       'cannot reach this node)'))
 
     def new_tick(self, stamp, topic: str, last_k: int) -> int | None:
         """The tick of a message on ``topic`` that a node whose last computed tick is
