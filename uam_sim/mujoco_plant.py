@@ -42,7 +42,8 @@ from uam_sim import kernels as kn
 from uam_sim import mujoco_callback
 from uam_sim.kernels import disturbance_at
 from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
-from uam_sim.plant import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant
+from uam_sim.plant import (SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant,
+                           measurement)
 
 #: Parameters of :func:`passive_forces`: grasp stiffness and damping, the arm's mass, the
 #: qvel indices of the target's two slides.
@@ -270,18 +271,7 @@ class MujocoPlant(Plant):
         ms = self._ms
         ms[:] = po[:kn.MS_SIZE]
         ms[kn.MS_XDD:kn.MS_XDD + 2] = Xdd
-        xa = self.x
         mv = self._meas
-        self.sensors.read(self.k, xa, ms, self.dt, mv)
-        return {
-            "t": self.t, "k": self.k,
-            "q": mv[kn.SN_Q:kn.SN_Q + 3].copy(), "qd": mv[kn.SN_QD:kn.SN_QD + 3].copy(),
-            "theta": mv[kn.SN_T:kn.SN_T + 3].copy(), "thetad": mv[kn.SN_TD:kn.SN_TD + 3].copy(),
-            "F_e": mv[kn.SN_FE:kn.SN_FE + 2].copy(), "Xdd": mv[kn.SN_XDD:kn.SN_XDD + 2].copy(),
-            "q_true": xa[SL_Q].copy(), "qd_true": xa[SL_QD].copy(), "theta_true": xa[SL_TH].copy(),
-            "thetad_true": xa[SL_THD].copy(), "F_e_true": ms[kn.MS_FE:kn.MS_FE + 2].copy(),
-            "Xdd_true": ms[kn.MS_XDD:kn.MS_XDD + 2].copy(),
-            "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
-            "disturbance": po[PO_D:PO_D + 4].copy(),
-        }
+        self.sensors.read(self.k, self.x, ms, self.dt, mv)
+        return measurement(self.t, self.k, mv, self.x, ms, po[PO_D:PO_D + 4].copy())
 

@@ -37,6 +37,22 @@ SL_Q, SL_QD, SL_TH, SL_THD, SL_PO, SL_VO = (slice(0, 3), slice(3, 6), slice(6, 9
                                             slice(12, 14), slice(14, 16))
 
 
+def measurement(t: float, k: int, mv, xa, ms, disturbance) -> dict:
+    """The dict :meth:`Plant.measure` returns (either engine's): the sensors' readings
+    ``mv`` (kernels SN_ layout), the true state ``xa`` and outputs ``ms`` (MS_ layout)."""
+    return {
+        "t": t, "k": k,
+        "q": mv[kn.SN_Q:kn.SN_Q + 3].copy(), "qd": mv[kn.SN_QD:kn.SN_QD + 3].copy(),
+        "theta": mv[kn.SN_T:kn.SN_T + 3].copy(), "thetad": mv[kn.SN_TD:kn.SN_TD + 3].copy(),
+        "F_e": mv[kn.SN_FE:kn.SN_FE + 2].copy(), "Xdd": mv[kn.SN_XDD:kn.SN_XDD + 2].copy(),
+        "q_true": xa[SL_Q].copy(), "qd_true": xa[SL_QD].copy(), "theta_true": xa[SL_TH].copy(),
+        "thetad_true": xa[SL_THD].copy(), "F_e_true": ms[kn.MS_FE:kn.MS_FE + 2].copy(),
+        "Xdd_true": ms[kn.MS_XDD:kn.MS_XDD + 2].copy(),
+        "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
+        "disturbance": disturbance,
+    }
+
+
 class Plant:
     """Flexible-joint arm in contact with a grasped spring-mass-damper target.
 
@@ -197,17 +213,7 @@ class Plant:
                          np.array(self.tau_applied, dtype=float), self.t, d, ms)
         mv = self._meas
         self.sensors.read(self.k, xa, ms, self.dt, mv)
-        return {
-            "t": self.t, "k": self.k,
-            "q": mv[kn.SN_Q:kn.SN_Q + 3].copy(), "qd": mv[kn.SN_QD:kn.SN_QD + 3].copy(),
-            "theta": mv[kn.SN_T:kn.SN_T + 3].copy(), "thetad": mv[kn.SN_TD:kn.SN_TD + 3].copy(),
-            "F_e": mv[kn.SN_FE:kn.SN_FE + 2].copy(), "Xdd": mv[kn.SN_XDD:kn.SN_XDD + 2].copy(),
-            "q_true": xa[SL_Q].copy(), "qd_true": xa[SL_QD].copy(), "theta_true": xa[SL_TH].copy(),
-            "thetad_true": xa[SL_THD].copy(), "F_e_true": ms[kn.MS_FE:kn.MS_FE + 2].copy(),
-            "Xdd_true": ms[kn.MS_XDD:kn.MS_XDD + 2].copy(),
-            "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
-            "disturbance": d,
-        }
+        return measurement(self.t, self.k, mv, xa, ms, d)
 
 
 #: The plant's engines: the built-in equations (:class:`Plant`) or MuJoCo's dynamics
