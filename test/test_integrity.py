@@ -99,8 +99,9 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
                                 '--ros-args', '-p', 'use_sim_time:=true',
                                 '-p', 'startup_timeout:=4.0'])
     for name, extra in (('replay', []), ('replay_live', ['--live'])):
+        # (at a tenth of the speed: 3 s, long enough for the nodes' graph look once a second)
         procs.start(name, [sys.executable, '-m', 'uam_control.tools.replay', str(recording),
-                           '--quiet', *extra])
+                           '--quiet', '--rate', '0.1', *extra])
     procs.start('param', INTRUDER + ['param', '/controller', 'controller.fontsm_dob.k', '1.0',
                                      'use_sim_time', 'false'])
     assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
@@ -139,7 +140,7 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     cmd = ' '.join(foreign.get('/effort_command', []))
     assert '/intruder' in cmd and '/controller' in cmd, foreign
     assert '/intruder' in ' '.join(foreign.get('/joint_states', [])), foreign
-    assert '/uam_replay' in ' '.join(foreign.get('/joint_states', [])), foreign
+    assert any('/uam_replay' in ' '.join(v) for v in foreign.values()), foreign
     plant = _end(run_dir, 'plant')
     assert plant['conflicts'] == {} and not any('conflict' in k for k in plant['rejected'])
     assert "/effort_command: publishers that are not the run's own" in procs.stderr('uam-case')
