@@ -411,6 +411,34 @@ def test_plant_watchdog_applies_the_documented_safe_torque(procs, peer, tmp_path
 
 # ----------------------------------------------------------------------------- planner, observer
 
+@pytest.mark.ros
+def test_lockstep_planner_gives_ticks_whose_clock_it_missed_their_reference(procs, peer):
+    """The first /clock a lockstep planner gets is of tick 3 (the plant's publisher matched
+    its subscription a little late): the references of ticks 0-2 go out first, in order,
+    with the planned values, so a recording still has one per tick."""
+    from rosgraph_msgs.msg import Clock
+    from trajectory_msgs.msg import JointTrajectory
+
+    from uam_control.ros import common as c
+
+    procs.start('planner', node_argv('planner', default_files(), case='case2',
+                                     lockstep_timeout=60.0))
+    p = peer('fake_plant')
+    clock = p.publisher(Clock, c.TOPICS['clock'])
+    p.listen(JointTrajectory, c.TOPICS['reference'])
+    p.wait_matched(procs, 'planner')
+    refs = p.got[c.TOPICS['reference']]
+    for k in (3, 4):
+        clock.publish(Clock(clock=c.tick_stamp(k, DT_NS)))
+        p.wait_tick(c.TOPICS['reference'], k)
+    assert [c.stamp_tick(m.header.stamp, DT_NS) for m in refs] == [0, 1, 2, 3, 4]
+    for k, m in enumerate(refs):
+        _, row = _plan_row(k)
+        got = c.reference_arrays(m, c.TOPICS['reference'])
+        assert np.allclose(got['X_d'], row['X_d'], rtol=0, atol=1e-13), k   # (ticks differ by >1e-11)
+    assert _sigint_and_wait(procs, 'planner') == 0
+
+
 @pytest.mark.slow
 def test_planner_and_observer_reject_bad_input_and_stay_up(procs, peer):
     from builtin_interfaces.msg import Time

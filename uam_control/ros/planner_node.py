@@ -46,7 +46,7 @@ from trajectory_msgs.msg import JointTrajectory
 from uam_control.config import ConfigError
 from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     check_order, declare, declare_config, dt_nanoseconds,
-                                    reference_msg, run_main, stamp_tick)
+                                    reference_msg, run_main, stamp_tick, tick_stamp)
 from uam_control.ros.messages import plan_msg
 from uam_control.trajectory import case_plan
 from uam_control.trajectory import n_ticks
@@ -152,10 +152,16 @@ class PlannerNode(RunNode):
             if self.last_msg is not None:
                 self.pub_ref.publish(self.last_msg)
             return
+        missed = range(self.last_k + 1, k) if not self.sync.paced else ()
         self.last_k = self.sim_k = k
         if not self.wanted(self.pub_ref):
             self.last_msg = None   # nobody listens: no message built
             return
+        # lockstep: every tick has its reference. Ticks whose /clock did not reach this node
+        # (its subscription matched by the plant a little after tick 0, under load: seen, 3
+        # ticks) get theirs first, in order, from the same table
+        for j in missed:
+            self.pub_ref.publish(reference_msg(tick_stamp(j, self.dt_ns), self._row(j)))
         self.last_msg = reference_msg(msg.clock, self._row(k))
         self.pub_ref.publish(self.last_msg)
 
