@@ -47,7 +47,9 @@ sets it) nothing of a run is lost or doubled:
 
 * every node is *ready* when, for each of its publishers on the stack's topics, the
   recorder (node ``recorder_node``) subscribes (:func:`uam_control.ros.recorder.missing_recorder`)
-  and the publisher has matched every subscription the graph shows on its topic; and
+  and the publisher has matched every subscription of the run's nodes the graph shows on
+  its topic (:meth:`RunNode.run_subscriptions`: a listener outside the run's partition
+  never matches, and must not hold tick 0 back); and
   each of its subscriptions (but /run_status) has matched a publisher; all of it for
   ``ready_settle`` s (0.5: the other side of a match can come a little later; DDS repairs
   what it drops meanwhile from the history above). It then says ``ready <node>`` on
