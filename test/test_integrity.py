@@ -113,11 +113,12 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
         procs.wait(name, 30)
         line = procs.stdout(name)
         assert int(line.split('matched ')[1]) <= most, procs.describe([name])
-    # the second controller never got a tick of the run: it commanded nothing. It ends on
-    # its own start-up timeout (3), on the 'done' of the --live replay (0), or on the
-    # conflict among the strays it shares the default partition with (5)
+    # the second controller never got a tick of the run. It may be driven by the --live
+    # replay, a stray like itself in the default partition (then its commands go to no node
+    # of the run: the plant names it as foreign, below, and the run equals simulate()); it
+    # ends on its own start-up timeout (3), on the replay's 'done' (0), or on the conflict
+    # among the strays (5)
     assert procs.wait('controller2', 30) in (0, 3, 5), procs.describe(['controller2'])
-    assert '"/effort_command": 0' in procs.stderr('controller2'), procs.describe(['controller2'])
 
     # parameters: refused, with the parameter named and the reason
     said = procs.stdout('param')
@@ -147,7 +148,7 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     print('\nstrays during a uam-case lockstep run: '
           + '; '.join(f'{n}: {procs.stdout(n).strip()}' for n in
                       ('intruder_effort_command', 'intruder_joint_states', 'intruder_reference'))
-          + f"; second controller exit {procs.procs['controller2'].returncode}, 0 commands; "
+          + f"; second controller exit {procs.procs['controller2'].returncode}; "
           f'parameters: {said.strip()!r}; foreign publishers named: {json.dumps(foreign)}; '
           f'ticks {session.ticks}, equal to simulate()')
     assert '(matched)' not in json.dumps(foreign)
