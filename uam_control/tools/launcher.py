@@ -526,7 +526,10 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     lockstep_timeout, startup_timeout : s, the nodes' time limits
     domain_id : ROS_DOMAIN_ID of the nodes (default: the environment's, else one of its own)
     env : environment of the nodes (default os.environ), isolation added
-    progress : show the simulated time on stderr
+    progress : show the simulated time on stderr (from /plant_status, followed in this process:
+        its participant loads the run's Fast DDS profile, which Fast DDS reads once a process,
+        so stack topics this process subscribes or publishes later are in ``uam-case``'s
+        partition; pass False from a program that goes on to use rclpy itself)
     python : interpreter of the nodes (default sys.executable)
     interface : 'native' (the stack's topics) or 'ros2_control' (/joint_states by name, the
         force sensor broadcaster's wrench, Float64MultiArray commands; real time only:
