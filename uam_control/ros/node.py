@@ -123,6 +123,8 @@ class RunNode(Node):
         #: loop topic -> GIDs of the publishers that are not the run's own (seen in the graph)
         self.foreign: dict[str, dict[str, str]] = {}
         self._own_gids: dict[str, frozenset] = {}
+        #: GID -> graph looks its node name has been awaited (see NAME_WAIT_SCANS)
+        self._name_waits: dict[str, int] = {}
         self._graph_next = 0.0
         self._drop_clock_subscription()
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
@@ -225,16 +227,15 @@ class RunNode(Node):
             self.status_pub.publish(String(data=f'{STATUS_CONFLICT} {self.get_name()}: {text}'))
 
     def scan_publishers(self) -> None:
-        """Look at the graph's publishers of each loop topic: a matched second one is a
-        conflict (:meth:`conflict`); one that is not matched (of another partition: another
-        run, or a participant without this run's profile) is foreign: logged once with its
-        node name and GID and kept in :attr:`foreign` (the end record), harmless. The run's
-        own are those of the first look with a publisher matched at which the graph knows
-        no more than are matched, or as many of the owner's node name as are matched."""
+        """Look at the graph's publishers of each loop topic: one that is not the run's own
+        is foreign: logged once with its node name and GID and kept in :attr:`foreign` (the
+        end record); not matched (another partition: another run, or a participant without
+        this run's profile), it is harmless; matched, :meth:`check` has made it a conflict
+        already. The run's own are those of the first look with a publisher matched at which
+        the graph knows no more than are matched, or as many of the owner's node name as are
+        matched."""
         for topic, sub in self.guarded.items():
             matched = sub.get_publisher_count()
-            if matched > 1:
-                self.conflict(topic, f'{matched} publishers matched')
             infos = self.get_publishers_info_by_topic(topic)
             gids = {gid_text(i.endpoint_gid): i for i in infos}
             own = self._own_gids.get(topic)
@@ -250,7 +251,7 @@ class RunNode(Node):
                     own = frozenset(named)
                 self._own_gids[topic] = own
             seen = self.foreign.setdefault(topic, {})
-            waits = self.__dict__.setdefault('_name_waits', {})
+            waits = self._name_waits
             for gid, info in gids.items():
                 if gid in own or gid in seen:
                     continue
