@@ -508,7 +508,16 @@ def sbs_case(tree: Path, mode: str, processes: str, T: float, work: Path, timeou
     out.mkdir(parents=True, exist_ok=True)
     try:
         if listen:
+            # uam-case makes its partition's profile after the listener has started: give the
+            # run and the listener one profile of that kind instead (uam-case takes a profile
+            # from the environment as it is; both trees the same)
+            from uam_control.ros.interface import run_partition
+            from uam_control.tools.launcher import FASTDDS_PROFILES_VARIABLE, fastdds_profile
+            xml = out / "fastdds_listen.xml"
+            xml.write_text(fastdds_profile(run_partition(f"{domain:04x}")))
+            env[FASTDDS_PROFILES_VARIABLE] = str(xml)
             lenv = tree_env(ROOT, domain, out / "ros_log")
+            lenv[FASTDDS_PROFILES_VARIABLE] = str(xml)
             procs["listener"] = subprocess.Popen(
                 [sys.executable, str(ROOT / "bench" / "listener.py"), "/joint_states", str(hz_file)],
                 env=lenv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,

@@ -41,15 +41,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-import matplotlib
-
-if "matplotlib.pyplot" not in sys.modules:
-    matplotlib.use("Agg")
-
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Circle
+
+# matplotlib is imported where a figure is made (AnimationFigure): the options and constants
+# here are read by uam-case's argument parser, before a run, which must not wait 0.4 s for it.
 
 __all__ = ["FORMATS", "DEFAULT_FPS", "DEFAULT_MAX_FRAMES", "AnimationError", "Scene",
            "scene_from_result", "target_positions", "frame_ticks", "frame_geometry",
@@ -321,6 +316,12 @@ class AnimationFigure:
         self.scene = scene
         ticks = np.arange(len(scene.t)) if ticks is None else np.asarray(ticks, dtype=int)
         self.scale, self.f_ref = force_scale(scene.F_e[ticks], scene.reach)
+        import matplotlib
+        if "matplotlib.pyplot" not in sys.modules:
+            matplotlib.use("Agg")
+        from matplotlib.figure import Figure
+        from matplotlib.lines import Line2D
+        from matplotlib.patches import Circle
         fig = Figure(figsize=_FIGSIZE, dpi=dpi)
         # a fixed layout (the axes box shrinks to equal aspect inside it): nothing moves
         # from frame to frame and the labels stay inside the figure
