@@ -59,6 +59,9 @@ EXTRAS_REQUIRE = {
     'test': [
         'pytest>=7.0',
         'pytest-timeout>=2.1',  # pytest.ini: a hung ROS test fails instead of hanging CI
+        # test_integrity: one rerun of a partitioned run whose recorder lost messages when a
+        # stray joined (an open finding, docs/decisions.md section 23), and only then
+        'pytest-rerunfailures>=14',
         'hypothesis>=6.0',
         'rosbags>=0.9',
         # Only for test_packaging's colcon build check; pure Python, ~7 s.
