@@ -23,7 +23,10 @@ import math
 
 import numpy as np
 
-from uam_control.config import ArmParams
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # pragma: no cover
+    from uam_control.config import ArmParams
 
 
 def _rot(v: np.ndarray) -> np.ndarray:

@@ -25,32 +25,18 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
-CONTROLLERS = ("fontsm_dob", "fontsm", "pd_leso")
+from uam_control import registry
+from uam_control.params import ConfigError, check_text, param, resolve_check
+
 CASES = ("case1", "case2")
 PROFILES = ("tuned", "paper", "fair")
 
 
-class ConfigError(ValueError):
-    """An invalid or missing configuration value (an ordinary user mistake)."""
-
-
 def _f(unit: str, desc: str, *, check: str | None = None, length: int | None = None,
        choices: Sequence[str] | None = None):
-    """Field metadata: unit, description, a range check and the array length."""
-    return field(metadata={"unit": unit, "desc": desc, "check": check, "length": length,
-                           "choices": tuple(choices) if choices else None})
-
-
-# check names -> (predicate, human-readable allowed range)
-_CHECKS = {
-    "pos": (lambda v: v > 0, "> 0"),
-    "nonneg": (lambda v: v >= 0, ">= 0"),
-    "unit_open": (lambda v: 0 < v < 1, "in the open interval (0, 1)"),
-    "any": (lambda v: True, "finite"),
-    "int_pos": (lambda v: v >= 1, "an integer >= 1"),
-    "int_nonneg": (lambda v: v >= 0, "an integer >= 0"),
-    "unit_interval": (lambda v: 0 <= v < 1, "in [0, 1)"),
-}
+    """Field metadata: unit, description, a range check and the array length (no default:
+    every value of the stack's own sections comes from the YAML)."""
+    return param(unit, desc, check=check, length=length, choices=choices)
 
 
 @dataclass(frozen=True)
@@ -134,35 +120,12 @@ class ImpedanceParams:
 
 
 @dataclass(frozen=True)
-class FontsmParams:
-    """Surface eq. (24) s = e' + k D^(r-1) sig(e)^beta, reaching law eq. (27)."""
-
-    k: tuple = _f("1/s^(1+r) m^(1-beta)", "k, fractional term gain [x, z]", check="pos", length=2)
-    r: tuple = _f("1", "r (gamma in Table 2), fractional order, 0 < r < 1", check="unit_open", length=2)
-    beta: tuple = _f("1", "beta, sig exponent, 0 < beta < 1", check="unit_open", length=2)
-    eta: tuple = _f("m/s^2", "eta, switching gain of the reaching law", check="nonneg", length=2)
-    h: tuple = _f("1/s", "h, proportional gain of the reaching law", check="nonneg", length=2)
-    boundary_layer: tuple = _f("m/s", "phi: sign(s) is replaced by sat(s/phi); 0 = pure sign", check="nonneg", length=2)
-    fractional_derivative: str = _f("", "D^r in u_eq", choices=("caputo", "riemann_liouville"))
-    fractional_difference: str = _f("", "D^r at t_k from the integral: bdf2 (second order at t_k) or "
-                                    "backward (first order; exact at t_k - dt/2)", choices=("bdf2", "backward"))
-
-
-@dataclass(frozen=True)
 class DobParams:
     """Disturbance observer, eqs. (17)-(19)."""
 
     gain: tuple = _f("1/s", "l, observer gain [x, z]: estimation error obeys e' = -l e", check="pos", length=2)
     form: str = _f("", "auxiliary (acceleration-free) or paper (needs the measured acceleration)",
                    choices=("auxiliary", "paper"))
-
-
-@dataclass(frozen=True)
-class LesoParams:
-    """PD-LESO in the bandwidth form (Gao): observer omega_o, controller omega_c."""
-
-    omega_o: tuple = _f("rad/s", "observer bandwidth [x, z]", check="pos", length=2)
-    omega_c: tuple = _f("rad/s", "controller bandwidth [x, z]", check="pos", length=2)
 
 
 @dataclass(frozen=True)
@@ -173,14 +136,42 @@ class NullspaceParams:
     damping: tuple = _f("N m s/rad", "D_n", check="nonneg", length=3)
 
 
-@dataclass(frozen=True)
-class ControllerParams:
-    algorithm: str = _f("", "which controller runs", choices=CONTROLLERS)
-    fontsm: FontsmParams = _f("", "surface and reaching law of FONTSM (no observer)")
-    fontsm_dob: FontsmParams = _f("", "surface and reaching law of FONTSM-DOB")
-    dob: DobParams = _f("", "disturbance observer (FONTSM-DOB)")
-    pd_leso: LesoParams = _f("", "PD-LESO")
-    nullspace: NullspaceParams = _f("", "redundancy resolution")
+@functools.lru_cache(maxsize=1)
+def controller_params_class() -> type:
+    """The ``controller`` section: ``algorithm``, one sub-section per registered controller
+    (:mod:`uam_control.registry`: the built-ins' in config/uam.yaml, a plugin's with its declared
+    defaults), the observer ``dob`` and the null-space task. Built once per process, from the
+    registry; importable as ``uam_control.config.ControllerParams`` (pickle finds it there)."""
+    specs = registry.controllers()
+    fields_ = [("algorithm", str, _f("", "which controller runs", choices=tuple(specs)))]
+    for spec in specs.values():
+        fields_.append((spec.config_section, spec.params, _f("", spec.summary or spec.label)))
+        if spec.name == "fontsm_dob":
+            fields_.append(("dob", DobParams, _f("", "disturbance observer (FONTSM-DOB)")))
+    if not any(f[0] == "dob" for f in fields_):  # pragma: no cover - the built-ins are always there
+        fields_.append(("dob", DobParams, _f("", "disturbance observer")))
+    fields_.append(("nullspace", NullspaceParams, _f("", "redundancy resolution")))
+    # the shipped files' order: fontsm, fontsm_dob, dob, pd_leso, then plugins, nullspace
+    order = {"algorithm": 0, "fontsm": 1, "fontsm_dob": 2, "dob": 3, "pd_leso": 4, "nullspace": 99}
+    fields_.sort(key=lambda f: order.get(f[0], 50))
+    cls = dataclasses.make_dataclass("ControllerParams", fields_, frozen=True)
+    cls.__module__ = __name__
+    cls.__qualname__ = "ControllerParams"
+    return cls
+
+
+def __getattr__(name: str):
+    if name == "ControllerParams":
+        return controller_params_class()
+    if name == "CONTROLLERS":
+        return registry.names()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def plugin_defaults() -> dict:
+    """``{'controller': {section: defaults}}`` of the installed plugins (laid under the files)."""
+    return {"controller": {s.config_section: s.defaults() for s in registry.controllers().values()
+                           if s.defaults()}}
 
 
 @dataclass(frozen=True)
@@ -278,6 +269,8 @@ def _is_dc(tp) -> bool:
 
 def _resolve_type(cls, f):
     tp = f.type
+    if tp == "ControllerParams":
+        return controller_params_class()
     if isinstance(tp, str):
         tp = {"tuple": tuple, "float": float, "int": int, "str": str}.get(tp) or globals()[tp]
     return tp
@@ -295,12 +288,10 @@ def _number(name: str, v: Any, integer: bool) -> float | int:
     return float(v)
 
 
-def _check(name: str, v: float, check: str | None) -> None:
-    if check is None:
-        return
-    pred, allowed = _CHECKS[check]
-    if not pred(v):
-        raise ConfigError(f"{name} = {v!r}: must be {allowed}")
+def _check(name: str, v: float, check) -> None:
+    rng = resolve_check(check)
+    if rng is not None and not rng(v):
+        raise ConfigError(f"{name} = {v!r}: must be {check_text(check)}")
 
 
 def _build(cls, data: Any, prefix: str):
@@ -509,7 +500,7 @@ def load_config(*paths: str | os.PathLike, profile: str | None = "tuned", node: 
     if profile is not None:
         files.append(profile_path(profile))
     files.extend(Path(p) for p in paths)
-    tree: dict = {}
+    tree: dict = plugin_defaults()
     for fpath in files:
         sections = read_params_file(fpath)
         for sect in ("/**", node):

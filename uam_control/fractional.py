@@ -323,6 +323,11 @@ class _FractionalBase:
         self._zero = np.zeros(self.channels)
         self._shape = (self.channels,)
 
+    @property
+    def cap_scale(self) -> float:
+        """dt^mu / (Gamma(1 + mu) dt): the Caputo correction's scale (``kernels.frac_derivative``)."""
+        return self._cap_scale
+
     # --- state -------------------------------------------------------------
     def _reset_common(self):
         self._k = -1

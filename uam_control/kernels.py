@@ -381,30 +381,21 @@ def leso_step(Phi, Ga, Gy0, Gdy, z, y_prev, y, a_prev):
         y_prev[i] = y[i]
 
 
-# ----------------------------------------------------------------------------- control laws
-ALG_FONTSM_DOB, ALG_FONTSM, ALG_PD_LESO = 0, 1, 2
-
-#: Controller parameter vector.
-CP_KN, CP_DN, CP_TAUMAX = 0, 3, 6
-CP_K, CP_BETA, CP_ETA, CP_H, CP_PHI = 9, 11, 13, 15, 17
-CP_CAPUTO, CP_DT, CP_MU, CP_CAPSCALE, CP_WC = 19, 20, 21, 23, 25
-CP_IMP_M, CP_IMP_B, CP_IMP_K, CP_DORDER = 27, 29, 31, 33
-CP_SIZE = 34
-
-#: Controller scalar state: tick, started flags, held LESO acceleration.
-CS_K, CS_IMP_STARTED, CS_LESO_STARTED, CS_APREV = 0, 1, 2, 3
-CS_SIZE = 5
-
-#: ``info`` layout written by :func:`controller_step`.
+# ----------------------------------------------------------------------------- the impedance frame
+#: ``info`` layout every controller step writes (the controller node publishes it, the closed
+#: loop records X_r, u, s and phi_hat from it).
 IN_X, IN_XD, IN_XR, IN_XDR, IN_U, IN_ACMD, IN_TAU, IN_S, IN_E, IN_WHAT, IN_PHIHAT = (
     0, 2, 4, 6, 8, 10, 12, 15, 17, 19, 21)
 IN_SIZE = 23
-#: Scratch floats :func:`controller_step` needs in ``work``.
+#: Scratch floats a step may use in ``out.work``: 0-5 the outer loop, 8-19 the inner loops.
 WORK_SIZE = 20
+#: The frame's scalar state (``FrameState.flags``): ticks computed, outer loop started.
+FL_TICK, FL_STARTED = 0, 1
+FL_SIZE = 2
 
 
 @kernel
-def _sig(x, beta):
+def sig_pow(x, beta):
     """sig(x)^beta = |x|^beta sign(x), never a power of a negative base."""
     if x > 0.0:
         return x ** beta
@@ -414,7 +405,7 @@ def _sig(x, beta):
 
 
 @kernel
-def _switch(s, phi):
+def switching(s, phi):
     """sign(s), or sat(s / phi) inside a boundary layer phi > 0."""
     if phi > 0.0:
         v = s / phi
@@ -427,113 +418,61 @@ def _switch(s, phi):
 
 
 @kernel
-def controller_step(alg, arm, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_wst, fr_L,
-                    leso_Phi, leso_Ga, leso_Gy0, leso_Gdy,
-                    cs, imp_state, imp_F, fr_X, fr_hist, leso_z, leso_y,
-                    q, qd, F_e, X_d, Xd_d, Xdd_d, q_d, phi_hat, ev, work, info, tau):
-    """One control period of the impedance controller ``alg``; the command into ``tau`` (3,).
+def frame_begin(F, FS, inp, ev, work):
+    """The part every impedance controller shares before its inner loop.
 
-    Outer loop (eq. 12): X_r = X_d - dX with the impedance filter driven by F_e. Inner loop,
-    e = X_r - X, the task model Xdd = a_u - w:
+    The nominal model at the measured (q, qd) into ``ev`` (:func:`nominal_eval`), then the outer
+    loop, eq. (12): X_r = X_d - dX with the impedance filter driven by F_e (``work[0:6]``).
+    ``F`` the frame's parameters (:class:`uam_control.controllers.base.Frame`), ``FS`` its state.
 
-    * FONTSM(-DOB), eqs. (24)-(28): s = e' + k D^(r-1) sig(e)^beta,
-      a_cmd = Xdd_r + k D^r sig(e)^beta + w_hat + eta sw(s) + h s, with w_hat = M_x^-1 Phi_hat
-      (the observer's estimate; 0 for FONTSM);
-    * PD-LESO: a_cmd = Xdd_r + w_c^2 (X_r - z1) + 2 w_c (Xd_r - z2) - z3.
-
-    Then u = M_x a_cmd (eq. 28) and, for the redundant arm (dynamically consistent)::
-
-        tau = J^T u + (I - J^T Jbar^T) tau_0,  Jbar^T = M_x J M^-1,  tau_0 = K_n (q_d - q) - D_n qd
-
-    ``work`` (WORK_SIZE) is scratch. Returns 0, or 1 at a singular configuration (M_x not
-    finite: nothing was changed).
-    ``info`` receives X, Xd, X_r, Xd_r, u, a_cmd, tau, s, e, w_hat, Phi_hat (IN_* layout).
+    Returns (ok, X_r, Xd_r, Xdd_r); ok False at a singular configuration (M_x not finite:
+    nothing was changed).
     """
-    if not nominal_eval(arm, q, qd, ev):
-        return 1
-    Lam00, Lam01, Lam10, Lam11 = ev[EV_LAM], ev[EV_LAM + 1], ev[EV_LAM + 2], ev[EV_LAM + 3]
-    X0, X1 = ev[EV_X], ev[EV_X + 1]
-    Xd0, Xd1 = ev[EV_XD], ev[EV_XD + 1]
-    # outer loop
-    impedance_step(imp_Ad, imp_Bd, cp[CP_IMP_M:CP_IMP_M + 2], cp[CP_IMP_B:CP_IMP_B + 2],
-                   cp[CP_IMP_K:CP_IMP_K + 2], imp_state, imp_F, cs[CS_IMP_STARTED] != 0.0, F_e, work)
-    cs[CS_IMP_STARTED] = 1.0
+    if not nominal_eval(F.arm, inp.q, inp.qd, ev):
+        return False, (0.0, 0.0), (0.0, 0.0), (0.0, 0.0)
+    impedance_step(F.Ad, F.Bd, F.m, F.b, F.k, FS.filt, FS.F_prev, FS.flags[FL_STARTED] != 0.0, inp.F_e, work)
+    FS.flags[FL_STARTED] = 1.0
+    X_d, Xd_d, Xdd_d = inp.X_d, inp.Xd_d, inp.Xdd_d
     Xr = (X_d[0] - work[0], X_d[1] - work[1])
     Xdr = (Xd_d[0] - work[2], Xd_d[1] - work[3])
     Xddr = (Xdd_d[0] - work[4], Xdd_d[1] - work[5])
-    e = (Xr[0] - X0, Xr[1] - X1)
-    # scratch in ``work`` (WORK_SIZE floats; no allocation per tick)
-    a_cmd = work[8:10]
-    s = work[10:12]
-    w_hat = work[12:14]
-    s[0] = s[1] = w_hat[0] = w_hat[1] = 0.0
-    k = int(cs[CS_K])
-    if alg == ALG_PD_LESO:
-        if cs[CS_LESO_STARTED] == 0.0:
-            for i in range(2):
-                leso_z[i, 0] = X0 if i == 0 else X1
-                leso_z[i, 1] = 0.0
-                leso_z[i, 2] = 0.0
-                leso_y[i] = leso_z[i, 0]
-            cs[CS_LESO_STARTED] = 1.0
-        else:
-            leso_step(leso_Phi, leso_Ga, leso_Gy0, leso_Gdy, leso_z, leso_y, ev[EV_X:EV_X + 2],
-                      cs[CS_APREV:CS_APREV + 2])
-        for i in range(2):
-            wc = cp[CP_WC + i]
-            a_cmd[i] = (Xddr[i] + wc * wc * (Xr[i] - leso_z[i, 0]) + 2.0 * wc * (Xdr[i] - leso_z[i, 1])
-                        - leso_z[i, 2])
-            w_hat[i] = -leso_z[i, 2]
-    else:
-        if alg == ALG_FONTSM_DOB:
-            # Phi_hat arrives in force units (N); w_hat = M_x^-1 Phi_hat = A Phi_hat
-            w_hat[0] = ev[EV_A] * phi_hat[0] + ev[EV_A + 1] * phi_hat[1]
-            w_hat[1] = ev[EV_A + 2] * phi_hat[0] + ev[EV_A + 3] * phi_hat[1]
-        caputo = cp[CP_CAPUTO] != 0.0
-        order = int(cp[CP_DORDER])
-        ed = (Xdr[0] - Xd0, Xdr[1] - Xd1)
-        g = work[14:15]
-        Ik = work[15:16]
-        for i in range(2):
-            g[0] = _sig(e[i], cp[CP_BETA + i])
-            g0 = fr_hist[i, 0:1]
-            if k == 0:
-                g0[0] = g[0]
-            frac_step(fr_X[i], fr_E[i], fr_F[i], fr_B[i], fr_wss[i], fr_wst[i], fr_L, k, g, g0, Ik)
-            fr_hist[i, 3] = fr_hist[i, 2]
-            fr_hist[i, 2] = fr_hist[i, 1]
-            fr_hist[i, 1] = Ik[0]
-            D = frac_derivative(fr_hist[i, 1], fr_hist[i, 2], fr_hist[i, 3], fr_hist[i, 0],
-                                cp[CP_MU + i], cp[CP_DT], cp[CP_CAPSCALE + i], k, caputo, order)
-            kf = cp[CP_K + i]
-            s[i] = ed[i] + kf * Ik[0]                                        # eq. (24)
-            a_eq = Xddr[i] + kf * D + w_hat[i]                               # eq. (26) / M_x
-            a_sw = cp[CP_ETA + i] * _switch(s[i], cp[CP_PHI + i]) + cp[CP_H + i] * s[i]   # eq. (27) / M_x
-            a_cmd[i] = a_eq + a_sw
-    # u = M_x a_cmd (eq. 28); null-space posture torque
+    return True, Xr, Xdr, Xddr
+
+
+@kernel
+def frame_end(F, FS, inp, ev, a_cmd, s, w_hat, Xr, Xdr, out):
+    """The part every impedance controller shares after its inner loop: the torque of the task
+    acceleration command ``a_cmd`` (2,), the tick count and ``out.info``.
+
+    u = M_x a_cmd (eq. 28) and, for the redundant arm (dynamically consistent)::
+
+        tau = J^T u + (I - J^T Jbar^T) tau_0,  Jbar^T = M_x J M^-1,  tau_0 = K_n (q_d - q) - D_n qd
+
+    ``info`` receives X, Xd, X_r, Xd_r, u, a_cmd, tau, s, e, w_hat and Phi_hat = M_x w_hat
+    (IN_* layout); ``s`` and ``w_hat`` (2,) are the inner loop's sliding variable and
+    disturbance estimate (zeros where it has none).
+    """
+    Lam00, Lam01, Lam10, Lam11 = ev[EV_LAM], ev[EV_LAM + 1], ev[EV_LAM + 2], ev[EV_LAM + 3]
+    q, qd, q_d = inp.q, inp.qd, inp.q_d
+    tau = out.tau
     u0 = Lam00 * a_cmd[0] + Lam01 * a_cmd[1]
     u1 = Lam10 * a_cmd[0] + Lam11 * a_cmd[1]
     J = ev[EV_J:EV_J + 6]
     Jm = ev[EV_JMINV:EV_JMINV + 6]
-    t0 = work[16:19]
+    t0 = out.work[16:19]
     for j in range(3):
-        t0[j] = cp[CP_KN + j] * (q_d[j] - q[j]) - cp[CP_DN + j] * qd[j]
+        t0[j] = F.kn[j] * (q_d[j] - q[j]) - F.dn[j] * qd[j]
     jm0 = Jm[0] * t0[0] + Jm[1] * t0[1] + Jm[2] * t0[2]     # J M^-1 tau_0
     jm1 = Jm[3] * t0[0] + Jm[4] * t0[1] + Jm[5] * t0[2]
     b0 = Lam00 * jm0 + Lam01 * jm1                           # Jbar^T tau_0
     b1 = Lam10 * jm0 + Lam11 * jm1
     for j in range(3):
         tau[j] = J[j] * u0 + J[3 + j] * u1 + t0[j] - (J[j] * b0 + J[3 + j] * b1)
-    if alg == ALG_PD_LESO:
-        # the LESO's input of the next period: a_u = J M^-1 delta(tau)
-        d0 = saturate(tau[0], cp[CP_TAUMAX])
-        d1 = saturate(tau[1], cp[CP_TAUMAX + 1])
-        d2 = saturate(tau[2], cp[CP_TAUMAX + 2])
-        cs[CS_APREV] = Jm[0] * d0 + Jm[1] * d1 + Jm[2] * d2
-        cs[CS_APREV + 1] = Jm[3] * d0 + Jm[4] * d1 + Jm[5] * d2
-    cs[CS_K] = k + 1
+    FS.flags[FL_TICK] += 1.0
+    info = out.info
+    X0, X1 = ev[EV_X], ev[EV_X + 1]
     info[IN_X], info[IN_X + 1] = X0, X1
-    info[IN_XD], info[IN_XD + 1] = Xd0, Xd1
+    info[IN_XD], info[IN_XD + 1] = ev[EV_XD], ev[EV_XD + 1]
     info[IN_XR], info[IN_XR + 1] = Xr
     info[IN_XDR], info[IN_XDR + 1] = Xdr
     info[IN_U], info[IN_U + 1] = u0, u1
@@ -541,8 +480,7 @@ def controller_step(alg, arm, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_w
     for j in range(3):
         info[IN_TAU + j] = tau[j]
     info[IN_S], info[IN_S + 1] = s[0], s[1]
-    info[IN_E], info[IN_E + 1] = e
+    info[IN_E], info[IN_E + 1] = Xr[0] - X0, Xr[1] - X1
     info[IN_WHAT], info[IN_WHAT + 1] = w_hat[0], w_hat[1]
     info[IN_PHIHAT] = Lam00 * w_hat[0] + Lam01 * w_hat[1]
     info[IN_PHIHAT + 1] = Lam10 * w_hat[0] + Lam11 * w_hat[1]
-    return 0

@@ -94,7 +94,7 @@ class DisturbanceObserver:
         self.form = form
         self.tau_max = None if tau_max is None else np.asarray(tau_max, dtype=float)
         # no saturation: a limit so large that tanh(tau / limit) = tau / limit to rounding
-        self._limit = np.full(3, 1e150) if self.tau_max is None else self.tau_max.copy()
+        self.limit = np.full(3, 1e150) if self.tau_max is None else self.tau_max.copy()
         self.gamma = 1.0 - np.exp(-self.l * self.dt)
         self.state = np.zeros(kn.OB_SIZE)
         self._ev = np.empty(kn.EV_SIZE)
@@ -109,7 +109,7 @@ class DisturbanceObserver:
         q = np.array([0.0, 0.9, 0.9])
         kn.observer_step(self.model.vector, self.gamma, self.dt, self.form == "paper", st, q, np.zeros(3),
                          np.zeros(2), self._ev, self._out)
-        kn.observer_command(self._limit, st, np.zeros(3))
+        kn.observer_command(self.limit, st, np.zeros(3))
 
     def reset(self) -> None:
         self.state[:] = 0.0
@@ -151,7 +151,7 @@ class DisturbanceObserver:
         tau_cmd = np.array(tau_cmd, dtype=float)
         if tau_cmd.shape != (3,) or not all(map(math.isfinite, tau_cmd.tolist())):
             raise ValueError(f"observer: tau must be 3 finite numbers, got {tau_cmd.tolist()}")
-        kn.observer_command(self._limit, self.state, tau_cmd)
+        kn.observer_command(self.limit, self.state, tau_cmd)
 
 
 def make_observer(cfg, model: NominalModel | None = None) -> DisturbanceObserver:
@@ -182,7 +182,7 @@ class LinearESO:
         self.Phi, self.G_a, self.G_y0, self.G_dy = (np.ascontiguousarray(np.stack(m))
                                                     for m in zip(*self._mats))
         self.z = np.zeros((2, 3))
-        self._y_prev = np.zeros(2)
+        self.y_prev = np.zeros(2)
         self.reset(np.zeros(2))
 
     @staticmethod
@@ -214,12 +214,12 @@ class LinearESO:
         self.z[:, 0] = y0
         if v0 is not None:
             self.z[:, 1] = v0
-        self._y_prev[:] = y0
+        self.y_prev[:] = y0
 
     def step(self, y, a_prev) -> np.ndarray:
         """Advance one period with a_u = a_prev held and y moving from the last sample to ``y``.
         Returns z (2, 3): [position, velocity, total disturbance] per axis."""
-        kn.leso_step(self.Phi, self.G_a, self.G_y0, self.G_dy, self.z, self._y_prev,
+        kn.leso_step(self.Phi, self.G_a, self.G_y0, self.G_dy, self.z, self.y_prev,
                      np.array(y, dtype=float), np.array(a_prev, dtype=float))
         return self.z.copy()
 

@@ -41,6 +41,11 @@ class Disturbance:
         self.weight = w * (target / rms)[:, None]
         self._omega = 2 * np.pi * self.freq
 
+    @property
+    def omega(self) -> np.ndarray:
+        """Angular frequencies 2 pi f (rad/s) of the components, (4, n)."""
+        return self._omega
+
     def evaluate(self, t: float) -> np.ndarray:
         """(4,): [F_x, F_z, a_x, a_z] at time t."""
         return np.sum(self.weight * np.sin(self._omega * t + self.phase), axis=1)

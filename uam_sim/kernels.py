@@ -14,9 +14,8 @@ import math
 import numpy as np
 
 from uam_control.jit import kernel
-from uam_control.kernels import (ALG_FONTSM_DOB, IN_PHIHAT, IN_S, IN_U, IN_XR, OB_SIZE, WORK_SIZE, arm_terms,
-                                 controller_step, observer_command, observer_step, saturate,
-                                 solve_spd3)
+from uam_control.kernels import (IN_PHIHAT, IN_S, IN_U, IN_XR, arm_terms, observer_command,
+                                 observer_step, saturate, solve_spd3)
 
 #: Plant parameter vector (see :meth:`uam_sim.plant.Plant.parameter_vector`).
 PP_K, PP_DC, PP_JM, PP_DM, PP_DQ, PP_TAUMAX = 0, 3, 6, 9, 12, 15
@@ -238,97 +237,131 @@ def actuate(pp, tau, buf, k, ua):
             buf[slot, j] = u
 
 
-#: Columns of the record written by :func:`closed_loop` (uam_sim.simulate names them).
+#: Columns of the record of a run, one row per tick (:func:`record_tick` writes them,
+#: uam_sim.simulate names them): the one table of their order and widths.
 REC_COLUMNS = (("X", 2), ("Xdot", 2), ("Xd", 2), ("Xr", 2), ("u", 2), ("tau", 3), ("tau_applied", 3),
                ("F_e", 2), ("q", 3), ("qdot", 3), ("theta", 3), ("q_ref", 3), ("disturbance", 2),
                ("base_accel", 2), ("phi_hat", 2), ("s", 2),
                ("q_meas", 3), ("qdot_meas", 3), ("F_e_meas", 2))
 REC_SIZE = sum(n for _, n in REC_COLUMNS)
+#: Column of each field in a record row.
+REC_AT = {}
+for _name, _width in REC_COLUMNS:
+    REC_AT[_name] = sum(n for m, n in REC_COLUMNS[:len(REC_AT)])
+del _name, _width
+# the offsets as plain globals: numba compiles them in as constants
+R_X, R_XDOT, R_XD, R_XR, R_U = REC_AT["X"], REC_AT["Xdot"], REC_AT["Xd"], REC_AT["Xr"], REC_AT["u"]
+R_TAU, R_TAUA, R_FE, R_Q, R_QD = REC_AT["tau"], REC_AT["tau_applied"], REC_AT["F_e"], REC_AT["q"], REC_AT["qdot"]
+R_TH, R_QREF, R_DIST, R_BASE = REC_AT["theta"], REC_AT["q_ref"], REC_AT["disturbance"], REC_AT["base_accel"]
+R_PHI, R_S, R_QM, R_QDM, R_FEM = REC_AT["phi_hat"], REC_AT["s"], REC_AT["q_meas"], REC_AT["qdot_meas"], REC_AT["F_e_meas"]
 
 
 @kernel
-def closed_loop(alg, pp, arm_true, weight, omega, phase, rot_c, rot_s, x, ua, abuf, sp, ss, noise,
-                arm_nom, ob_gamma, ob_dt, ob_paper, ob_taumax, ob_st,
-                cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_wst, fr_L,
-                leso_Phi, leso_Ga, leso_Gy0, leso_Gdy,
-                cs, imp_state, imp_F, fr_X, fr_hist, leso_z, leso_y,
-                X_d, Xd_d, Xdd_d, q_d, rec):
+def robot_tick(k, step, P, S, uses_observer, ob, meas, grid, inp, out, ob_out):
+    """The robot side of tick k, in the order of the node stack: the observer updates with the
+    measurements (and the torque of tick k-1) and gives Phi_hat_k; the controller's ``step``
+    computes tau_k (into ``out.tau``) from the measurements and the reference of tick k; the
+    observer takes tau_k for its next update.
+
+    ``meas`` (SN_* layout) what the sensors report; ``ob`` the observer's record (arm gamma dt
+    paper tau_max st: uam_control.kernels.observer_step); ``grid`` the plan's X_d, Xd_d, Xdd_d
+    (N, 2) and q_d (N, 3); ``inp`` the step's Inputs, filled here. Returns 0, or 1 a singular
+    configuration at the controller, 2 at the observer, 3 a non-finite command.
+    """
+    q, qd, F_e, phi = inp.q, inp.qd, inp.F_e, inp.phi_hat
+    for j in range(3):
+        q[j] = meas[SN_Q + j]
+        qd[j] = meas[SN_QD + j]
+        inp.q_d[j] = grid.q_d[k, j]
+    for i in range(2):
+        F_e[i] = meas[SN_FE + i]
+        inp.X_d[i] = grid.X_d[k, i]
+        inp.Xd_d[i] = grid.Xd_d[k, i]
+        inp.Xdd_d[i] = grid.Xdd_d[k, i]
+    if uses_observer:
+        if not observer_step(ob.arm, ob.gamma, ob.dt, ob.paper, ob.st, q, qd, meas[SN_XDD:SN_XDD + 2],
+                             out.ev, ob_out):
+            return 2
+        phi[0], phi[1] = ob_out[2], ob_out[3]
+    if step(P, S, inp, out) != 0:
+        return 1
+    tau = out.tau
+    for j in range(3):
+        if not math.isfinite(tau[j]):
+            return 3
+    if uses_observer:
+        observer_command(ob.tau_max, ob.st, tau)
+    return 0
+
+
+@kernel
+def record_tick(r, k, grid, ms, d, x, meas, inp, out, ua, uses_observer):
+    """Row k of the record (REC_COLUMNS): the plant's true outputs ``ms`` and state ``x``, the
+    disturbance ``d``, the reference, the controller's internals (``out.info``), the command and
+    the applied torque ``ua``, what the sensors reported (``meas``) and the estimate used: the
+    observer's Phi_hat as it reported it, or the controller's own (M_x w_hat)."""
+    info, tau = out.info, out.tau
+    for i in range(2):
+        r[R_X + i] = ms[MS_X + i]
+        r[R_XDOT + i] = ms[MS_XD + i]
+        r[R_XD + i] = grid.X_d[k, i]
+        r[R_XR + i] = info[IN_XR + i]
+        r[R_U + i] = info[IN_U + i]
+        r[R_FE + i] = ms[MS_FE + i]
+        r[R_DIST + i] = d[i]
+        r[R_BASE + i] = d[2 + i]
+        r[R_PHI + i] = inp.phi_hat[i] if uses_observer else info[IN_PHIHAT + i]
+        r[R_S + i] = info[IN_S + i]
+        r[R_FEM + i] = meas[SN_FE + i]
+    for j in range(3):
+        r[R_TAU + j] = tau[j]
+        r[R_TAUA + j] = ua[j]
+        r[R_Q + j] = x[j]
+        r[R_QD + j] = x[3 + j]
+        r[R_TH + j] = x[6 + j]
+        r[R_QREF + j] = grid.q_d[k, j]
+        r[R_QM + j] = meas[SN_Q + j]
+        r[R_QDM + j] = meas[SN_QD + j]
+
+
+@kernel
+def closed_loop(step, P, S, uses_observer, plant, pstate, sens, ob, grid, inp, out, rec):
     """The whole run, tick by tick in the order of the node stack in lockstep:
 
     1. the plant reports its state at t_k through its sensors (joint states, contact force,
        acceleration: :func:`sense`);
-    2. the observer updates with it and the torque of tick k-1, and reports Phi_hat_k;
-    3. the controller computes tau_k from the measurements and the reference at t_k;
-    4. the plant applies its actuators' torque for tau_k (:func:`actuate`) over [t_k, t_k+1).
+    2. the robot side (:func:`robot_tick`): the observer, the controller's ``step``;
+    3. the plant applies its actuators' torque for tau_k (:func:`actuate`) over [t_k, t_k+1);
+    4. the record row (:func:`record_tick`), then the plant advances.
 
-    Fills ``rec`` (N, REC_SIZE) row by row (REC_COLUMNS). Returns (status, tick): status 0
-    when every tick ran; 1 a singular configuration at the controller, 2 at the observer,
-    3 a non-finite command, 4 a non-finite plant state, at ``tick``.
+    ``step`` is the controller's compiled step (passed as a first-class function: one compiled
+    loop per controller's record types, cached like every kernel); ``P``, ``S`` its records.
+    ``plant`` (pp arm weight omega phase rot_c rot_s) and ``pstate`` (x ua abuf) the plant's
+    parameters and state, ``sens`` (sp ss noise) the sensors'. Fills ``rec`` (N, REC_SIZE).
+    Returns (status, tick): status 0 when every tick ran; 1 a singular configuration at the
+    controller, 2 at the observer, 3 a non-finite command, 4 a non-finite plant state, at ``tick``.
     """
     N = rec.shape[0]
+    pp = plant.pp
     dt = pp[PP_DT]
+    x, ua = pstate.x, pstate.ua
     d = np.empty(4)
     ms = np.empty(MS_SIZE)
-    ev = np.empty(32)
-    work = np.empty(WORK_SIZE)
-    info = np.empty(32)
     ob_out = np.empty(4)
     meas = np.empty(SN_SIZE)
-    tau = np.empty(3)
     wk = np.empty((6, 16))
     D = np.empty((2 * int(pp[PP_SUB]) + 1, 4))
-    phi_hat = np.zeros(2)
-    uses_observer = alg == ALG_FONTSM_DOB
     for k in range(N):
         t = k * dt
-        plant_measure(pp, arm_true, weight, omega, phase, x, ua, t, d, ms)
-        sense(sp, ss, dt, x, ms, noise[k], meas)
-        q = meas[SN_Q:SN_Q + 3]
-        qd = meas[SN_QD:SN_QD + 3]
-        if uses_observer:
-            if not observer_step(arm_nom, ob_gamma, ob_dt, ob_paper, ob_st, q, qd, meas[SN_XDD:SN_XDD + 2],
-                                 ev, ob_out):
-                return 2, k
-            phi_hat[0], phi_hat[1] = ob_out[2], ob_out[3]
-        status = controller_step(alg, arm_nom, cp, imp_Ad, imp_Bd, fr_E, fr_F, fr_B, fr_wss, fr_wst,
-                                 fr_L, leso_Phi, leso_Ga, leso_Gy0, leso_Gdy,
-                                 cs, imp_state, imp_F, fr_X, fr_hist, leso_z, leso_y,
-                                 q, qd, meas[SN_FE:SN_FE + 2], X_d[k], Xd_d[k], Xdd_d[k], q_d[k], phi_hat,
-                                 ev, work, info, tau)
+        plant_measure(pp, plant.arm, plant.weight, plant.omega, plant.phase, x, ua, t, d, ms)
+        sense(sens.sp, sens.ss, dt, x, ms, sens.noise[k], meas)
+        status = robot_tick(k, step, P, S, uses_observer, ob, meas, grid, inp, out, ob_out)
         if status != 0:
-            return 1, k
-        for j in range(3):
-            if not math.isfinite(tau[j]):
-                return 3, k
-        if uses_observer:
-            observer_command(ob_taumax, ob_st, tau)
-        r = rec[k]
-        r[0], r[1] = ms[MS_X], ms[MS_X + 1]
-        r[2], r[3] = ms[MS_XD], ms[MS_XD + 1]
-        r[4], r[5] = X_d[k, 0], X_d[k, 1]
-        r[6], r[7] = info[IN_XR], info[IN_XR + 1]
-        r[8], r[9] = info[IN_U], info[IN_U + 1]
-        r[10], r[11], r[12] = tau[0], tau[1], tau[2]
-        actuate(pp, tau, abuf, k, ua)
-        for j in range(3):
-            r[13 + j] = ua[j]
-        r[16], r[17] = ms[MS_FE], ms[MS_FE + 1]
-        for j in range(3):
-            r[18 + j] = x[j]
-            r[21 + j] = x[3 + j]
-            r[24 + j] = x[6 + j]
-            r[27 + j] = q_d[k, j]
-        r[30], r[31], r[32], r[33] = d[0], d[1], d[2], d[3]
-        if uses_observer:
-            r[34], r[35] = phi_hat[0], phi_hat[1]
-        else:
-            r[34], r[35] = info[IN_PHIHAT], info[IN_PHIHAT + 1]
-        r[36], r[37] = info[IN_S], info[IN_S + 1]
-        for j in range(3):
-            r[38 + j] = meas[SN_Q + j]
-            r[41 + j] = meas[SN_QD + j]
-        r[44], r[45] = meas[SN_FE], meas[SN_FE + 1]
+            return status, k
+        actuate(pp, out.tau, pstate.abuf, k, ua)
+        record_tick(rec[k], k, grid, ms, d, x, meas, inp, out, ua, uses_observer)
         if k < N - 1:
-            if not plant_step(pp, arm_true, weight, omega, phase, rot_c, rot_s, x, ua, t, wk, D):
+            if not plant_step(pp, plant.arm, plant.weight, plant.omega, plant.phase, plant.rot_c, plant.rot_s,
+                              x, ua, t, wk, D):
                 return 4, k
     return 0, N

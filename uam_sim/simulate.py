@@ -17,13 +17,17 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import namedtuple
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from numba import typeof, types
 
 from uam_control.config import Config, load_config
-from uam_control.controllers import make_controller
-from uam_control.observer import make_observer  # noqa: F401 - re-exported, as before
+from uam_control.controllers import ImpedanceController, Inputs, make_controller
+from uam_control.controllers.base import new_outputs
+from uam_control.observer import DisturbanceObserver, make_observer
 from uam_control.result import SimResult
 from uam_control.trajectory import case_plan, n_ticks  # noqa: F401 - n_ticks re-exported
 from uam_sim import kernels as kn
@@ -34,6 +38,13 @@ FAILURES = {1: "singular arm configuration at the controller (M_x not finite)",
             2: "singular arm configuration at the observer (M_x not finite)",
             3: "non-finite torque command", 4: "non-finite plant state"}
 
+#: The named records the compiled loop takes (uam_sim.kernels.closed_loop).
+PlantRec = namedtuple("PlantRec", "pp arm weight omega phase rot_c rot_s")
+PlantState = namedtuple("PlantState", "x ua abuf")
+SensRec = namedtuple("SensRec", "sp ss noise")
+ObsRec = namedtuple("ObsRec", "arm gamma dt paper tau_max st")
+Grid = namedtuple("Grid", "X_d Xd_d Xdd_d q_d")
+
 
 class RunDiverged(FloatingPointError):
     """A closed-loop run stopped before its end: a singular pose or a non-finite value."""
@@ -41,6 +52,49 @@ class RunDiverged(FloatingPointError):
     def __init__(self, reason: str, tick: int, result: SimResult):
         super().__init__(f"{reason} at tick {tick} (t = {tick * result.dt if len(result.t) > 1 else 0:.3f} s)")
         self.reason, self.tick, self.result = reason, tick, result
+
+
+@dataclass
+class RunSetup:
+    """Everything of a run but its plant: the configuration, the plan and its sampled reference
+    (the grid the planner node publishes), the controller and the observer, reset."""
+
+    cfg: Config
+    case: str
+    algorithm: str
+    N: int
+    plan: object
+    grid: Grid
+    ctrl: ImpedanceController
+    obs: DisturbanceObserver
+
+    @property
+    def dt(self) -> float:
+        return self.cfg.simulation.dt
+
+    def reset(self) -> None:
+        self.ctrl.reset()
+        self.obs.reset()
+
+    def meta(self, **extra) -> dict:
+        return {"case": self.case, "controller": self.algorithm, "dt": self.dt, "seed": self.cfg.disturbance.seed,
+                "torque_limit": list(self.cfg.transmission.torque_limit), "sim_time": (self.N - 1) * self.dt,
+                **extra}
+
+
+def setup_run(cfg: Config, case: str | None = None, controller: str | None = None,
+              duration: float | None = None) -> RunSetup:
+    """The one set-up of a run (simulate, simulate_ticks, the batch runner)."""
+    case = case or cfg.case
+    algorithm = controller or cfg.controller.algorithm
+    N = n_ticks(cfg, case, duration)
+    plan = case_plan(cfg, case)
+    ctrl = make_controller(cfg, algorithm)
+    ctrl.reset()
+    obs = make_observer(cfg, ctrl.model)
+    g = plan.sample_grid(cfg.simulation.dt, (N - 1) * cfg.simulation.dt)
+    grid = Grid(*(np.ascontiguousarray(a) for a in (g.X_d, g.Xd_d, g.Xdd_d, g.q_d)))
+    return RunSetup(cfg, case, algorithm, N, plan, grid, ctrl, obs)
 
 
 def simulate(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
@@ -79,30 +133,19 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     cfg = cfg or load_config()
     if engine != 'builtin':
         return simulate_ticks(cfg, case=case, controller=controller, duration=duration, engine=engine)
-    case = case or cfg.case
-    algorithm = controller or cfg.controller.algorithm
-    dt = cfg.simulation.dt
-    N = n_ticks(cfg, case, duration)
-
-    plan = case_plan(cfg, case)
-    plant = Plant(cfg, plan.q_start)
-    ctrl = make_controller(cfg, algorithm)
-    ctrl.reset()
-    obs = make_observer(cfg, ctrl.model)
-    grid = plan.sample_grid(dt, (N - 1) * dt)   # the planner node publishes this same grid
+    run = setup_run(cfg, case, controller, duration)
+    N = run.N
+    plant = Plant(cfg, run.plan.q_start)
     rec = np.zeros((N, kn.REC_SIZE))
     if progress is not None:
         progress(0, N)
     t_wall = time.perf_counter()
-    status, tick = run_kernel(ctrl, obs, plant, grid, rec)
+    status, tick = run_kernel(run.ctrl, run.obs, plant, run.grid, rec)
     wall = time.perf_counter() - t_wall
     if progress is not None:
         progress(N - 1, N)
-    meta = {"case": case, "controller": algorithm, "dt": dt, "seed": cfg.disturbance.seed,
-            "torque_limit": list(cfg.transmission.torque_limit), "wall_time": wall,
-            "sim_time": (N - 1) * dt}
     n = N if status == 0 else tick
-    result = result_from_record(rec[:n], case, algorithm, dt, meta)
+    result = result_from_record(rec[:n], run.case, run.algorithm, run.dt, run.meta(wall_time=wall))
     if status != 0:
         raise RunDiverged(FAILURES[status], tick, result)
     return result
@@ -122,57 +165,37 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
     RunDiverged
         As :func:`simulate` (a singular pose or a non-finite value).
     """
-    from uam_control.controllers import Reference
     cfg = cfg or load_config()
-    case = case or cfg.case
-    algorithm = controller or cfg.controller.algorithm
-    dt = cfg.simulation.dt
-    N = n_ticks(cfg, case, duration)
-    plan = case_plan(cfg, case)
-    plant = make_plant(cfg, plan.q_start, engine)
-    ctrl = make_controller(cfg, algorithm)
-    ctrl.reset()
-    obs = make_observer(cfg, ctrl.model) if ctrl.uses_observer else None
-    grid = plan.sample_grid(dt, (N - 1) * dt)
+    run = setup_run(cfg, case, controller, duration)
+    N, grid, ctrl, obs = run.N, run.grid, run.ctrl, run.obs
+    plant = make_plant(cfg, run.plan.q_start, engine)
     rec = np.zeros((N, kn.REC_SIZE))
-    meta = {"case": case, "controller": algorithm, "dt": dt, "seed": cfg.disturbance.seed,
-            "torque_limit": list(cfg.transmission.torque_limit), "engine": engine,
-            "sim_time": (N - 1) * dt}
+    meta = run.meta(engine=engine)
+    tick = _tick_entry(ctrl, obs, grid)
+    ob = _observer_record(obs)
+    inp, out, ob_out = _blank_inputs(), new_outputs(), np.empty(4)
+    meas = np.zeros(kn.SN_SIZE)
+    uses = ctrl.uses_observer
     t_wall = time.perf_counter()
     k, status = 0, 0
     try:
         for k in range(N):
             m = plant.measure()
-            phi = None
-            if obs is not None:
-                try:
-                    _, phi = obs.step(m["q"], m["qd"], m["Xdd"])
-                except ValueError:
-                    status = 2
-                    break
-            ref = Reference(grid.X_d[k], grid.Xd_d[k], grid.Xdd_d[k], grid.q_d[k])
-            try:
-                tau = ctrl.step(m["q"], m["qd"], m["F_e"], ref, phi_hat=phi)
-            except ValueError:
-                status = 1 if np.isfinite(m["q"]).all() else 3
+            meas[kn.SN_Q:kn.SN_Q + 3] = m["q"]
+            meas[kn.SN_QD:kn.SN_QD + 3] = m["qd"]
+            meas[kn.SN_FE:kn.SN_FE + 2] = m["F_e"]
+            meas[kn.SN_XDD:kn.SN_XDD + 2] = m["Xdd"]
+            status = tick(k, ctrl.kernel, ctrl.P, ctrl.S, uses, ob, meas, grid, inp, out, ob_out)
+            if status != 0:
                 break
-            if not np.isfinite(tau).all():
-                status = 3
-                break
-            if obs is not None:
-                obs.command(tau)
-            info = ctrl.info
-            ua = plant.actuate(tau)
-            d = m["disturbance"]
-            r = rec[k]
-            for name, value in (("X", m["X"]), ("Xdot", m["Xd"]), ("Xd", grid.X_d[k]), ("Xr", info["X_r"]),
-                                ("u", info["u"]), ("tau", tau), ("tau_applied", ua), ("F_e", m["F_e_true"]),
-                                ("q", m["q_true"]), ("qdot", m["qd_true"]), ("theta", m["theta_true"]),
-                                ("q_ref", grid.q_d[k]), ("disturbance", d[0:2]), ("base_accel", d[2:4]),
-                                ("phi_hat", phi if phi is not None else info["phi_hat"]), ("s", info["s"]),
-                                ("q_meas", m["q"]), ("qdot_meas", m["qd"]), ("F_e_meas", m["F_e"])):
-                at = _REC_AT[name]
-                r[at:at + len(value)] = value
+            ua = plant.actuate(out.tau)
+            ms = np.zeros(kn.MS_SIZE)
+            ms[kn.MS_X:kn.MS_X + 2], ms[kn.MS_XD:kn.MS_XD + 2] = m["X"], m["Xd"]
+            ms[kn.MS_FE:kn.MS_FE + 2] = m["F_e_true"]
+            x = np.zeros(12)
+            x[0:3], x[3:6], x[6:9] = m["q_true"], m["qd_true"], m["theta_true"]
+            kn.record_tick(rec[k], k, grid, ms, np.asarray(m["disturbance"], dtype=float), x, meas, inp, out,
+                           np.asarray(ua, dtype=float), uses)
             if k < N - 1:
                 try:
                     plant.advance()
@@ -183,34 +206,56 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
         wall = time.perf_counter() - t_wall
     meta["wall_time"] = wall
     n = N if status == 0 else k
-    result = result_from_record(rec[:n], case, algorithm, dt, meta)
+    result = result_from_record(rec[:n], run.case, run.algorithm, run.dt, meta)
     if status != 0:
         raise RunDiverged(FAILURES[status], k, result)
     return result
 
 
-#: Column of each field in a closed_loop record.
-_REC_AT = {}
-_at = 0
-for _name, _width in kn.REC_COLUMNS:
-    _REC_AT[_name] = _at
-    _at += _width
-del _at
+def _blank_inputs():
+    return Inputs(*(np.zeros(n) for n in (3, 3, 2, 2, 2, 2, 3, 2)))
+
+
+def _observer_record(obs: DisturbanceObserver) -> ObsRec:
+    return ObsRec(obs.model.vector, obs.gamma, float(obs.dt), obs.form == "paper", obs.limit, obs.state)
+
+
+#: Compiled entry points of closed_loop / robot_tick by argument types (one per controller's
+#: record types; numba keeps each in its on-disk cache).
+_ENTRIES: dict = {}
+
+
+def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
+    """The compiled variant of ``dispatcher`` (closed_loop or robot_tick) for this controller's
+    step and these arguments, the step typed as a first-class function of its signature (so
+    that the variant is cached on disk: a Dispatcher-typed argument would not be)."""
+    sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.kernel else typeof(a) for a in args)
+    key = (dispatcher, sig)
+    e = _ENTRIES.get(key)
+    if e is None:
+        e = _ENTRIES[key] = dispatcher.compile(sig)
+    return e
+
+
+def _tick_entry(ctrl, obs, grid):
+    args = (0, ctrl.kernel, ctrl.P, ctrl.S, ctrl.uses_observer, _observer_record(obs), np.zeros(kn.SN_SIZE),
+            grid, _blank_inputs(), new_outputs(), np.empty(4))
+    return _entry(kn.robot_tick, ctrl, args)
 
 
 def run_kernel(ctrl, obs, plant, grid, rec):
     """One compiled closed loop over len(rec) ticks from the objects' current states; returns
     (status, tick) of :func:`uam_sim.kernels.closed_loop` (the objects' states advance)."""
     d = plant.dist
-    ua = np.array(plant.tau_applied, dtype=float)
     sens = plant.sensors
-    return kn.closed_loop(ctrl.ALG, plant.pp, plant.arm_vec, d.weight, d._omega, d.phase, plant.rot_c,
-                          plant.rot_s, plant.x, ua,
-                          plant.abuf, sens.sp, sens.ss, sens.noise(rec.shape[0]),
-                          obs.model.vector, obs.gamma, obs.dt, obs.form == "paper", obs._limit, obs.state,
-                          *ctrl.kernel_args()[1:],
-                          np.ascontiguousarray(grid.X_d), np.ascontiguousarray(grid.Xd_d),
-                          np.ascontiguousarray(grid.Xdd_d), np.ascontiguousarray(grid.q_d), rec)
+    args = (ctrl.kernel, ctrl.P, ctrl.S, ctrl.uses_observer,
+            PlantRec(plant.pp, plant.arm_vec, d.weight, d.omega, d.phase, plant.rot_c, plant.rot_s),
+            PlantState(plant.x, np.array(plant.tau_applied, dtype=float), plant.abuf),
+            SensRec(sens.sp, sens.ss, sens.noise(rec.shape[0])), _observer_record(obs),
+            grid if isinstance(grid, Grid) else Grid(*(np.ascontiguousarray(a) for a in
+                                                       (grid.X_d, grid.Xd_d, grid.Xdd_d, grid.q_d))),
+            _blank_inputs(), new_outputs(), rec)
+    return _entry(kn.closed_loop, ctrl, args)(*args)
 
 
 def result_from_record(rec: np.ndarray, case: str, controller: str, dt: float, meta: dict) -> SimResult:
