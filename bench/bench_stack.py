@@ -233,7 +233,7 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
             work: Path, timeout: float, dds: bool = False) -> dict:
     """Start the nodes here (no recorder), wait for the plant, read its log. ``dds``
     (composed only): ``--no-intra-process``, every message between the hosted nodes over DDS."""
-    from uam_control.controllers import ALGORITHMS
+    from uam_control import registry
     from uam_control.ros.common import load_run_log
     tag = f"{mode}_{processes}{'_dds' if dds else ''}_norec"
     d = work / tag
@@ -243,7 +243,7 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
     if processes == "composed":
         names = ["composed"]
     else:
-        names = ["planner"] + (["observer"] if ALGORITHMS[controller].uses_observer else []) + \
+        names = ["planner"] + (["observer"] if registry.uses_observer(controller) else []) + \
             ["controller", "plant"]
     args = node_ros_args(case, controller, mode, duration, npz)
     procs: dict[str, subprocess.Popen] = {}

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from uam_control.config import load_config
-from uam_control.controllers import FONTSM, Reference, make_controller
+from uam_control.controllers import Reference, make_controller
+from uam_control.controllers.fontsm import FONTSM
 from uam_control.metrics import rmse, saturation_fraction
 from uam_control.observer import NominalModel
 from uam_sim.simulate import simulate

@@ -51,7 +51,7 @@ def _finish(p, timeout=600):
 def test_the_package_locators_are_in_place():
     from uam_control import jit, kernels
     assert jit.LOCATORS_INSTALLED
-    loc = kernels.controller_step._cache._impl._locator
+    loc = kernels.frame_begin._cache._impl._locator
     assert type(loc).__module__ == 'uam_control.jit', type(loc)
     assert loc.get_source_stamp() == jit._sources_stamp()
 
@@ -76,7 +76,7 @@ def test_processes_started_together_share_one_cache(tmp_path):
 
 
 def test_a_change_in_another_kernel_file_recompiles(tmp_path):
-    # closed_loop lives in uam_sim/kernels.py and inlines the control law of
+    # closed_loop lives in uam_sim/kernels.py and inlines the observer and the frame of
     # uam_control/kernels.py: numba alone keys a cached kernel on its own file, so changing
     # only the other one would load stale machine code. A copy of the package with one
     # comment added to uam_control/kernels.py must compile closed_loop afresh.

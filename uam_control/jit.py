@@ -35,6 +35,10 @@ KERNEL_SOURCES = (
     _HERE / "kernels.py",
     _HERE.parent / "uam_sim" / "kernels.py",
     _HERE.parent / "uam_sim" / "mujoco_plant.py",
+    _HERE / "controllers" / "base.py",
+    _HERE / "controllers" / "fontsm.py",
+    _HERE / "controllers" / "pd_leso.py",
+    _HERE.parent / "uam_sim" / "simulate.py",    # the records closed_loop takes
 )
 _ROOT = str(_HERE.parent)
 

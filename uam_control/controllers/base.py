@@ -28,12 +28,14 @@ configuration, having changed nothing), a numba function over four named records
 """
 from __future__ import annotations
 
+import inspect
 from collections import namedtuple
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import typeof, types
+from numba.core.dispatcher import Dispatcher
 
 from uam_control import kernels as kn
 from uam_control.observer import ImpedanceFilter, NominalModel
@@ -154,9 +156,13 @@ class ImpedanceController:
     def bind(self) -> None:
         """Compile (or load from numba's cache) ``kernel`` for this controller's records and run
         it once on copies of the state, so that the first tick of a run pays nothing."""
-        if self.kernel is None or not hasattr(self.kernel, "compile"):
+        # the class attribute as it is: a numba dispatcher is a descriptor, and ``self.kernel``
+        # would be a new bound method at every access; kept on the instance from here on
+        kern = inspect.getattr_static(type(self), "kernel", None)
+        if not isinstance(kern, Dispatcher):
             raise TypeError(f"{type(self).__name__}.kernel must be a numba-compiled step function "
-                            "(numba.njit), got {self.kernel!r}")
+                            f"(numba.njit), got {kern!r}")
+        self.kernel = kern
         self.signature = step_signature(self.P, self.S)
         self._entry = self.kernel.compile(self.signature)
         self._entry(_copy_record(self.P), _copy_record(self.S), _blank_inputs(), new_outputs())

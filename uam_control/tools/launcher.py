@@ -44,6 +44,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from uam_control import registry
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, config_dir, load_config, profile_path
 from uam_control.ros.interface import (END_RECORD_PARAMETER, EXIT_ABORTED, EXIT_CONFLICT,
                                        EXIT_ERROR, EXIT_OK, EXIT_TIMEOUT, MODES, STACK_TOPIC_NAMES,
@@ -153,8 +154,7 @@ class RunError(RuntimeError):
 # ----------------------------------------------------------------------------- environment
 
 def _uses_observer(controller: str) -> bool:
-    from uam_control.controllers import ALGORITHMS
-    return ALGORITHMS[controller].uses_observer
+    return registry.uses_observer(controller)
 
 
 def run_environment(env: Mapping[str, str] | None = None, domain_id: int | None = None,
