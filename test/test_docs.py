@@ -3,7 +3,8 @@ from pathlib import Path
 
 import pytest
 
-from uam_control.config import load_config, parameters_markdown
+from uam_control.config import load_config
+from uam_control.tools.paramdoc import parameters_markdown
 
 pytestmark = pytest.mark.unit
 REPO = Path(__file__).resolve().parent.parent
@@ -11,7 +12,7 @@ REPO = Path(__file__).resolve().parent.parent
 
 def test_parameter_table_is_current():
     doc = (REPO / "docs" / "parameters.md").read_text()
-    assert doc == parameters_markdown(load_config()), "re-run: python -m uam_control.config --markdown > docs/parameters.md"
+    assert doc == parameters_markdown(load_config()), "re-run: python -m uam_control.tools.paramdoc > docs/parameters.md"
 
 
 def test_readme_starts_with_the_two_commands_and_ci_runs_the_same():

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from uam_control import registry
+
 __all__ = [
     "rmse", "std", "iae", "max_abs",
     "overshoot", "settling_time", "rise_time",
@@ -29,9 +31,31 @@ __all__ = [
 
 #: Task-space axis names of the 2-column Cartesian signals.
 TASK_AXES = ("x", "z")
-#: Controller identifiers in the order the paper lists them.
+#: The paper's comparison (FONTSM-DOB against its two baselines), in the order it lists them:
+#: the controllers of its reduction table (:func:`reduction_table`). Every other place that
+#: names controllers asks the registry (uam_control.registry).
 CONTROLLERS = ("fontsm_dob", "pd_leso", "fontsm")
-CONTROLLER_LABELS = {"fontsm_dob": "FONTSM-DOB", "pd_leso": "PD-LESO", "fontsm": "FONTSM"}
+
+
+class _Labels(Mapping):
+    """``CONTROLLER_LABELS[name]``: the registry's label of every registered controller."""
+
+    def __getitem__(self, name):
+        if name not in registry.names():
+            raise KeyError(name)
+        return registry.label(name)
+
+    def get(self, name, default=None):
+        return registry.label(name) if name in registry.names() else default
+
+    def __iter__(self):
+        return iter(registry.names())
+
+    def __len__(self):
+        return len(registry.names())
+
+
+CONTROLLER_LABELS = _Labels()
 
 # --------------------------------------------------------------------------- validation
 

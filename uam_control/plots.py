@@ -24,7 +24,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from . import metrics
+from . import metrics, registry
 
 __all__ = [
     "COLORS", "LABELS", "DPI", "controller_style",
@@ -33,11 +33,11 @@ __all__ = [
 ]
 
 DPI = 120
-#: One colour per controller, the same in every figure.
-COLORS = {"fontsm_dob": "#d62728", "pd_leso": "#1f77b4", "fontsm": "#2ca02c"}
+#: One colour per controller, the same in every figure (the registry's: uam_control.registry).
+COLORS = {n: registry.color(n) for n in registry.names()}
 LABELS = dict(metrics.CONTROLLER_LABELS)
 _EXTRA_COLORS = ("#9467bd", "#8c564b", "#e377c2", "#7f7f7f", "#bcbd22", "#17becf")
-_ORDER = tuple(metrics.CONTROLLERS)
+_ORDER = tuple(metrics.CONTROLLERS) + tuple(n for n in registry.names() if n not in metrics.CONTROLLERS)
 _FIGSIZE = (6.4, 4.0)
 _AXES = ("x", "z")
 

@@ -26,6 +26,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy import stats
 
+from uam_control import registry
 from uam_control.metrics import CONTROLLER_LABELS, PAPER_CASE2_REDUCTIONS
 
 OK = "ok"
@@ -195,7 +196,8 @@ def winners(rows: Sequence[dict], controllers: Sequence[str]) -> list[dict]:
 
 # ----------------------------------------------------------------------------- figures
 
-COLORS = {"fontsm_dob": "#1f77b4", "fontsm": "#ff7f0e", "pd_leso": "#2ca02c"}
+#: The registry's colours: one per controller in every figure of the stack.
+COLORS = {n: registry.color(n) for n in registry.names()}
 
 
 def _plt():

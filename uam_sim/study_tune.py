@@ -38,17 +38,13 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
+from uam_control import registry
 from uam_control.config import flatten, to_dict
 from uam_sim.batch import STATUS_OK
 
-#: log-uniform ranges per controller (dotted key: [low, high]); x and z equal.
-SPACES = {
-    "fontsm": {"controller.fontsm.k": (3.0, 300.0), "controller.fontsm.eta": (0.3, 30.0),
-               "controller.fontsm.h": (10.0, 1000.0)},
-    "fontsm_dob": {"controller.fontsm_dob.k": (3.0, 300.0), "controller.fontsm_dob.eta": (0.3, 30.0),
-                   "controller.fontsm_dob.h": (10.0, 1000.0), "controller.dob.gain": (20.0, 600.0)},
-    "pd_leso": {"controller.pd_leso.omega_c": (10.0, 800.0), "controller.pd_leso.omega_o": (30.0, 3000.0)},
-}
+#: log-uniform ranges per controller (dotted key: [low, high]; x and z equal): each
+#: controller's declared tuning space (uam_control.registry.ControllerSpec.tuning).
+SPACES = {n: dict(s.tuning) for n, s in registry.controllers().items()}
 
 _KEYS = {"budget", "seeds", "scenarios", "cases", "duration", "max_saturation", "max_effort",
          "spaces"}
