@@ -13,6 +13,7 @@ is returned with ``status = "failed"`` and its reason; it never raises.
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import asdict, dataclass, field
 from typing import Any, Iterable, Sequence
 
@@ -20,6 +21,9 @@ import numpy as np
 
 from uam_control import metrics
 from uam_control.config import ConfigError, load_config
+from uam_sim import kernels as kn
+from uam_sim.plant import Plant
+from uam_sim.simulate import FAILURES, result_from_record, run_kernel, setup_run
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -123,42 +127,28 @@ def _longest_saturation(tau, tau_max, dt, level=0.95) -> tuple[float, int]:
 
 
 class _Template:
-    """Everything of a run that does not depend on its seed: the configuration, the plan and
-    its sampled reference, the controller and observer objects (reset before each run)."""
+    """Everything of a run that does not depend on its seed (:func:`uam_sim.simulate.setup_run`:
+    the configuration, the plan and its sampled reference, the controller and the observer,
+    reset before each run)."""
 
     def __init__(self, spec: RunSpec):
-        from uam_control.controllers import make_controller
-        from uam_control.trajectory import case_plan
-        from uam_sim.simulate import make_observer, n_ticks
-        self.cfg = spec.config()
-        self.plan = case_plan(self.cfg, spec.case)
-        self.N = n_ticks(self.cfg, spec.case, spec.duration)
-        self.dt = self.cfg.simulation.dt
-        self.grid = self.plan.sample_grid(self.dt, (self.N - 1) * self.dt)
-        self.ctrl = make_controller(self.cfg, spec.controller)
-        self.obs = make_observer(self.cfg, self.ctrl.model)
+        self.run_setup = setup_run(spec.config(), spec.case, spec.controller, spec.duration)
         self.rec = None
 
     def run(self, spec: RunSpec) -> dict:
-        import dataclasses
-
-        from uam_sim import kernels as kn
-        from uam_sim.plant import Plant
-        from uam_sim.simulate import FAILURES, result_from_record, run_kernel
-        cfg = self.cfg
-        cfg = dataclasses.replace(cfg, disturbance=dataclasses.replace(cfg.disturbance, seed=spec.seed))
-        plant = Plant(cfg, self.plan.q_start)
-        self.ctrl.reset()
-        self.obs.reset()
+        rs = self.run_setup
+        cfg = dataclasses.replace(rs.cfg, disturbance=dataclasses.replace(rs.cfg.disturbance, seed=spec.seed))
+        plant = Plant(cfg, rs.plan.q_start)
+        rs.reset()
         if self.rec is None:
-            self.rec = np.zeros((self.N, kn.REC_SIZE))
-        status, tick = run_kernel(self.ctrl, self.obs, plant, self.grid, self.rec)
+            self.rec = np.zeros((rs.N, kn.REC_SIZE))
+        status, tick = run_kernel(rs.ctrl, rs.obs, plant, rs.grid, self.rec)
         if status != 0:
-            raise _Failed(f"diverged: {FAILURES[status]} at t = {tick * self.dt:.3f} s")
-        meta = {"case": spec.case, "controller": spec.controller, "dt": self.dt, "seed": spec.seed,
+            raise _Failed(f"diverged: {FAILURES[status]} at t = {tick * rs.dt:.3f} s")
+        meta = {"case": spec.case, "controller": spec.controller, "dt": rs.dt, "seed": spec.seed,
                 "torque_limit": list(cfg.transmission.torque_limit)}
-        res = result_from_record(self.rec, spec.case, spec.controller, self.dt, meta)
-        longest, joint = _longest_saturation(res.tau, cfg.transmission.torque_limit, self.dt)
+        res = result_from_record(self.rec, spec.case, spec.controller, rs.dt, meta)
+        longest, joint = _longest_saturation(res.tau, cfg.transmission.torque_limit, rs.dt)
         m = run_metrics(res, cfg)
         m["saturated_longest"] = longest
         if not all(math.isfinite(v) for v in m.values()):

@@ -185,7 +185,7 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
             meas[kn.SN_QD:kn.SN_QD + 3] = m["qd"]
             meas[kn.SN_FE:kn.SN_FE + 2] = m["F_e"]
             meas[kn.SN_XDD:kn.SN_XDD + 2] = m["Xdd"]
-            status = tick(k, ctrl.kernel, ctrl.P, ctrl.S, uses, ob, meas, grid, inp, out, ob_out)
+            status = tick(k, ctrl.step_fn, ctrl.P, ctrl.S, uses, ob, meas, grid, inp, out, ob_out)
             if status != 0:
                 break
             ua = plant.actuate(out.tau)
@@ -229,7 +229,7 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
     """The compiled variant of ``dispatcher`` (closed_loop or robot_tick) for this controller's
     step and these arguments, the step typed as a first-class function of its signature (so
     that the variant is cached on disk: a Dispatcher-typed argument would not be)."""
-    sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.kernel else typeof(a) for a in args)
+    sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.step_fn else typeof(a) for a in args)
     key = (dispatcher, sig)
     e = _ENTRIES.get(key)
     if e is None:
@@ -238,7 +238,7 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
 
 
 def _tick_entry(ctrl, obs, grid):
-    args = (0, ctrl.kernel, ctrl.P, ctrl.S, ctrl.uses_observer, _observer_record(obs), np.zeros(kn.SN_SIZE),
+    args = (0, ctrl.step_fn, ctrl.P, ctrl.S, ctrl.uses_observer, _observer_record(obs), np.zeros(kn.SN_SIZE),
             grid, _blank_inputs(), new_outputs(), np.empty(4))
     return _entry(kn.robot_tick, ctrl, args)
 
@@ -248,7 +248,7 @@ def run_kernel(ctrl, obs, plant, grid, rec):
     (status, tick) of :func:`uam_sim.kernels.closed_loop` (the objects' states advance)."""
     d = plant.dist
     sens = plant.sensors
-    args = (ctrl.kernel, ctrl.P, ctrl.S, ctrl.uses_observer,
+    args = (ctrl.step_fn, ctrl.P, ctrl.S, ctrl.uses_observer,
             PlantRec(plant.pp, plant.arm_vec, d.weight, d.omega, d.phase, plant.rot_c, plant.rot_s),
             PlantState(plant.x, np.array(plant.tau_applied, dtype=float), plant.abuf),
             SensRec(sens.sp, sens.ss, sens.noise(rec.shape[0])), _observer_record(obs),

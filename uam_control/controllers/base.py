@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import typeof, types
 from numba.core.dispatcher import Dispatcher
+from numba.core.types import CompileResultWAP
 
 from uam_control import kernels as kn
 from uam_control.observer import ImpedanceFilter, NominalModel
@@ -165,6 +166,9 @@ class ImpedanceController:
         self.kernel = kern
         self.signature = step_signature(self.P, self.S)
         self._entry = self.kernel.compile(self.signature)
+        #: the step as a first-class function (numba's wrapper address protocol, its address
+        #: looked up once): what the compiled loops take, at no conversion cost per call
+        self.step_fn = CompileResultWAP(self.kernel.overloads[self.signature.args])
         self._entry(_copy_record(self.P), _copy_record(self.S), _blank_inputs(), new_outputs())
 
     @property
