@@ -39,7 +39,7 @@ TOOLS = {
     'uam-case': 'uam_control.tools.launcher:main',
     'uam-replay': 'uam_control.tools.replay:main',
     'uam-analyze': 'uam_control.tools.analyze:main',
-    'uam-study': 'uam_sim.study:main',
+    'uam-study': 'uam_sim.study.cli:main',
 }
 
 INSTALL_REQUIRES = [

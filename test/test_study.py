@@ -21,7 +21,8 @@ import pytest
 import yaml
 
 from uam_control.config import ConfigError, load_config, profile_path
-from uam_sim import study, study_report
+from uam_sim import study
+from uam_sim.study import report as study_report
 from uam_sim.batch import RunSpec, run_many
 
 BIN = Path(sys.executable).parent
@@ -318,7 +319,8 @@ def test_shipped_specs_validate(name):
 
 def test_the_engine_does_not_import_rclpy():
     import subprocess
-    code = ("import sys; from uam_sim import study, study_report, study_tune; "
+    code = ("import sys; from uam_sim import study; "
+            "from uam_sim.study import cli, engine, report, spec, tune; "
             "from uam_sim.batch import RunSpec, run_many; "
             "r = run_many([RunSpec('case2', 'pd_leso', 0, duration=0.01)]); "
             "assert r[0]['status'] == 'ok', r; "

@@ -10,7 +10,7 @@ The ``tune`` section of a study spec::
       duration: null                  # s; default: the study's
       max_saturation: 0.01            # largest per-joint share of ticks at >= 95 % of tau_max
       max_effort: 150.0               # N/s: total variation of u per second of run, either axis
-      spaces:                         # optional; default: SPACES below (bench/tune_gains.py's)
+      spaces:                         # optional; default: uam_sim.study.spec.SPACES
         pd_leso: {controller.pd_leso.omega_c: [10, 800], controller.pd_leso.omega_o: [30, 3000]}
 
 Sampler: for each controller, the first ``budget`` points of one scrambled Sobol sequence
@@ -33,75 +33,14 @@ from __future__ import annotations
 import math
 import warnings
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from scipy.stats import qmc
 
-from uam_control import registry
-from uam_control.config import flatten, to_dict
+from uam_control.config import flatten, load_config, to_dict
 from uam_sim.batch import STATUS_OK
-
-#: log-uniform ranges per controller (dotted key: [low, high]; x and z equal): each
-#: controller's declared tuning space (uam_control.registry.ControllerSpec.tuning).
-SPACES = {n: dict(s.tuning) for n, s in registry.controllers().items()}
-
-_KEYS = {"budget", "seeds", "scenarios", "cases", "duration", "max_saturation", "max_effort",
-         "spaces"}
-
-
-def parse_tune(data: Any, st) -> dict:
-    from uam_sim.study import StudyError, _check_config, _choices, _mapping, _unknown, parse_seeds
-    from uam_control.config import CASES
-    data = _mapping("tune", data)
-    _unknown("tune", data, _KEYS)
-    budget = data.get("budget", 32)
-    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-        raise StudyError(f"tune.budget = {budget!r}: must be an integer >= 1")
-    seeds = parse_seeds("tune.seeds", data.get("seeds", {"first": 1000, "count": 3}))
-    used = set(st.seeds).union(*(set(sc.seeds or ()) for sc in st.scenarios))
-    common = sorted(set(seeds) & used)
-    if common:
-        raise StudyError(f"tune.seeds: seed {common[0]} is also a study seed (tuning must be "
-                         "judged on held-out seeds)")
-    names = [s.name for s in st.scenarios]
-    scen = data.get("scenarios", [names[0]])
-    if isinstance(scen, str):
-        scen = [scen]
-    if not isinstance(scen, list) or not scen:
-        raise StudyError(f"tune.scenarios = {scen!r}: must be a non-empty list of scenario names")
-    for s in scen:
-        if s not in names:
-            raise StudyError(f"tune.scenarios: unknown scenario {s!r} (known: {', '.join(names)})")
-    cases = _choices("tune.cases", data.get("cases", list(st.cases)), CASES, "case")
-    duration = data.get("duration", st.duration)
-    if duration is not None and (isinstance(duration, bool) or not isinstance(duration, (int, float))
-                                 or not duration > 0):
-        raise StudyError(f"tune.duration = {duration!r}: must be a number > 0 (s) or null")
-    lim = {}
-    for k, default in (("max_saturation", 0.01), ("max_effort", 150.0)):
-        v = data.get(k, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-            raise StudyError(f"tune.{k} = {v!r}: must be a number > 0")
-        lim[k] = float(v)
-    spaces = {c: dict(SPACES[c]) for c in st.controllers}
-    for c, sp in _mapping("tune.spaces", data.get("spaces")).items():
-        if c not in st.controllers:
-            raise StudyError(f"tune.spaces: unknown controller {c!r} (this study's: "
-                             f"{', '.join(st.controllers)})")
-        sp = _mapping(f"tune.spaces.{c}", sp)
-        if not sp:
-            raise StudyError(f"tune.spaces.{c}: no gains")
-        for key, rng in sp.items():
-            if (not isinstance(rng, (list, tuple)) or len(rng) != 2
-                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in rng)
-                    or not 0 < rng[0] < rng[1]):
-                raise StudyError(f"tune.spaces.{c}.{key} = {rng!r}: must be [low, high] with "
-                                 "0 < low < high")
-            _check_config(f"tune.spaces.{c}.{key}", st.profile, {key: [rng[0], rng[0]]})
-        spaces[c] = {k: (float(a), float(b)) for k, (a, b) in sp.items()}
-    return {"budget": budget, "seeds": seeds, "scenarios": list(scen), "cases": cases,
-            "duration": None if duration is None else float(duration), "spaces": spaces, **lim}
+from uam_sim.study.engine import execute, make_runs
+from uam_sim.study.spec import Scenario, Study, load_profile
 
 
 def candidates(space: dict, budget: int) -> list[dict]:
@@ -133,10 +72,8 @@ def _verdict(res: list[dict], duration_of, lim: dict) -> tuple[float, str, dict]
     return J, "", info
 
 
-def tune(st, cache, executor, out: Path, *, quiet: bool = False) -> dict:
+def tune(st: Study, cache, executor, out: Path, *, quiet: bool = False) -> dict:
     """Run the tuning of ``st.tune`` through the engine; write ``out/profile_tuned.yaml``."""
-    from uam_sim.study import Scenario, _load, execute, make_runs
-    from uam_control.config import load_config
     t = st.tune
     base = {s.name: s for s in st.scenarios}
     plan = []   # (controller, index, gains, [runs])
@@ -169,7 +106,7 @@ def tune(st, cache, executor, out: Path, *, quiet: bool = False) -> dict:
         J, why, info = _verdict(res, duration_of, t)
         per[ctrl].append({**info, "index": i, "gains": gains, "objective_m": J, "rejected": why})
     # the study profile's own gains, for the report (not a candidate: the budget is the same)
-    before = flatten(to_dict(_load(st.profile, {})))
+    before = flatten(to_dict(load_profile(st.profile, {})))
     best = {}
     for ctrl, pts in per.items():
         feas = [p for p in pts if math.isfinite(p["objective_m"])]

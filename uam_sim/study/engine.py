@@ -1,15 +1,4 @@
-"""The study engine: scenarios x controllers x cases x seeds, on Dask, cached and resumable.
-
-``uam-study SPEC.yaml --out DIR`` (no ROS: this module never imports rclpy).
-
-A *study spec* (YAML, see ``config/study_smoke.yaml``) names the gain profile, the cases, the
-controllers, the seeds, an optional duration and a list of *scenarios*. A scenario is a name
-plus dotted configuration overrides (any key of ``config/uam.yaml``); it may *sweep*: each
-axis of ``sweep`` is either a dotted key with a list of values or a mapping of labels to
-override sets, and the scenario expands to every combination (a grid, e.g. disturbance level
-x band for the ranking map). An optional ``tune`` section first tunes every controller with
-the same budget (:mod:`uam_sim.study_tune`) and then runs the scenarios with the tuned gains
-on the study's (held-out) seeds.
+"""The study engine: a study's runs, their cache, their execution on Dask (or serially), the rows.
 
 Every run is a :class:`uam_sim.batch.RunSpec` whose overrides are the run's *whole resolved
 configuration* (every key, built once per scenario through :func:`load_config`), so a run
@@ -28,45 +17,34 @@ process per core, every port on the loopback; ``--scheduler serial`` runs in thi
 Progress with ETA goes to stderr. A run that diverges or is refused by its configuration is
 recorded as failed with its reason and the study goes on; so is a run that saturates for more
 than ``saturation_failure`` of its ticks (sustained saturation).
-
-Outputs (:mod:`uam_sim.study_report`): ``DIR/runs.csv``, ``DIR/summary.json``,
-``DIR/report.md`` and ``DIR/figures/*.png``.
 """
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import hashlib
 import importlib.metadata
-import itertools
 import json
 import math
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, Sequence
 
-import yaml
-
-from uam_control.config import (CASES, CONTROLLERS, PROFILES, ConfigError, flatten, load_config,
-                                to_dict)
+from uam_control.config import PROFILES, flatten, to_dict
 from uam_sim.batch import STATUS_FAILED, STATUS_OK, RunSpec, run_many, run_one
+from uam_sim.study.spec import Scenario, Study, StudyError, load_profile
 
 #: Format version of a cache line; part of every key.
 CACHE_FORMAT = 1
 
-#: Modules whose source decides a run's numbers (the code version hashes them).
+#: Modules whose source decides a run's numbers (the code version hashes them): not the
+#: study package (uam_sim/study/), the reports, plots, MCAP I/O, ROS or tools.
 _CODE_PACKAGES = ("uam_control", "uam_sim")
-_CODE_EXCLUDE = {"study.py", "study_report.py", "study_tune.py", "report.py", "plots.py",
-                 "mcap_io.py", "stop.py"}
+_CODE_EXCLUDE = {"report.py", "plots.py", "mcap_io.py", "stop.py"}
+_CODE_EXCLUDE_DIRS = {("uam_sim", "study")}
 _CODE_LIBS = ("numpy", "scipy", "numba", "llvmlite")
-
-
-class StudyError(ValueError):
-    """A study spec that cannot run (an ordinary user mistake): one line, exit status 2."""
 
 
 # ----------------------------------------------------------------------------- code version
@@ -81,7 +59,8 @@ def code_version() -> str:
         root = Path(mod.__file__).resolve().parent
         for p in sorted(root.rglob("*.py")):
             rel = p.relative_to(root)
-            if rel.parts[0] in ("ros", "tools") or p.name in _CODE_EXCLUDE:
+            if rel.parts[0] in ("ros", "tools") or p.name in _CODE_EXCLUDE \
+                    or (pkg, rel.parts[0]) in _CODE_EXCLUDE_DIRS:
                 continue
             h.update(f"{pkg}/{rel.as_posix()}\0".encode())
             h.update(p.read_bytes())
@@ -94,243 +73,20 @@ def code_version() -> str:
     return h.hexdigest()[:16]
 
 
-# ----------------------------------------------------------------------------- spec
-
-_TOP_KEYS = {"name", "description", "profile", "cases", "controllers", "seeds", "duration",
-             "batch", "overrides", "scenarios", "saturation_failure", "tune"}
-_SCENARIO_KEYS = {"name", "description", "overrides", "sweep", "seeds", "cases"}
-_SEED_KEYS = {"first", "count"}
-
-
-@dataclass(frozen=True)
-class Scenario:
-    """One expanded scenario: ``name``, the group it came from, its sweep coordinates
-    ``axes`` ((axis, label), ...) and its overrides (dotted key -> value)."""
-
-    name: str
-    group: str
-    axes: tuple
-    overrides: Mapping[str, Any]
-    seeds: tuple | None = None     # None: the study's
-    cases: tuple | None = None
-
+# ----------------------------------------------------------------------------- runs
 
 @dataclass(frozen=True)
 class Run:
+    """One run of a study: its cache key, its scenario and its RunSpec."""
+
     key: str
     scenario: Scenario
     spec: RunSpec
 
 
-@dataclass
-class Study:
-    name: str
-    description: str
-    profile: str
-    cases: tuple
-    controllers: tuple
-    seeds: tuple
-    duration: float | None
-    batch: int | None
-    saturation_failure: float
-    overrides: dict
-    scenarios: list = field(default_factory=list)   # [Scenario]
-    sweeps: dict = field(default_factory=dict)      # group -> [axis names]
-    tune: dict | None = None
-    source: str = ""
-
-
-def _unknown(what: str, got: Iterable[str], known: set) -> None:
-    bad = sorted(set(got) - known)
-    if bad:
-        raise StudyError(f"{what}: unknown key {bad[0]!r} (known: {', '.join(sorted(known))})")
-
-
-def _mapping(what: str, v: Any) -> dict:
-    if v is None:
-        return {}
-    if not isinstance(v, Mapping):
-        raise StudyError(f"{what}: must be a mapping, got {v!r}")
-    return {str(k): val for k, val in v.items()}
-
-
-def parse_seeds(what: str, v: Any) -> tuple:
-    """``[s, ...]`` or ``{first: F, count: N}`` -> a tuple of distinct seeds >= 0."""
-    if isinstance(v, Mapping):
-        _unknown(what, v, _SEED_KEYS)
-        first, count = v.get("first", 0), v.get("count")
-        for n, x, lo in (("first", first, 0), ("count", count, 1)):
-            if isinstance(x, bool) or not isinstance(x, int) or x < lo:
-                raise StudyError(f"{what}.{n} = {x!r}: must be an integer >= {lo}")
-        return tuple(range(first, first + count))
-    if isinstance(v, (list, tuple)) and v:
-        for x in v:
-            if isinstance(x, bool) or not isinstance(x, int) or x < 0:
-                raise StudyError(f"{what}: seed {x!r} must be an integer >= 0")
-        if len(set(v)) != len(v):
-            raise StudyError(f"{what}: seeds repeat")
-        return tuple(v)
-    raise StudyError(f"{what} = {v!r}: must be a non-empty list of seeds or {{first: F, count: N}}")
-
-
-def _choices(what: str, v: Any, allowed: Sequence[str], kind: str) -> tuple:
-    if isinstance(v, str):
-        v = [v]
-    if not isinstance(v, (list, tuple)) or not v:
-        raise StudyError(f"{what} = {v!r}: must be a non-empty list of {kind}s")
-    for x in v:
-        if x not in allowed:
-            raise StudyError(f"{what}: unknown {kind} {x!r} (known: {', '.join(allowed)})")
-    if len(set(v)) != len(v):
-        raise StudyError(f"{what}: a {kind} repeats")
-    return tuple(v)
-
-
-def _label(v: Any) -> str:
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_label(x) for x in v) + "]"
-    if isinstance(v, float):
-        return f"{v:g}"
-    return str(v)
-
-
-def _expand_sweep(what: str, sweep: Any) -> tuple[list[str], list[tuple[tuple, dict]]]:
-    """The grid of a sweep: axis names and [(((axis, label), ...), overrides), ...]."""
-    sweep = _mapping(what, sweep)
-    if not sweep:
-        raise StudyError(f"{what}: a sweep needs at least one axis")
-    axes, levels = [], []
-    for axis, vals in sweep.items():
-        if isinstance(vals, Mapping):       # label -> overrides
-            opts = []
-            for lab, over in vals.items():
-                opts.append((str(lab), _mapping(f"{what}.{axis}.{lab}", over)))
-        elif isinstance(vals, (list, tuple)):   # dotted key -> values
-            if "." not in axis:
-                raise StudyError(f"{what}.{axis}: a list of values needs a dotted parameter "
-                                 "name as the axis (or map labels to overrides)")
-            opts = [(_label(x), {axis: x}) for x in vals]
-        else:
-            raise StudyError(f"{what}.{axis} = {vals!r}: must be a list of values or a mapping "
-                             "of labels to overrides")
-        if not opts:
-            raise StudyError(f"{what}.{axis}: no values")
-        axes.append(axis)
-        levels.append(opts)
-    grid = []
-    for combo in itertools.product(*levels):
-        coords = tuple((ax, lab) for ax, (lab, _) in zip(axes, combo))
-        over: dict = {}
-        for _, o in combo:
-            over.update(o)
-        grid.append((coords, over))
-    return axes, grid
-
-
-def _check_config(what: str, profile: str, overrides: Mapping[str, Any]):
-    try:
-        return _load(profile, overrides)
-    except ConfigError as exc:
-        raise StudyError(f"{what}: {exc}") from None
-
-
-def _load(profile: str, overrides: Mapping[str, Any]):
-    if profile in PROFILES:
-        return load_config(profile=profile, overrides=dict(overrides))
-    return load_config(profile, profile=None, overrides=dict(overrides))
-
-
-def parse_study(data: Any, source: str = "spec", *, base_dir: Path | None = None) -> Study:
-    """Validate a spec mapping into a :class:`Study`; a :class:`StudyError` names the first
-    problem (an unknown key, a bad value or range, an unknown controller or case). Each
-    scenario's configuration is built once here, so a bad override fails before any run."""
-    if not isinstance(data, Mapping):
-        raise StudyError(f"{source}: top level must be a mapping")
-    _unknown(source, data, _TOP_KEYS)
-    if "scenarios" not in data:
-        raise StudyError(f"{source}: missing key 'scenarios'")
-    name = str(data.get("name", Path(source).stem))
-    profile = data.get("profile", "tuned")
-    if not isinstance(profile, str):
-        raise StudyError(f"profile = {profile!r}: must be {', '.join(PROFILES)} or a file")
-    if profile not in PROFILES:
-        p = Path(profile)
-        if not p.is_absolute() and base_dir is not None and not p.is_file():
-            p = base_dir / p
-        if not p.is_file():
-            raise StudyError(f"profile = {profile!r}: must be {', '.join(PROFILES)} or an "
-                             "existing params file")
-        profile = str(p.resolve())
-    cases = _choices("cases", data.get("cases", list(CASES)), CASES, "case")
-    controllers = _choices("controllers", data.get("controllers", list(CONTROLLERS)),
-                           CONTROLLERS, "controller")
-    seeds = parse_seeds("seeds", data.get("seeds", {"first": 0, "count": 1}))
-    duration = data.get("duration")
-    if duration is not None and (isinstance(duration, bool) or not isinstance(duration, (int, float))
-                                 or not math.isfinite(duration) or duration <= 0):
-        raise StudyError(f"duration = {duration!r}: must be a number > 0 (s) or null")
-    batch = data.get("batch", "auto")
-    if batch == "auto":
-        batch = None
-    elif isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
-        raise StudyError(f"batch = {batch!r}: must be an integer >= 1 or auto")
-    satf = data.get("saturation_failure", 0.5)
-    if isinstance(satf, bool) or not isinstance(satf, (int, float)) or not 0 < satf <= 1:
-        raise StudyError(f"saturation_failure = {satf!r}: must be in (0, 1]")
-    common = _mapping("overrides", data.get("overrides"))
-    st = Study(name=name, description=str(data.get("description", "")), profile=profile,
-               cases=cases, controllers=controllers, seeds=seeds,
-               duration=None if duration is None else float(duration), batch=batch,
-               saturation_failure=float(satf), overrides=common, source=source)
-    scen = data["scenarios"]
-    if not isinstance(scen, list) or not scen:
-        raise StudyError("scenarios: must be a non-empty list")
-    seen: set = set()
-    for i, s in enumerate(scen):
-        if not isinstance(s, Mapping) or "name" not in s:
-            raise StudyError(f"scenarios[{i}]: must be a mapping with a 'name'")
-        gname = str(s["name"])
-        what = f"scenario {gname!r}"
-        _unknown(what, s, _SCENARIO_KEYS)
-        over = dict(common)
-        over.update(_mapping(f"{what}.overrides", s.get("overrides")))
-        sc_seeds = parse_seeds(f"{what}.seeds", s["seeds"]) if "seeds" in s else None
-        sc_cases = _choices(f"{what}.cases", s["cases"], CASES, "case") if "cases" in s else None
-        if "sweep" in s:
-            axes, grid = _expand_sweep(f"{what}.sweep", s["sweep"])
-            st.sweeps[gname] = axes
-            expanded = [(f"{gname}[" + ", ".join(f"{a}={lab}" for a, lab in coords) + "]",
-                         coords, {**over, **o}) for coords, o in grid]
-        else:
-            expanded = [(gname, (), over)]
-        for sname, coords, o in expanded:
-            if sname in seen:
-                raise StudyError(f"{what}: the name {sname!r} repeats")
-            seen.add(sname)
-            _check_config(f"scenario {sname!r}", profile, o)
-            st.scenarios.append(Scenario(sname, gname, coords, o, sc_seeds, sc_cases))
-    if "tune" in data:
-        from uam_sim.study_tune import parse_tune
-        st.tune = parse_tune(data["tune"], st)
-    return st
-
-
-def load_study(path: str | os.PathLike) -> Study:
-    p = Path(path)
-    if not p.is_file():
-        raise StudyError(f"{p}: no such study spec")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as exc:
-        raise StudyError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    return parse_study(data, str(p), base_dir=p.parent)
-
-
-# ----------------------------------------------------------------------------- runs
-
 def _resolved(profile: str, overrides: Mapping[str, Any]) -> dict:
     """The flattened, fully resolved configuration (without the seed)."""
-    flat = flatten(to_dict(_load(profile, overrides)))
+    flat = flatten(to_dict(load_profile(profile, overrides)))
     flat.pop("disturbance.seed")
     return flat
 
@@ -675,107 +431,3 @@ def rows_of(runs: Sequence[Run], cache: Cache, saturation_failure: float = 1.0) 
         row.update(m)
         rows.append(row)
     return rows
-
-
-# ----------------------------------------------------------------------------- CLI
-
-def run_study(st: Study, out: Path, *, scheduler: str | None = None, workers: int | None = None,
-              quiet: bool = False, cache_path: Path | None = None, report: bool = True,
-              doc: Path | None = None) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    cache = Cache(cache_path or out / "cache.jsonl")
-    t0 = time.monotonic()
-    info: dict = {"code_version": code_version()}
-    try:
-        with Executor(scheduler, workers) as ex:
-            info["scheduler"] = ex.scheduler
-            info["workers"] = ex.n_workers
-            profile = st.profile
-            extra: list[Run] = []
-            base: list[Scenario] = []
-            if st.tune is not None:
-                from uam_sim.study_tune import tune
-                tuned = tune(st, cache, ex, out, quiet=quiet)
-                info["tune"] = tuned
-                profile = tuned["profile_file"]
-                # what changed: the plain scenarios again with the base profile's gains
-                base = [dataclasses.replace(sc, name=f"{sc.name} (base gains)",
-                                            group=f"{sc.group} (base gains)")
-                        for sc in st.scenarios if sc.group not in st.sweeps]
-                for sc in base:
-                    extra += make_runs(st.profile, [sc], sc.cases or st.cases, st.controllers,
-                                       sc.seeds or st.seeds, st.duration)
-                st.scenarios = st.scenarios + base
-            runs = [r for sc in st.scenarios if sc not in base
-                    for r in make_runs(profile, [sc], sc.cases or st.cases, st.controllers,
-                                       sc.seeds or st.seeds, st.duration)] + extra
-            info["execution"] = execute(runs, cache, ex, batch=st.batch, label=st.name,
-                                        quiet=quiet)
-    finally:
-        cache.close()
-    info["wall_s"] = time.monotonic() - t0
-    rows = rows_of(runs, cache, st.saturation_failure)
-    from uam_sim import study_report
-    study_report.write_csv(rows, out / "runs.csv")
-    if report:
-        study_report.write_outputs(st, rows, out, info, doc=doc)
-    return {"rows": rows, "info": info}
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="uam-study", description=__doc__.split("\n\n")[0])
-    p.add_argument("spec", help="study spec (YAML), e.g. config/study_smoke.yaml")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (and its cache)")
-    p.add_argument("--scheduler", metavar="ADDR", default=None,
-                   help="tcp://HOST:PORT of a running Dask scheduler; 'serial' runs in this "
-                        "process without Dask (default: a LocalCluster on 127.0.0.1)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
-                   help="LocalCluster worker processes (default: one per core)")
-    p.add_argument("--cache", type=Path, default=None, metavar="FILE",
-                   help="cache file (default: DIR/cache.jsonl)")
-    p.add_argument("--doc", type=Path, default=None, metavar="FILE",
-                   help="also write the report to FILE, its figures beside it")
-    p.add_argument("--no-report", action="store_true", help="runs.csv only")
-    p.add_argument("--check", action="store_true", help="validate the spec, count the runs, exit")
-    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
-    return p
-
-
-def _terminate(signum, frame):
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-def main(argv=None) -> int:
-    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    import signal
-    # SIGTERM like Ctrl-C: the LocalCluster's workers are ended before this process goes
-    signal.signal(signal.SIGTERM, _terminate)
-    if args.workers is not None and args.workers < 1:
-        print("uam-study: --workers must be >= 1", file=sys.stderr)
-        return 2
-    try:
-        st = load_study(args.spec)
-        if args.check:
-            n = len(study_runs(st))
-            print(f"{args.spec}: OK, {len(st.scenarios)} scenario(s), {n} runs"
-                  + (", plus tuning" if st.tune else ""))
-            return 0
-        res = run_study(st, Path(args.out), scheduler=args.scheduler, workers=args.workers,
-                        quiet=args.quiet, cache_path=args.cache, report=not args.no_report,
-                        doc=args.doc)
-    except StudyError as exc:
-        print(f"uam-study: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("uam-study: interrupted (finished runs are in the cache; run again to resume)",
-              file=sys.stderr)
-        return 130
-    ex = res["info"]["execution"]
-    nf = sum(1 for r in res["rows"] if r["status"] != STATUS_OK)
-    print(f"uam-study: {len(res['rows'])} runs ({ex['computed']} computed, {ex['cached']} from "
-          f"the cache, {nf} failed) in {res['info']['wall_s']:.1f} s -> {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

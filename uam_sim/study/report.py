@@ -28,6 +28,7 @@ from scipy import stats
 
 from uam_control import registry
 from uam_control.metrics import CONTROLLER_LABELS, PAPER_CASE2_REDUCTIONS
+from uam_sim.study.tune import tune_markdown
 
 OK = "ok"
 COMPARE = "fontsm_dob"
@@ -487,7 +488,6 @@ def _markdown(st, rows, comp, cstats, wins, figs, info, failures, figrel: str) -
           "(`scipy.stats.wilcoxon`), win = share of seeds on which FONTSM-DOB's error is lower. "
           "The paper's numbers are single runs of its Case 2.", ""]
     if "tune" in info:
-        from uam_sim.study_tune import tune_markdown
         L += tune_markdown(info["tune"])
     plain = [s.name for s in st.scenarios if s.group not in st.sweeps]
     for case in st.cases:
