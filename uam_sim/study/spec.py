@@ -247,7 +247,7 @@ def load_study(path: str | os.PathLike) -> Study:
     if not p.is_file():
         raise StudyError(f"{p}: no such study spec")
     try:
-        data = yaml.safeload_profile(p.read_text())
+        data = yaml.safe_load(p.read_text())
     except yaml.YAMLError as exc:
         raise StudyError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
     return parse_study(data, str(p), base_dir=p.parent)
