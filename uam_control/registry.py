@@ -163,6 +163,7 @@ class _Registry:
         self.specs: dict[str, ControllerSpec] | None = None
         self.refused: dict[str, str] = {}
         self.builtin: list[str] = []
+        self.where: dict[str, str] = {}
 
     def load(self) -> dict[str, ControllerSpec]:
         if self.specs is not None:
@@ -188,6 +189,7 @@ class _Registry:
                 warnings.warn(self.refused[ep.name], RuntimeWarning, stacklevel=3)
                 continue
             specs[spec.name] = spec
+            self.where[spec.name] = where
             taken[spec.name] = taken[spec.config_section] = f"{where}"
         self.specs = specs
         return specs
@@ -223,6 +225,23 @@ def refused() -> dict[str, str]:
     """Plugins that were refused: entry-point name -> the one-line reason."""
     _REGISTRY.load()
     return dict(_REGISTRY.refused)
+
+
+def is_builtin(name: str) -> bool:
+    _REGISTRY.load()
+    return name in _REGISTRY.builtin
+
+
+def refuse(name: str, reason: str) -> str:
+    """Refuse a loaded plugin after the fact (make_controller: its factory or first step failed
+    the checks); it leaves :func:`controllers` and :func:`get` names the reason from then on.
+    Returns the one line, ``controller plugin 'name' (module:attr) refused: reason``."""
+    specs = _REGISTRY.load()
+    where = _REGISTRY.where.get(name, f"controller plugin {name!r}")
+    line = f"{where} refused: {reason}"
+    specs.pop(name, None)
+    _REGISTRY.refused[name] = line
+    return line
 
 
 def get(name: str) -> ControllerSpec:
@@ -263,3 +282,4 @@ def reset() -> None:
     _REGISTRY.specs = None
     _REGISTRY.refused = {}
     _REGISTRY.builtin = []
+    _REGISTRY.where = {}
