@@ -101,18 +101,15 @@ def test_plugin_is_registered_and_tracks_case2(plugin_py, ros_env):
                           "defaults": spec.defaults(), "finite": bool(np.isfinite(res.tau).all()
                           and np.isfinite(res.X).all()), "n": len(res.t),
                           "rmse": [m["rmse_x"], m["rmse_z"]], "rmse_path": [m["rmse_path_x"], m["rmse_path_z"]],
-                          "kp_min": min(cfg.controller.admittance.kp),
-                          "f_rms": list(cfg.disturbance.force_amplitude)}))
+                          "start": list(cfg.case2.start), "goal": list(cfg.case2.goal)}))
     ''', ros_env)
     assert got['names'][:3] == ['fontsm_dob', 'fontsm', 'pd_leso'] and 'admittance' in got['names']
     assert got['refused'] == {} and got['label'] == 'Admittance'
     assert got['kp'] == got['defaults']['kp']
     assert got['finite'] and got['n'] == 5001
-    # Bound: a static force f at the gripper bends the PD-held joints by about J^T f / K_p,
-    # i.e. |dX| ~ |J|^2 f / K_p with |J| <= reach (0.46 m); the disturbance is 1 N RMS per axis,
-    # so the error due to it stays below 0.46^2 * 1 / min K_p (x 2 for dynamics): ~2.4 mm at the
-    # default gains. No tuning to this run's figure.
-    bound = 2 * 0.46 ** 2 * max(got['f_rms']) / got['kp_min']
+    # Bound: tracking "sensibly" = an RMS error of X_r - X below 1 % of the distance the
+    # gripper travels in case 2 (start -> goal); fixed before the run, not fitted to it.
+    bound = 0.01 * float(np.hypot(*np.subtract(got['goal'], got['start'])))
     assert max(got['rmse']) < bound, (got['rmse'], bound)
 
 

@@ -21,9 +21,11 @@ from collections import namedtuple
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
 from numba import typeof, types
 
+from uam_control import registry
 from uam_control.config import Config, load_config
 from uam_control.controllers import ImpedanceController, Inputs, make_controller
 from uam_control.controllers.base import new_outputs
@@ -233,8 +235,26 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
     key = (dispatcher, sig)
     e = _ENTRIES.get(key)
     if e is None:
+        if not registry.is_builtin(ctrl.name):
+            # A plugin's variant is not written into this package's cache index: numba pickles
+            # the argument types into it, and every later process that cannot import the
+            # plugin (uninstalled, another venv on the same install) would fail to load the
+            # index of closed_loop at all. Compiled once per process instead.
+            dispatcher = _uncached(dispatcher)
         e = _ENTRIES[key] = dispatcher.compile(sig)
     return e
+
+
+_UNCACHED: dict = {}
+
+
+def _uncached(dispatcher):
+    """A copy of a cached kernel dispatcher that compiles without the on-disk cache."""
+    d = _UNCACHED.get(dispatcher)
+    if d is None:
+        opts = {k: v for k, v in dispatcher.targetoptions.items() if k != "cache"}
+        d = _UNCACHED[dispatcher] = numba.njit(**opts)(dispatcher.py_func)
+    return d
 
 
 def _tick_entry(ctrl, obs, grid):

@@ -65,7 +65,7 @@ class AdmittanceParams:
     stiffness: tuple = param("N/m", "admittance stiffness K_a [x, z]", check=Range(0.0, 1e6), length=2,
                              default=(400.0, 400.0))
     kp: tuple = param("N m/rad", "joint PD stiffness K_p", check=Range(0.0, 1e4), length=3,
-                      default=(400.0, 300.0, 150.0))
+                      default=(1200.0, 900.0, 450.0))
     kd: tuple = param("N m s/rad", "joint PD damping K_d", check=Range(0.0, 1e3), length=3,
                       default=(4.0, 3.0, 1.5))
     ik_gain: float = param("1/s", "differential IK position gain k_ik", check=Range(0.0, 1e4),
