@@ -18,6 +18,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import namedtuple
+from types import FunctionType as pyfunctype
 from dataclasses import dataclass
 from typing import Callable
 
@@ -249,11 +250,18 @@ _UNCACHED: dict = {}
 
 
 def _uncached(dispatcher):
-    """A copy of a cached kernel dispatcher that compiles without the on-disk cache."""
+    """A copy of closed_loop or robot_tick that compiles without the on-disk cache, down to the
+    kernels that take the controller's records (closed_loop calls robot_tick: a cached callee
+    would save the plugin's variant in its own index)."""
     d = _UNCACHED.get(dispatcher)
     if d is None:
-        opts = {k: v for k, v in dispatcher.targetoptions.items() if k != "cache"}
-        d = _UNCACHED[dispatcher] = numba.njit(**opts)(dispatcher.py_func)
+        f = dispatcher.py_func
+        glb = dict(f.__globals__)
+        if dispatcher is kn.closed_loop:
+            glb["robot_tick"] = _uncached(kn.robot_tick)
+        clone = pyfunctype(f.__code__, glb, f.__name__, f.__defaults__, f.__closure__)
+        opts = {k: v for k, v in dispatcher.targetoptions.items() if k not in ("cache", "nopython")}
+        d = _UNCACHED[dispatcher] = numba.njit(**opts)(clone)
     return d
 
 
