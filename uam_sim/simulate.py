@@ -18,12 +18,15 @@ from __future__ import annotations
 import sys
 import time
 from collections import namedtuple
+from types import FunctionType as pyfunctype
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
 from numba import typeof, types
 
+from uam_control import registry
 from uam_control.config import Config, load_config
 from uam_control.controllers import ImpedanceController, Inputs, make_controller
 from uam_control.controllers.base import new_outputs
@@ -233,8 +236,33 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
     key = (dispatcher, sig)
     e = _ENTRIES.get(key)
     if e is None:
+        if not registry.is_builtin(ctrl.name):
+            # A plugin's variant is not written into this package's cache index: numba pickles
+            # the argument types into it, and every later process that cannot import the
+            # plugin (uninstalled, another venv on the same install) would fail to load the
+            # index of closed_loop at all. Compiled once per process instead.
+            dispatcher = _uncached(dispatcher)
         e = _ENTRIES[key] = dispatcher.compile(sig)
     return e
+
+
+_UNCACHED: dict = {}
+
+
+def _uncached(dispatcher):
+    """A copy of closed_loop or robot_tick that compiles without the on-disk cache, down to the
+    kernels that take the controller's records (closed_loop calls robot_tick: a cached callee
+    would save the plugin's variant in its own index)."""
+    d = _UNCACHED.get(dispatcher)
+    if d is None:
+        f = dispatcher.py_func
+        glb = dict(f.__globals__)
+        if dispatcher is kn.closed_loop:
+            glb["robot_tick"] = _uncached(kn.robot_tick)
+        clone = pyfunctype(f.__code__, glb, f.__name__, f.__defaults__, f.__closure__)
+        opts = {k: v for k, v in dispatcher.targetoptions.items() if k not in ("cache", "nopython")}
+        d = _UNCACHED[dispatcher] = numba.njit(**opts)(clone)
+    return d
 
 
 def _tick_entry(ctrl, obs, grid):
