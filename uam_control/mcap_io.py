@@ -39,20 +39,29 @@ by a streaming reader (:class:`RecordingReader`, ``mcap.reader.NonSeekingReader`
 """
 from __future__ import annotations
 
+import bisect
 import heapq
+import io
 import json
+import mmap
 import os
 import re
+import struct
 import sys
 import tempfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, BinaryIO, Iterable, Iterator, Mapping, Sequence
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema, Statistics
+from mcap.opcode import Opcode
+from mcap.records import (Attachment, Channel, Chunk, ChunkIndex, DataEnd, Footer, Header,
+                          Message, MessageIndex, Metadata, MetadataIndex, Schema, Statistics)
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
 PROFILE = 'ros2'
@@ -298,8 +307,10 @@ class SessionWriter:
         self.compression = compression
         self._file: BinaryIO = open(self.path, 'wb')
         try:
+            # enable_data_crcs: DataEnd carries the CRC of the data section (mcap writes the
+            # chunk and summary CRCs by default), so that damage outside the chunks shows
             self._writer = Writer(self._file, chunk_size=int(chunk_size),
-                                  compression=COMPRESSIONS[compression])
+                                  compression=COMPRESSIONS[compression], enable_data_crcs=True)
             # Writer.flush() closes the open chunk on demand (mcap 1.6); older releases had
             # only the private method.
             self._flush_chunk = getattr(self._writer, 'flush', None) or getattr(
@@ -310,6 +321,7 @@ class SessionWriter:
             self._file.close()
             raise
         self._schemas: dict[str, int] = {}
+        self._metadata_crcs: dict[str, int] = {}
         self.topics: dict[str, TopicStats] = {}
         self._by_channel: dict[int, TopicStats] = {}
         self.message_count = 0
@@ -320,9 +332,13 @@ class SessionWriter:
     # -- records -------------------------------------------------------------
 
     def add_metadata(self, name: str, values: Mapping[str, str]) -> None:
-        """A Metadata record (written at once, outside any chunk)."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        """A Metadata record (written at once, outside any chunk); its checksum
+        (:func:`metadata_crc`) goes into the end record."""
+        values = {str(k): str(v) for k, v in values.items()}
+        self._writer.add_metadata(name, values)
         self._file.flush()
+        if name not in (END_RECORD, ROSBAG2_RECORD):
+            self._metadata_crcs[name] = metadata_crc(values)
 
     def add_schema(self, type_name: str, definition: str | None = None,
                    encoding: str = SCHEMA_ENCODING) -> int:
@@ -425,7 +441,8 @@ class SessionWriter:
         try:
             self._flush_chunk()
             info = {'cut_short': cut_short, 'message_count': self.message_count,
-                    'topic_count': len(self.topics), **dict(end_info or {})}
+                    'topic_count': len(self.topics), **dict(end_info or {}),
+                    'metadata_crc': dict(self._metadata_crcs)}
             self.add_metadata(END_RECORD, _session_values(info))
             meta = self.bag_metadata({'uam.cut_short': 'true' if cut_short else 'false'})
             self.add_metadata(ROSBAG2_RECORD, {
@@ -467,8 +484,29 @@ class RecordedMessage:
 
 
 @dataclass
+class DamagedChunk:
+    """A chunk that fails its checks (see :class:`RecordingReader`): its messages are lost."""
+    offset: int                        # byte offset of the chunk record
+    length: int                        # bytes of the record
+    error: str                         # what failed
+    index: int | None = None           # its place in the summary's chunk index (0-based)
+    start_time: int | None = None      # log_time of its first and last message, ns (from
+    end_time: int | None = None        # the chunk index, else from the chunk's own header)
+    #: topic -> messages it held, from its message indexes (records of their own, after the
+    #: chunk); None for a topic whose index is unreadable too
+    messages: dict[str, int | None] = field(default_factory=dict)
+
+    def describe(self, chunks: int | None = None) -> str:
+        which = f'chunk {self.index + 1}' + (f' of {chunks}' if chunks else '') \
+            if self.index is not None else 'a chunk'
+        held = ', '.join(f'{t} {"?" if n is None else n}' for t, n in sorted(self.messages.items()))
+        return (f'{which} (bytes {self.offset}-{self.offset + self.length}) {self.error}: its '
+                f'messages are lost ({held or "which topics it held is not known"})')
+
+
+@dataclass
 class RecordingInfo:
-    """What a (possibly truncated) recording holds; from :func:`scan`."""
+    """What a (possibly truncated or damaged) recording holds; from :func:`scan`."""
     path: Path
     complete: bool                          # footer present: the writer finished
     truncated_at: int | None                # byte offset where reading stopped early
@@ -482,12 +520,24 @@ class RecordingInfo:
     end_time: int | None = None
     header_library: str = ''
     header_profile: str = ''
+    #: every check the file failed, one sentence each (empty: none failed)
+    damage: list[str] = field(default_factory=list)
+    damaged_chunks: list[DamagedChunk] = field(default_factory=list)
+    chunks: int = 0                         # chunks read whole
+    #: what was checked: 'summary_crc', 'data_crc', 'metadata_crc' -> 'ok', 'failed' or
+    #: 'absent' (a file written without it), 'chunk_crcs' -> 'ok' or 'failed'
+    checks: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def damaged(self) -> bool:
+        """The file fails a check: a chunk, the summary, the data section or a record."""
+        return bool(self.damage)
 
     @property
     def cut_short(self) -> bool:
-        """True unless the file is complete and its writer said it ended normally."""
+        """True unless the file is complete, undamaged, and its writer said it ended normally."""
         end = self.metadata.get(END_RECORD)
-        if not self.complete or end is None:
+        if not self.complete or end is None or self.damaged:
             return True
         return json.loads(end.get('cut_short', 'true')) is True
 
@@ -501,6 +551,25 @@ class RecordingInfo:
     def session(self) -> dict[str, Any]:
         return decode_values(self.metadata.get(SESSION_RECORD, {}))
 
+    @property
+    def expected_counts(self) -> dict[str, int] | None:
+        """Messages per topic as the summary's statistics count them (None without them)."""
+        if self.statistics is None:
+            return None
+        out: dict[str, int] = {}
+        for cid, n in self.statistics.channel_message_counts.items():
+            ch = self.channels.get(cid)
+            topic = ch.topic if ch else f'<channel {cid}>'
+            out[topic] = out.get(topic, 0) + int(n)
+        return out
+
+    @property
+    def lost_counts(self) -> dict[str, int]:
+        """topic -> messages the statistics count that were not read (damaged chunks)."""
+        want = self.expected_counts or {}
+        return {t: n - self.message_counts.get(t, 0) for t, n in sorted(want.items())
+                if n > self.message_counts.get(t, 0)}
+
 
 def decode_values(values: Mapping[str, str]) -> dict[str, Any]:
     """A metadata record written by this module: each value JSON-decoded."""
@@ -513,50 +582,496 @@ def decode_values(values: Mapping[str, str]) -> dict[str, Any]:
     return out
 
 
-class RecordingReader:
-    """Read a recording front to back, complete or cut short.
+def metadata_crc(values: Mapping[str, str]) -> int:
+    """The checksum of a metadata record's values that :class:`SessionWriter` keeps in the
+    end record (``metadata_crc``): CRC-32 of their JSON, keys sorted."""
+    return zlib.crc32(json.dumps(dict(values), sort_keys=True).encode())
 
-    Iterating :meth:`records` yields the file's records in order (chunks opened); when the
-    file ends before its footer (a killed writer), iteration stops at the last record read
-    whole and :attr:`truncated_at` / :attr:`error` say where and why. Nothing of a partly
-    written chunk is returned (a chunk is decompressed only when read whole).
+
+MAGIC = b'\x89MCAP0\r\n'
+_FOOTER_LENGTH = 29                    # opcode, length, summary_start, summary_offset_start, crc
+_DATA_END_LENGTH = 13                  # opcode, length, data_section_crc
+_RECORD_NAMES = {op.value: op.name.lower().replace('_', ' ') for op in Opcode}
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    """A chunk's records, ``size`` bytes expected: never more than ``size + 1`` are made,
+    whatever a damaged frame header claims."""
+    if compression == 'zstd':
+        import zstandard
+        out = b''
+        with zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data)) as r:
+            while len(out) <= size:
+                part = r.read(size + 1 - len(out))
+                if not part:
+                    break
+                out += part
+        return out
+    if compression == 'lz4':
+        import lz4.frame
+        return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
+    if compression == '':
+        return data
+    raise ValueError(f'unknown compression {compression!r}')
+
+
+def _chunk_records(data: bytes) -> list[tuple[int, Any]]:
+    """(offset, record) of the Message, Schema and Channel records of a chunk's records."""
+    out = []
+    o, n = 0, len(data)
+    while o < n:
+        if o + 9 > n:
+            raise ValueError(f'a record header is cut at byte {o} of {n}')
+        op, length = struct.unpack_from('<BQ', data, o)
+        end = o + 9 + length
+        if end > n:
+            raise ValueError(f'a record at byte {o} runs past the chunk ({length} bytes)')
+        s = ReadDataStream(io.BytesIO(data[o + 9:end]))
+        if op == Opcode.MESSAGE:
+            out.append((o, Message.read(s, length)))
+        elif op == Opcode.SCHEMA:
+            out.append((o, Schema.read(s)))
+        elif op == Opcode.CHANNEL:
+            out.append((o, Channel.read(s)))
+        o = end
+    return out
+
+
+class RecordingReader:
+    """Read a recording front to back: complete, cut short or damaged.
+
+    Iterating :meth:`records` yields the file's records in file order, chunks opened: the
+    data section, then (when the summary passes its CRC) the summary's records and the
+    footer. Nothing is yielded that fails a check, and every failure is said.
+
+    * Cut short (no footer: a killed writer): iteration stops at the last record read whole,
+      and :attr:`truncated_at` / :attr:`error` say where and why. Nothing of a partly
+      written chunk is returned (a chunk is decompressed only when read whole).
+    * Damaged (:attr:`damage`, one sentence per failed check; :attr:`damaged_chunks`): a
+      chunk that fails its CRC (mcap's ``uncompressed_crc`` of its records), does not
+      decompress to the size the index gives, or does not parse is skipped, its messages
+      lost, and reading goes on after it. With a summary that passes its CRC, every record
+      of the data section is where the summary's chunk, message and metadata indexes say:
+      each chunk is read at its index's offset with its index's length, compression and
+      sizes (so a damaged length or header field loses nothing), and a region that does
+      not parse is skipped to the next record the indexes name. The chunks' message
+      indexes are checked against the chunks' messages, the channels and schemas a damaged
+      chunk defined come from the summary, the data section is checked against DataEnd's
+      CRC and the session record against its checksum in the end record
+      (:func:`metadata_crc`). Without a usable summary (it fails its CRC, or the file has
+      none) the data section is read record by record, a damaged record skipped by its
+      length; a damaged length there loses the rest of the file (nothing says where the
+      next record starts).
+
+    A file written without CRCs (mcap writes chunk and summary CRCs by default; the data
+    section CRC and the metadata checksum only this module's writer, since issue 21) is
+    checked as far as it can be: :attr:`checks` says what was.
     """
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
+        self._reset()
+        #: called with each DamagedChunk, in file order (between the messages before and
+        #: after it)
+        self.on_damage = None
+
+    def _reset(self) -> None:
         self.complete = False
         self.truncated_at: int | None = None
         self.error: str | None = None
+        self.damage: list[str] = []
+        self.damaged_chunks: list[DamagedChunk] = []
+        self.chunks = 0
+        self.checks: dict[str, str] = {}
+        self.summary: Summary | None = None
 
     def records(self) -> Iterator[Any]:
-        self.complete = False
-        self.truncated_at = None
-        self.error = None
+        self._reset()
         with open(self.path, 'rb') as f:
             size = os.fstat(f.fileno()).st_size
-            reader = StreamReader(f, record_size_limit=max(size, 1))
-            it = iter(reader.records)
-            good = 0
-            footer = False
-            while True:
-                try:
-                    rec = next(it)
-                except StopIteration:
+            if size == 0:
+                self.truncated_at, self.error = 0, 'EndOfFile: the file is empty'
+                return
+            buf = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+            try:
+                yield from self._records(buf, size)
+            finally:
+                buf.close()
+
+    # -- layout ----------------------------------------------------------------
+
+    def _footer(self, buf, size: int) -> tuple[int, Footer] | None:
+        """(offset, Footer) when the file ends in one (its closing magic or the footer
+        record intact), else None: a file its writer did not finish."""
+        at = size - len(MAGIC) - _FOOTER_LENGTH
+        if at < len(MAGIC):
+            return None
+        magic = buf[size - len(MAGIC):size] == MAGIC
+        op, length = struct.unpack_from('<BQ', buf, at)
+        record = op == Opcode.FOOTER and length == _FOOTER_LENGTH - 9
+        if not (magic or record):
+            return None
+        if not magic:
+            self.damage.append(f'the closing magic (the last {len(MAGIC)} bytes) is damaged')
+        if not record:
+            self.damage.append(f'the footer record (byte {at}) is damaged')
+        start, offsets, crc = struct.unpack_from('<QQI', buf, at + 9)
+        return at, Footer(summary_start=start, summary_offset_start=offsets, summary_crc=crc)
+
+    def _summary(self, buf, at: int, footer: Footer) -> Summary | None:
+        """The summary when it passes its CRC (and parses), else None, said in damage."""
+        start = footer.summary_start
+        if start == 0:
+            return None                 # finished without a summary (not this module's writer)
+        if not len(MAGIC) + _DATA_END_LENGTH <= start <= at:
+            self.damage.append(f"the footer's summary offset ({start}) is outside the file: "
+                               f'the summary and its indexes are not used')
+            self.checks['summary_crc'] = 'failed'
+            return None
+        if footer.summary_crc == 0:
+            self.checks['summary_crc'] = 'absent'
+        elif zlib.crc32(buf[start:at + _FOOTER_LENGTH - 4]) != footer.summary_crc:
+            self.damage.append(f'the summary (bytes {start}-{at + _FOOTER_LENGTH}) fails its '
+                               f'CRC: its indexes are not used')
+            self.checks['summary_crc'] = 'failed'
+            return None
+        else:
+            self.checks['summary_crc'] = 'ok'
+        summary = Summary()
+        try:
+            stream = io.BytesIO(buf[start:at + _FOOTER_LENGTH] + MAGIC)
+            for rec in StreamReader(stream, skip_magic=True, record_size_limit=None).records:
+                if isinstance(rec, Statistics):
+                    summary.statistics = rec
+                elif isinstance(rec, Schema):
+                    summary.schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    summary.channels[rec.id] = rec
+                elif isinstance(rec, ChunkIndex):
+                    summary.chunk_indexes.append(rec)
+                elif isinstance(rec, MetadataIndex):
+                    summary.metadata_indexes.append(rec)
+        except Exception as exc:  # noqa: BLE001 - a summary that passed its CRC yet does not parse
+            self.damage.append(f'the summary does not parse ({_why(exc)}): its indexes are '
+                               f'not used')
+            return None
+        summary.chunk_indexes.sort(key=lambda ci: ci.chunk_start_offset)
+        return summary
+
+    # -- the walk ---------------------------------------------------------------
+
+    def _records(self, buf, size: int) -> Iterator[Any]:
+        found = self._footer(buf, size)
+        if buf[:len(MAGIC)] != MAGIC:
+            if found is None:
+                self.truncated_at, self.error = 0, 'InvalidMagic: not an MCAP file'
+                return
+            self.damage.append(f'the leading magic (the first {len(MAGIC)} bytes) is damaged')
+        finished = found is not None
+        located = bool(self.damage) and buf[:len(MAGIC)] != MAGIC   # damage in the data section
+        summary = self._summary(buf, *found) if finished else None
+        self.summary = summary
+        limit = size                    # where the data section ends at the latest
+        data_end = None                 # offset of the DataEnd record, when the summary says
+        if finished:
+            limit = found[0]
+            if summary is not None:
+                limit = found[1].summary_start
+                data_end = limit - _DATA_END_LENGTH
+        # with a summary, every record of the data section starts where an index says
+        chunk_at: dict[int, tuple[int, ChunkIndex]] = {}
+        meta_at: dict[int, MetadataIndex] = {}
+        starts: list[int] = []
+        if summary is not None:
+            chunk_at = {ci.chunk_start_offset: (i, ci) for i, ci in enumerate(summary.chunk_indexes)}
+            meta_at = {mi.offset: mi for mi in summary.metadata_indexes}
+            starts = sorted({*chunk_at, *meta_at, data_end, *(
+                o for ci in summary.chunk_indexes for o in ci.message_index_offsets.values())})
+        n_chunks = len(chunk_at) or None
+        channels: dict[int, Channel] = {}
+        schemas: dict[int, Schema] = {}
+        metadata: dict[str, dict[str, str]] = {}
+        pending: DamagedChunk | None = None       # waiting for its message indexes
+        last: dict[int, list[tuple[int, int]]] | None = None   # the last whole chunk's
+        last_index = None                         # messages per channel, for its indexes
+        crc_failed = False
+
+        def topic(cid: int) -> str:
+            ch = channels.get(cid) or (summary.channels.get(cid) if summary else None)
+            return ch.topic if ch else f'<channel {cid}>'
+
+        def flush():
+            nonlocal pending
+            if pending is not None:
+                self.damage.append(pending.describe(n_chunks))
+                if self.on_damage is not None:
+                    self.on_damage(pending)
+                pending = None
+
+        def define(cid: int) -> Iterator[Any]:
+            """The summary's Schema and Channel of a message whose chunk defining them
+            was lost."""
+            if cid in channels or summary is None or cid not in summary.channels:
+                return
+            ch = summary.channels[cid]
+            if ch.schema_id and ch.schema_id not in schemas and ch.schema_id in summary.schemas:
+                schemas[ch.schema_id] = summary.schemas[ch.schema_id]
+                yield schemas[ch.schema_id]
+            channels[cid] = ch
+            yield ch
+
+        o = len(MAGIC)
+        while True:
+            if o >= limit:
+                if not finished:
+                    self.truncated_at, self.error = o, 'no footer'
+                break
+            nxt = starts[bisect.bisect_right(starts, o)] if starts and o < starts[-1] else None
+            expected = chunk_at.get(o)
+            if o + 9 <= limit:
+                op, length = struct.unpack_from('<BQ', buf, o)
+                end = o + 9 + length
+            else:
+                op, length, end = None, 0, size + 1
+            if expected is not None:
+                i, ci = expected
+                if op != Opcode.CHUNK or end != o + ci.chunk_length:
+                    self.damage.append(f'chunk {i + 1} of {n_chunks} (byte {o}): its record '
+                                       f'header is damaged; read with the length of the index')
+                    located = True
+                op, end = Opcode.CHUNK, o + ci.chunk_length
+            if end > limit or (nxt is not None and end > nxt):
+                if not finished and end > limit:
+                    name = _RECORD_NAMES.get(op, f'opcode 0x{op:02x}') if op is not None else 'a'
+                    self.truncated_at = o
+                    self.error = (f'EndOfFile: the {name} record at byte {o} '
+                                  f'({length} bytes) runs past the end of the file ({size} bytes)'
+                                  if op is not None else f'EndOfFile: a record header is cut at '
+                                                         f'byte {o} ({size} bytes)')
                     break
-                except Exception as exc:
-                    # EndOfFile (a partial record), a bad length, a chunk that fails to
-                    # decompress (zstd/lz4 raise their own classes), the closing magic
-                    # missing after the footer: the file was cut here.
-                    self.truncated_at = good
-                    self.error = f'{type(exc).__name__}: {exc}'.rstrip(': ')
-                    return
-                good = f.tell()
-                footer = footer or isinstance(rec, Footer)
+                flush()
+                located = True
+                if nxt is None:
+                    self.damage.append(f'bytes {o}-{limit} of the data section do not parse '
+                                       f'(a record length is damaged) and no index says where '
+                                       f'the next record starts: they are not read')
+                    break
+                self.damage.append(f'bytes {o}-{nxt} of the data section do not parse (a '
+                                   f'damaged record); read on at byte {nxt}, which an index names')
+                o = nxt
+                continue
+            body = buf[o + 9:end]
+            if op != Opcode.MESSAGE_INDEX:
+                flush()
+            if op == Opcode.CHUNK:
+                i, ci = expected if expected is not None else (None, None)
+                got, error, note = self._open_chunk(body, ci)
+                if note:
+                    self.damage.append(f'chunk {i + 1} of {n_chunks} (byte {o}): {note}')
+                    located = True
+                if error is not None:
+                    located = True
+                    crc_failed = crc_failed or 'CRC' in error
+                    self.checks['chunk_crcs'] = 'failed'
+                    pending = DamagedChunk(o, end - o, error, i,
+                                           ci.message_start_time if ci else None,
+                                           ci.message_end_time if ci else None)
+                    self.damaged_chunks.append(pending)
+                    last = None
+                    o = end
+                    continue
+                self.chunks += 1
+                last, last_index = {}, i
+                for offset, rec in got:
+                    if isinstance(rec, Message):
+                        yield from define(rec.channel_id)
+                        last.setdefault(rec.channel_id, []).append((rec.log_time, offset))
+                    elif isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Schema):
+                        schemas[rec.id] = rec
+                    yield rec
+                o = end
+                continue
+            try:
+                rec = self._read_record(op, body, length)
+            except Exception as exc:  # noqa: BLE001 - any record that does not parse
+                what = _RECORD_NAMES.get(op, f'record of opcode 0x{op:02x}')
+                if op == Opcode.MESSAGE_INDEX and pending is not None:
+                    pending.messages['<unreadable index>'] = None
+                elif op == Opcode.METADATA and o in meta_at:
+                    what = f'metadata record {meta_at[o].name}'
+                self.damage.append(f'the {what} at byte {o} does not parse ({_why(exc)})')
+                located = True
+                o = end
+                continue
+            if isinstance(rec, MessageIndex):
+                if pending is not None:
+                    pending.messages[topic(rec.channel_id)] = len(rec.records)
+                elif last is not None and rec.records != last.get(rec.channel_id):
+                    self.damage.append(
+                        f'the message index of {topic(rec.channel_id)} after chunk '
+                        f'{"" if last_index is None else last_index + 1} (byte {o}) is damaged '
+                        f'(the chunk itself is whole and read)')
+                    located = True
+            elif isinstance(rec, Metadata):
+                mi = meta_at.get(o)
+                if mi is not None and (mi.name != rec.name or mi.length != end - o):
+                    self.damage.append(f'the metadata record at byte {o} is damaged (its name '
+                                       f'or length differs from the metadata index)')
+                    located = True
+                metadata[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Header) and o != len(MAGIC):
+                self.damage.append(f'a second header at byte {o} (a damaged record)')
+                located = True
+                o = end
+                continue
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Message):
+                yield from define(rec.channel_id)
+            elif rec is None:
+                self.damage.append(f'byte {o}: a record of unknown kind (opcode 0x{op:02x}) '
+                                   f'in the data section')
+                located = True
+                o = end
+                continue
+            if not isinstance(rec, MessageIndex) or pending is None:
                 yield rec
-        self.complete = footer
-        if not footer:
-            self.error = 'no footer'
-            self.truncated_at = good
+            o = end
+            if isinstance(rec, DataEnd):
+                if not finished:
+                    # the summary, or its footer, was being written: cut there
+                    self.truncated_at, self.error = o, 'no footer (cut in the summary)'
+                    break
+                if data_end is not None and o - _DATA_END_LENGTH != data_end:
+                    self.damage.append(f'the data end record is at byte {o - _DATA_END_LENGTH}, '
+                                       f'not where the summary starts')
+                    located = True
+                data_end = o - _DATA_END_LENGTH
+                flush()
+                located = self._check_metadata(metadata) or located
+                self._check_data(buf, data_end, rec, located)
+                break
+        flush()
+        if crc_failed or self.damaged_chunks:
+            self.checks['chunk_crcs'] = 'failed'
+        elif self.chunks:
+            self.checks['chunk_crcs'] = 'ok'
+        if 'metadata_crc' not in self.checks:
+            self._check_metadata(metadata)
+        if not finished:
+            return
+        if data_end is None:
+            self.damage.append('the data section has no data end record: it is not checked '
+                               'against its CRC')
+        if summary is not None:
+            for sc in summary.schemas.values():
+                yield sc
+            for ch in summary.channels.values():
+                yield ch
+            if summary.statistics is not None:
+                yield summary.statistics
+            yield from summary.chunk_indexes
+            yield from summary.metadata_indexes
+            yield found[1]
+        self.complete = True
+
+    def _check_data(self, buf, data_end: int, rec: DataEnd, located: bool) -> None:
+        """The data section against the CRC in its DataEnd record."""
+        if rec.data_section_crc == 0:
+            self.checks['data_crc'] = 'absent'
+        elif zlib.crc32(buf[:data_end]) == rec.data_section_crc:
+            self.checks['data_crc'] = 'ok'
+        else:
+            self.checks['data_crc'] = 'failed'
+            if not located:
+                self.damage.append(
+                    'the data section fails its CRC, though every chunk and index passes its '
+                    'checks: the damage is in a record nothing else checks (the header, or a '
+                    'metadata record other than the session record)')
+
+    def _check_metadata(self, metadata: Mapping[str, Mapping[str, str]]) -> bool:
+        """The metadata records against their checksums in the end record; True if one
+        fails."""
+        end = metadata.get(END_RECORD)
+        want = decode_values(end).get('metadata_crc') if end is not None else None
+        if not isinstance(want, dict):
+            self.checks['metadata_crc'] = 'absent'
+            return False
+        bad = [name for name, crc in sorted(want.items())
+               if name in metadata and metadata_crc(metadata[name]) != crc]
+        self.checks['metadata_crc'] = 'failed' if bad else 'ok'
+        for name in bad:
+            self.damage.append(f'the {name} record differs from its checksum in the '
+                               f'{END_RECORD} record: its values are not to be trusted')
+        return bool(bad)
+
+    @staticmethod
+    def _read_record(op: int, body: bytes, length: int):
+        s = ReadDataStream(io.BytesIO(body))
+        readers = {Opcode.HEADER: Header.read, Opcode.METADATA: Metadata.read,
+                   Opcode.MESSAGE_INDEX: MessageIndex.read, Opcode.DATA_END: DataEnd.read,
+                   Opcode.SCHEMA: Schema.read, Opcode.CHANNEL: Channel.read,
+                   Opcode.ATTACHMENT: Attachment.read}
+        if op == Opcode.MESSAGE:
+            rec = Message.read(s, length)
+        elif op in readers:
+            rec = readers[op](s)
+        else:
+            return None
+        if s.count != len(body):
+            raise ValueError(f'its fields take {s.count} of its {len(body)} bytes')
+        return rec
+
+    @staticmethod
+    def _open_chunk(body: bytes, ci: ChunkIndex | None
+                    ) -> tuple[list[tuple[int, Any]], str | None, str | None]:
+        """(records, error, note): the chunk's records when it passes its checks; else why
+        not. With its index entry, the index gives compression and sizes (a damaged header
+        field loses nothing; ``note`` says it differs), the record only the CRC and data."""
+        note = None
+        try:
+            if ci is not None:
+                if len(body) < 28 + ci.compressed_size:
+                    return [], 'is shorter than its index says', None
+                crc, = struct.unpack_from('<I', body, 24)
+                data = body[len(body) - ci.compressed_size:]
+                compression, size = ci.compression, ci.uncompressed_size
+                own = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                if (own.message_start_time, own.message_end_time, own.uncompressed_size,
+                        own.compression, len(own.data)) != (
+                        ci.message_start_time, ci.message_end_time, ci.uncompressed_size,
+                        ci.compression, ci.compressed_size):
+                    note = ('its header differs from the index (message times, sizes or '
+                            'compression); its records pass their CRC and are read')
+            else:
+                own = Chunk.read(ReadDataStream(io.BytesIO(body)))
+                crc, data = own.uncompressed_crc, own.data
+                compression, size = own.compression, own.uncompressed_size
+                used = 40 + len(own.compression.encode()) + len(own.data)
+                if used != len(body):
+                    return [], f'does not parse (its fields take {used} of {len(body)} bytes)', None
+        except Exception as exc:  # noqa: BLE001 - a header that does not parse
+            if ci is None:
+                return [], f'does not parse ({_why(exc)})', None
+            note = 'its header does not parse; its records pass their CRC and are read'
+        if size > (16 << 20) + 1024 * len(data):
+            return [], f'claims {size} bytes of records from {len(data)} compressed', note
+        try:
+            records = _decompress(compression, data, size)
+        except Exception as exc:  # noqa: BLE001 - zstd and lz4 raise their own classes
+            return [], f'does not decompress ({_why(exc)})', note
+        if len(records) != size:
+            return [], f'decompresses to {len(records)} bytes, not {size}', note
+        if crc and zlib.crc32(records) != crc:
+            return [], 'fails its CRC', note
+        try:
+            return _chunk_records(records), None, note
+        except Exception as exc:  # noqa: BLE001
+            return [], f'passes its CRC but its records do not parse ({_why(exc)})', note
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[RecordedMessage]:
         """Messages in file order (the order they were written)."""
@@ -580,14 +1095,20 @@ class RecordingReader:
                 in_summary = True
 
 
-def scan(path: str | os.PathLike, on_message=None) -> RecordingInfo:
-    """Read a whole recording (complete or cut short) and describe it.
+def _why(exc: BaseException) -> str:
+    return f'{type(exc).__name__}: {exc}'.rstrip(': ')
+
+
+def scan(path: str | os.PathLike, on_message=None, on_damage=None) -> RecordingInfo:
+    """Read a whole recording (complete, cut short or damaged) and describe it.
 
     ``on_message(channel, schema, message)``, if given, is called for every message record
     (with its Channel and Schema records; schema None if it was not read) as it is read:
     one pass over the file for tools that also want the messages (``uam-analyze``).
+    ``on_damage(DamagedChunk)``, if given, for every chunk lost, in file order.
     """
     reader = RecordingReader(path)
+    reader.on_damage = on_damage
     info = RecordingInfo(Path(path), False, None, None)
     in_summary = False
     for rec in reader.records():
@@ -617,6 +1138,10 @@ def scan(path: str | os.PathLike, on_message=None) -> RecordingInfo:
     info.complete = reader.complete
     info.truncated_at = reader.truncated_at
     info.error = reader.error
+    info.damage = list(reader.damage)
+    info.damaged_chunks = list(reader.damaged_chunks)
+    info.chunks = reader.chunks
+    info.checks = dict(reader.checks)
     return info
 
 
