@@ -26,7 +26,9 @@ rosbag2 jazzy ``rosbag2_storage_mcap/src/mcap_storage.cpp``, ``rosbag2_storage/y
   recorder does every ``flush_period``): a process killed with SIGKILL loses only the chunk
   it had open. log_time = receive time, publish_time = send time (ns; see the recorder for
   which clock), sequence = the publisher's sequence number (low 32 bits) when known.
-* At a clean close: Metadata ``uam_recording`` (``cut_short``, end reason, counts),
+  Each chunk carries the CRC of its records; DataEnd the CRC of the data section.
+* At a clean close: Metadata ``uam_recording`` (``cut_short``, end reason, counts, and
+  ``metadata_crc``: the checksum of every metadata record before it, :func:`metadata_crc`),
   Metadata ``rosbag2`` with key ``serialized_metadata`` (the BagMetadata YAML, version 9,
   that ``ros2 bag info`` shows), then the summary: schemas, channels, Statistics, chunk and
   metadata indexes, summary offsets, footer.
@@ -35,7 +37,12 @@ A file without footer (the recorder was killed) is readable up to its last compl
 by a streaming reader (:class:`RecordingReader`, ``mcap.reader.NonSeekingReader``);
 :func:`recover` rewrites it into a complete file whose ``uam_recording`` record says
 ``cut_short: true``. What the readers do with such a file is in the docstring of
-:func:`recover`.
+:func:`recover`. A damaged file (bits flipped, a block overwritten: the footer is there but a
+chunk, the summary or another record fails its checks) is told apart from a cut one: the
+chunks, the data section (DataEnd's CRC), the summary (the footer's CRC) and the session
+record (``metadata_crc`` in ``uam_recording``) are checked, every chunk that passes is read
+through the summary's chunk index, and what failed is said (:class:`RecordingReader`,
+:attr:`RecordingInfo.damage`, :attr:`RecordingInfo.damaged_chunks`).
 """
 from __future__ import annotations
 
@@ -1212,18 +1219,22 @@ class RecoveryReport:
     topics: dict[str, int]
     truncated_at: int | None
     error: str | None
+    damage: list[str] = field(default_factory=list)   # the input's failed checks
 
 
 def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
             compression: str = 'zstd', chunk_size: int = 1 << 20) -> RecoveryReport:
-    """Rewrite a recording that lacks its summary (a killed recorder) into a complete one.
+    """Rewrite a recording that lacks its summary (a killed recorder), or a damaged one,
+    into a complete one.
 
-    Everything read whole is kept: the session record, schemas, channels (with their QoS
+    Everything read whole is kept (of a damaged file: every chunk that passes its checks,
+    see :class:`RecordingReader`): the session record, schemas, channels (with their QoS
     and type hash metadata) and every message of the complete chunks, with their times and
     sequence numbers. The output gets a fresh ``rosbag2`` metadata record, statistics and
     summary, and a ``uam_recording`` record with ``cut_short: true``,
-    ``end_reason: "recovered"``, ``recovered_from`` and ``truncated_at`` (bytes). A complete
-    input is copied the same way and keeps its own ``uam_recording`` verdict.
+    ``end_reason: "recovered"``, ``recovered_from``, ``truncated_at`` (bytes) and ``damage``
+    (the input's failed checks). A complete, undamaged input is copied the same way and
+    keeps its own ``uam_recording`` verdict.
     ``path_out`` may equal ``path_in`` (written to a temporary file, then renamed).
     ``compression`` and ``chunk_size`` (bytes) are those of the output.
 
@@ -1302,7 +1313,7 @@ def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
                 counts[topic] = counts.get(topic, 0) + 1
         if writer is None:
             raise McapError(f'{path_in}: no MCAP header (not a recording, or empty)')
-        if reader.complete:
+        if reader.complete and not reader.damage:
             end = decode_values(metadata.get(END_RECORD, {}))
             cut = bool(end.get('cut_short', True))
             end.update({'cut_short': cut})
@@ -1312,7 +1323,8 @@ def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
         else:
             writer.close(cut_short=True, end_info={
                 'end_reason': 'recovered', 'recovered_from': str(path_in),
-                'truncated_at': reader.truncated_at, 'read_error': reader.error})
+                'truncated_at': reader.truncated_at, 'read_error': reader.error,
+                'damage': list(reader.damage)})
         if same:
             os.replace(target, path_out)
     except BaseException:
@@ -1322,4 +1334,4 @@ def recover(path_in: str | os.PathLike, path_out: str | os.PathLike, *,
             target.unlink()
         raise
     return RecoveryReport(path_in, path_out, reader.complete, sum(counts.values()), counts,
-                          reader.truncated_at, reader.error)
+                          reader.truncated_at, reader.error, list(reader.damage))
