@@ -194,6 +194,9 @@ EXIT_ERROR = 1        # an error in this node (bad configuration, bad message, e
 EXIT_TIMEOUT = 3      # lockstep timeout: a peer is missing
 EXIT_ABORTED = 4      # another node reported a failure on /run_status
 EXIT_CONFLICT = 5     # a publisher that is not the run's own on a loop topic (lockstep)
+#: uam-analyze, uam-replay: a recording that fails its checks (a chunk, the summary, the
+#: session record: damaged, not cut short), not accepted with --accept-partial
+EXIT_DAMAGED = 6
 
 #: words on /run_status: ``ready <node>``, ``done``, ``failed <node>: <reason>``,
 #: ``conflict <node>: <what>`` (real time: a conflict the run goes on with, see common.py)

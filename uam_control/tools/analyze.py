@@ -1,6 +1,6 @@
 """uam-analyze: metrics, tables and figures of recorded sessions, from the recordings alone.
 
-``uam-analyze FILE.mcap... [--out DIR] [--no-plots] [--animate [--fps N]
+``uam-analyze FILE.mcap... [--out DIR] [--no-plots] [--accept-partial] [--animate [--fps N]
 [--animation-format gif|mp4|html] [--max-frames N]]``
 
 Each FILE is a session recorded by ``uam-case`` (its recorder: ``uam_control.ros.recorder``).
@@ -49,6 +49,22 @@ does), when its recorder marked it so (``uam_recording``: the run ended without 
 ``done``, e.g. interrupted), or when it has fewer complete ticks than the session's
 duration asks. It is analysed all the same, over what it has.
 
+Damaged: a file that has its summary (its recorder finished) but fails a check (bits
+flipped, a block overwritten: a chunk fails its CRC or does not decompress or parse, the
+summary fails its CRC, the data section fails DataEnd's CRC, the session record differs
+from its checksum, a record does not parse: :class:`uam_control.mcap_io.RecordingReader`)
+is not a cut-short one. Every chunk that passes is read, through the summary's chunk index
+(past a bad chunk: the chunks after it are read too), and the report says what failed and
+what was lost, per topic: the messages (the lost chunks' message indexes, else the
+summary's statistics) and, on the per-tick topics, the ticks (between the ticks read before
+and after the lost chunks). Without ``--accept-partial`` that report goes to stderr, nothing
+is written and the exit status is 6; with it the session is analysed over its complete
+ticks as above (up to the first tick lost), its row marked ``damaged`` (with ``damage`` and
+``lost``), its name in the tables ``<controller> (DAMAGED: n of N ticks)`` (never the plain
+name, so never in the comparison with the paper), and a ``Damaged:`` line in metrics.md.
+A damaged session whose record is not to be trusted (it fails its checksum) says so: its
+parameters, and so its metrics, may be altered.
+
 Writes to ``--out`` (default ``results/uam-analyze``): ``metrics.md``, ``metrics.csv``,
 ``metrics.json`` (one row per session: case, controller, mode, processes, ticks, cut short,
 the run's speed and real-time figures, every metric), the paper's figures per case
@@ -59,10 +75,13 @@ when case 2 was recorded with all three controllers, the comparison with the pap
 its tether, X_d, X_r, X and F_e, drawn with the session's own parameters). Prints the
 tables, what was cut short and the time taken.
 
-Exit status: 0 done; 2 bad input (a file that is missing, not an MCAP file, or not a
+Exit status: 0 done (also for a session cut short, and for a damaged one with
+``--accept-partial``); 2 bad input (a file that is missing, not an MCAP file, or not a
 session of this stack, or without one complete tick), with one message per such file and
 nothing written; 2 also for ``--animation-format mp4`` without ffmpeg, before anything is
-read.
+read; 6 (``interface.EXIT_DAMAGED``) a damaged recording without ``--accept-partial``
+(nothing written), or one of which nothing can be analysed even with it (the others are).
+Bad input wins over damage.
 """
 from __future__ import annotations
 
@@ -81,7 +100,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from uam_control import mcap_io
-from uam_control.ros.interface import STATUS_CONFLICT
+from uam_control.ros.interface import EXIT_DAMAGED, STATUS_CONFLICT
 
 CASES = ('case1', 'case2')
 METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
@@ -110,6 +129,15 @@ class AnalysisError(ValueError):
     or without a complete tick. The message names the file."""
 
 
+class DamagedFile(AnalysisError):
+    """A damaged recording (it fails its checks: :class:`uam_control.mcap_io.RecordingReader`)
+    of which nothing can be analysed; ``damage`` lists what failed."""
+
+    def __init__(self, message: str, damage: Sequence[str]):
+        super().__init__(message)
+        self.damage = list(damage)
+
+
 @dataclass
 class SessionAnalysis:
     """One recorded session, rebuilt and measured (see :func:`load_session`)."""
@@ -132,6 +160,15 @@ class SessionAnalysis:
     messages: int
     seconds: float = 0.0               # time taken by load_session
     warnings: list[str] = field(default_factory=list)
+    #: the file fails its checks (a chunk, the summary, the session record ...: ``damage``,
+    #: one sentence each); ``lost``: per topic the messages lost and, on the per-tick topics,
+    #: the ticks ([first, last] ranges; last None: to the end)
+    damage: list[str] = field(default_factory=list)
+    lost: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.damage)
 
     @property
     def case(self) -> str:
@@ -178,6 +215,38 @@ class _Collector:
         self.run_status: list[str] = []
         self.algorithm = ''
         self.errors: list[str] = []
+        #: per topic, the stretches lost to damaged chunks, in file order: [tick before (the
+        #: last read), tick after (the first read after; None until one is), messages lost
+        #: (from the chunks' message indexes; None if one is unreadable)]
+        self.gaps: dict[str, list[list]] = {}
+        self._open: dict[str, list] = {}
+        self._last: dict[str, int] = {}
+        self.lost_messages: dict[str, int | None] = {}
+
+    def damaged_chunk(self, chunk) -> None:
+        """A chunk lost (mcap_io.scan's on_damage, in file order between the messages
+        before and after it): a gap opens on each topic it held."""
+        held = {self.alias.get(t, t): n for t, n in chunk.messages.items()}
+        unknown = not held or any(n is None or t.startswith('<') for t, n in held.items())
+        for topic, n in held.items():
+            if not topic.startswith('<'):
+                had = self.lost_messages.get(topic, 0)
+                self.lost_messages[topic] = None if had is None or n is None else had + n
+        topics = set(PER_TICK_TOPICS) if unknown else set(held) & set(PER_TICK_TOPICS)
+        for topic in topics:
+            n = held.get(topic) if not unknown else None
+            gap = self._open.get(topic)
+            if gap is None:
+                gap = self._open[topic] = [self._last.get(topic), None, n]
+                self.gaps.setdefault(topic, []).append(gap)
+            else:
+                gap[2] = None if gap[2] is None or n is None else gap[2] + n
+
+    def _seen(self, topic: str, k: int) -> None:
+        gap = self._open.pop(topic, None)
+        if gap is not None:
+            gap[1] = k
+        self._last[topic] = k
 
     def tick(self, topic: str, ns: int) -> int | None:
         k, rem = divmod(ns + self.dt_ns // 2, self.dt_ns)
@@ -215,6 +284,7 @@ class _Collector:
             data = np.asarray(msg.data, dtype=float)
             index = self._columns(label)
             k = int(round(data[index['k'][0]]))
+            self._seen(topic, k)
             store = self.values[topic]
             if k in store:
                 self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
@@ -223,6 +293,7 @@ class _Collector:
             store[k] = data
             return
         k = self.tick(topic, _stamp_ns(rec.data))
+        self._seen(topic, k)
         store = self.values[topic]
         if k in store:
             self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
@@ -287,8 +358,30 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     """Read one recorded session and rebuild its run (see the module docstring).
 
     Raises AnalysisError for a file that is missing, not an MCAP file, not a session of this
-    stack, or without one complete tick.
+    stack, or without one complete tick; DamagedFile (an AnalysisError) when the file is
+    damaged and that is why. A damaged file that can be analysed is, over what it has
+    (``damaged``, ``damage``, ``lost``; ``cut_short``).
     """
+    try:
+        return _load_session(path)
+    except DamagedFile:
+        raise
+    except AnalysisError as exc:
+        try:
+            info = mcap_io.scan(path)
+        except OSError:
+            raise exc from None
+        if not info.damaged:
+            raise
+        raise DamagedFile(f'{exc}; the file is damaged ({_count(len(info.damage), "check")} '
+                          f'failed)', info.damage) from None
+
+
+def _count(n: int, what: str) -> str:
+    return f'{n} {what}' + ('' if n == 1 else 's')
+
+
+def _load_session(path: str | os.PathLike) -> SessionAnalysis:
     from uam_control.metrics import case_metrics
     from uam_control.result import SimResult
     from uam_control.arm import ArmModel, FastArm
@@ -313,7 +406,7 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     col = _Collector(dt_ns, session.get('ros2_control')
                      if session.get('interface') == 'ros2_control' else None)
     try:
-        info = mcap_io.scan(path, on_message=col)
+        info = mcap_io.scan(path, on_message=col, on_damage=col.damaged_chunk)
     except OSError as exc:
         raise AnalysisError(f'{path}: cannot read: {exc.strerror or exc}') from None
     if info.header_profile == '':
@@ -483,6 +576,12 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     expected = session.get('ticks')
     expected = int(expected) if isinstance(expected, (int, float)) else None
     reasons = []
+    lost = _lost(col, info, expected)
+    if info.damaged:
+        reasons.append(f'the file is damaged ({_count(len(info.damage), "check")} failed'
+                       + (f'; {_count(len(info.damaged_chunks), "chunk")} of '
+                          f'{len(info.damaged_chunks) + info.chunks} lost'
+                          if info.damaged_chunks else '; no chunk lost') + ')')
     if not info.complete:
         reasons.append(f'the file has no summary (its recorder did not finish); read up to '
                        f'byte {info.truncated_at} of {path.stat().st_size} ({info.error})')
@@ -526,7 +625,68 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
         expected_ticks=expected, cut_short=bool(reasons), cut_reasons=reasons,
         counts=dict(sorted(info.message_counts.items())), duplicates=dict(col.duplicates),
         run=run, file_size=path.stat().st_size, messages=sum(info.message_counts.values()),
-        seconds=time.perf_counter() - t0, warnings=warnings)
+        seconds=time.perf_counter() - t0, warnings=warnings, damage=list(info.damage), lost=lost)
+
+
+def _lost(col: _Collector, info: mcap_io.RecordingInfo, expected: int | None
+          ) -> dict[str, dict[str, Any]]:
+    """Per topic, what the damaged chunks took: ``messages`` (their message indexes, else
+    the summary's statistics less what was read; None if neither says) and, on the per-tick
+    topics, ``ticks``: [first, last] ranges, between the ticks read before and after each
+    stretch of lost chunks (at the start or the end of the file, as many ticks as messages
+    lost; ``last`` None where that is not known: to the end)."""
+    exists = {col.alias.get(t, t) for t in (*info.message_counts, *(info.expected_counts or {}))}
+    by_stats = {col.alias.get(t, t): n for t, n in info.lost_counts.items()}
+    out: dict[str, dict[str, Any]] = {}
+    for topic in sorted((set(col.lost_messages) | set(col.gaps) | set(by_stats)) & exists):
+        n = col.lost_messages.get(topic)
+        if n is None:
+            n = by_stats.get(topic)
+        entry: dict[str, Any] = {'messages': n}
+        gaps = col.gaps.get(topic, [])
+        if topic in PER_TICK_TOPICS:
+            ranges = []
+            for after, before, m in gaps:
+                if m is None and len(gaps) == 1:
+                    m = by_stats.get(topic)
+                if after is not None and before is not None:
+                    first, last = after + 1, before - 1
+                elif after is not None:
+                    first = after + 1
+                    last = after + m if m is not None else (expected - 1 if expected else None)
+                elif before is not None:
+                    first, last = (before - m if m is not None else 0), before - 1
+                elif m:
+                    first, last = 0, m - 1
+                else:
+                    continue
+                if last is None or last >= first:
+                    ranges.append([first, last])
+            entry['ticks'] = ranges
+            if not ranges and not n:
+                continue
+        elif not n:
+            continue
+        out[topic] = entry
+    return out
+
+
+def format_ticks(ranges: Sequence[Sequence[int | None]]) -> str:
+    """[[3, 9], [20, None]] -> 'ticks 3-9, 20-the end'."""
+    parts = [f'{a}' if a == b else f'{a}-{"the end" if b is None else b}' for a, b in ranges]
+    return ('tick ' if len(parts) == 1 and '-' not in parts[0] else 'ticks ') + ', '.join(parts)
+
+
+def format_lost(lost: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """One line per topic: '/joint_states: 40 messages, ticks 120-159'."""
+    lines = []
+    for topic, e in lost.items():
+        n = e.get('messages')
+        text = f'{topic}: ' + ('messages' if n is None else _count(n, 'message'))
+        if e.get('ticks'):
+            text += ', ' + format_ticks(e['ticks'])
+        lines.append(text)
+    return lines
 
 
 def _first_session_record(path: Path) -> dict[str, Any]:
@@ -595,6 +755,9 @@ def session_row(a: SessionAnalysis) -> dict[str, Any]:
                    missing=r.get('missing', 0) / n, overruns=r.get('overruns', 0))
     row.update(a.metrics)
     row['recording'] = str(a.path)
+    row['damaged'] = a.damaged
+    if a.damaged:
+        row.update(damage=list(a.damage), lost=a.lost)
     return row
 
 
@@ -609,6 +772,9 @@ def _keys(analyses: Sequence[SessionAnalysis]) -> list[str]:
                 f'{a.run.get("interface")}, '
             name = f'{a.controller} ({a.run.get("mode")}, {a.run.get("processes")}, {itf}' \
                    f'{a.path.parent.name}/{a.path.name})'
+        if a.damaged:
+            # partial metrics: never under the plain name (nor in the paper comparison)
+            name += f' (DAMAGED: {a.ticks} of {a.expected_ticks or "?"} ticks)'
         names.append(name)
     return names
 
@@ -651,6 +817,13 @@ def write_report(analyses: Sequence[SessionAnalysis], out: str | os.PathLike,
         if cut:
             parts.append('Cut short: ' + '; '.join(
                 f"{n} ({a.path.name}): {'; '.join(a.cut_reasons)}" for n, a in cut) + '\n')
+        for n, a in runs:
+            if a.damaged:
+                parts.append(f'Damaged: {n} ({a.path}): metrics over ticks {a.first_tick}-'
+                             f'{a.first_tick + a.ticks - 1} only. ' + ' '.join(
+                                 f'{d[0].upper()}{d[1:]}.' for d in a.damage)
+                             + (' Lost: ' + '; '.join(format_lost(a.lost)) + '.' if a.lost else '')
+                             + '\n')
         if plots:
             good = {n: a.result for n, a in runs if a.metrics}
             if good:
@@ -681,6 +854,10 @@ def describe(a: SessionAnalysis) -> str:
              + (f', git {s.get("git_commit")}' if s.get('git_commit') else '')]
     if a.cut_short:
         lines.append('  CUT SHORT: ' + '; '.join(a.cut_reasons))
+    for d in a.damage:
+        lines.append(f'  DAMAGED: {d}')
+    for line in format_lost(a.lost):
+        lines.append(f'  lost: {line}')
     if a.metrics_error:
         lines.append(f'  no metrics: {a.metrics_error}')
     for w in a.warnings:
@@ -748,6 +925,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--out', default='results/uam-analyze', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--no-plots', action='store_true', help='skip the figures')
+    p.add_argument('--accept-partial', action='store_true',
+                   help='analyse a damaged recording over what it still holds (its report '
+                        'says what is lost) and exit 0; without it a damaged recording is '
+                        f'reported, nothing is written and the exit status is {EXIT_DAMAGED}')
     add_animation_arguments(p, default_on=False)
     return p
 
@@ -837,15 +1018,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     except AnalysisError as exc:
         print(f'uam-analyze: {exc}', file=sys.stderr)
         return 2
+    unreadable: list[DamagedFile] = []      # damaged, and nothing of them analysable
     for f in files:
         try:
             analyses.append(load_session(f))
+        except DamagedFile as exc:
+            unreadable.append(exc)
         except AnalysisError as exc:
             bad.append(str(exc))
+    for exc in unreadable:
+        print(f'uam-analyze: {exc}', file=sys.stderr)
+        for d in exc.damage:
+            print(f'  DAMAGED: {d}', file=sys.stderr)
     if bad:
         for msg in bad:
             print(f'uam-analyze: {msg}', file=sys.stderr)
         return 2
+    damaged = [a for a in analyses if a.damaged]
+    if damaged and not args.accept_partial:
+        for a in damaged:
+            print(describe(a), file=sys.stderr)
+    if (damaged and not args.accept_partial) or not analyses:
+        n = len(damaged) + len(unreadable)
+        print(f'uam-analyze: {_count(n, "damaged recording")}, nothing written'
+              + ('' if args.accept_partial else
+                 ' (--accept-partial analyses what they still hold)'), file=sys.stderr)
+        return EXIT_DAMAGED
     t_read = time.perf_counter() - t0
     for a in analyses:
         print(describe(a), file=sys.stderr)
@@ -862,6 +1060,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if cut:
         print(f'uam-analyze: {len(cut)} session(s) cut short: '
               + ', '.join(str(a.path) for a in cut), file=sys.stderr)
+    if damaged:
+        print(f'uam-analyze: {_count(len(damaged), "damaged session")} analysed over what '
+              f'they hold (--accept-partial): ' + ', '.join(str(a.path) for a in damaged),
+              file=sys.stderr)
+    if unreadable:
+        print(f'uam-analyze: {_count(len(unreadable), "damaged recording")} with nothing to '
+              f'analyse: ' + ', '.join(str(exc).split(':')[0] for exc in unreadable),
+              file=sys.stderr)
+        return EXIT_DAMAGED
     return 0
 
 

@@ -26,12 +26,15 @@ recorded log times (at most once per ``--clock-period`` s of recorded time); ``-
 publishes no /clock at all (and drops a recorded one).
 
 A file whose recorder was killed (no summary) is replayed up to its last complete chunk,
-with a note on stderr. ``--loop`` starts over at the end until SIGINT (a replayed /clock then jumps back: nodes with
+with a note on stderr. A damaged file (a chunk, the summary or the session record fails its
+checks: :class:`uam_control.mcap_io.RecordingReader`) is refused, what failed said, unless
+``--accept-partial``: then every message of the chunks that pass is replayed. ``--loop`` starts over at the end until SIGINT (a replayed /clock then jumps back: nodes with
 ``use_sim_time`` see time reset each round). ROS arguments may
 follow ``--ros-args`` (e.g. remappings).
 
 Exit status: 0 when everything was published (or SIGINT/SIGTERM stopped a run), 1 on an
-error (unreadable file, a type that is not installed), 2 on bad arguments.
+error (unreadable file, a type that is not installed), 2 on bad arguments, 6
+(``interface.EXIT_DAMAGED``) for a damaged file without ``--accept-partial``.
 """
 from __future__ import annotations
 
@@ -80,6 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--qos-depth', type=int, default=1000, metavar='N',
                    help='keep_last depth of the publishers (default 1000)')
     p.add_argument('--quiet', action='store_true', help='no progress lines on stderr')
+    p.add_argument('--accept-partial', action='store_true',
+                   help='replay a damaged recording: the messages of the chunks that pass '
+                        'their checks (without it such a file is refused, exit 6)')
     names = p.add_mutually_exclusive_group()
     names.add_argument('--namespace', default=DEFAULT_NAMESPACE, metavar='NS',
                        help=f'publish every topic under NS (default {DEFAULT_NAMESPACE}: a replay '
@@ -252,7 +258,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f'uam-replay: {args.file}: not an MCAP recording ({info.error})', file=sys.stderr)
         return 1
     total = sum(info.message_counts.values())
-    if not info.complete:
+    if info.damaged:
+        from uam_control.ros.interface import EXIT_DAMAGED
+        print(f'uam-replay: {args.file} is damaged:' + ''.join(
+            f'\n  {d}' for d in info.damage), file=sys.stderr)
+        if not args.accept_partial:
+            print(f'uam-replay: not replayed (--accept-partial replays the {total} messages '
+                  f'of the chunks that pass)', file=sys.stderr)
+            return EXIT_DAMAGED
+        print(f'uam-replay: replaying the {total} messages of the chunks that pass '
+              f'(--accept-partial)', file=sys.stderr)
+    elif not info.complete:
         print(f'uam-replay: {args.file} was cut short (no summary: its recorder did not '
               f'finish; reading stopped at byte {info.truncated_at}: {info.error}); replaying '
               f'the {total} messages before that', file=sys.stderr)
