@@ -34,6 +34,7 @@ KERNEL_SOURCES = (
     _HERE / "jit.py",
     _HERE / "kernels.py",
     _HERE.parent / "uam_sim" / "kernels.py",
+    _HERE.parent / "uam_sim" / "world.py",
     _HERE.parent / "uam_sim" / "mujoco_plant.py",
 )
 _ROOT = str(_HERE.parent)

@@ -1,9 +1,12 @@
 """Compiled per-tick equations of the simulated world, and the whole closed loop in one kernel.
 
-The plant (:class:`uam_sim.plant.Plant`) and the in-process simulation
-(:func:`uam_sim.simulate.simulate`, :mod:`uam_sim.batch`) call these kernels; the closed loop
-calls the robot side's kernels (:mod:`uam_control.kernels`) exactly as the nodes do, so a run
-over topics in lockstep equals the in-process run bit for bit.
+The built-in engine of the plant (:class:`uam_sim.engine.BuiltinEngine`: :func:`plant_rhs`,
+:func:`plant_step`, :func:`plant_measure`), the plant's sensors (:func:`sense`) and actuators
+(:func:`actuate`), and the in-process simulation (:func:`uam_sim.simulate.simulate`,
+:mod:`uam_sim.batch`) call these kernels; the closed loop calls the robot side's kernels
+(:mod:`uam_control.kernels`) exactly as the nodes do, so a run over topics in lockstep equals
+the in-process run bit for bit. The world's forces (the disturbance, the grasp) are
+:mod:`uam_sim.world`'s, shared with the MuJoCo engine.
 
 State x (16,): q (3), qd (3), theta (3), thetad (3), p_o (2), v_o (2) (see uam_sim.plant).
 """
@@ -17,6 +20,7 @@ from uam_control.jit import kernel
 from uam_control.kernels import (ALG_FONTSM_DOB, IN_PHIHAT, IN_S, IN_U, IN_XR, OB_SIZE, WORK_SIZE, arm_terms,
                                  controller_step, observer_command, observer_step, saturate,
                                  solve_spd3)
+from uam_sim.world import disturbance_at, disturbance_stages, gripper_forces
 
 #: Plant parameter vector (see :meth:`uam_sim.plant.Plant.parameter_vector`).
 PP_K, PP_DC, PP_JM, PP_DM, PP_DQ, PP_TAUMAX = 0, 3, 6, 9, 12, 15
@@ -30,41 +34,6 @@ MS_SIZE = 8
 
 
 @kernel
-def disturbance_at(weight, omega, phase, t, d):
-    """The lumped disturbance at time t into d (4,): [F_x, F_z, a_x, a_z],
-    each channel sum_j w_j sin(omega_j t + p_j) (uam_sim.disturbance)."""
-    for c in range(4):
-        acc = 0.0
-        for j in range(weight.shape[1]):
-            acc += weight[c, j] * math.sin(omega[c, j] * t + phase[c, j])
-        d[c] = acc
-
-
-@kernel
-def disturbance_stages(weight, omega, phase, t0, step, cos_step, sin_step, D):
-    """The disturbance at the RK4 stage times t0 + j step, j = 0 .. len(D) - 1, into D.
-
-    Each component sin(omega t + p) is evaluated once, at t0, and carried to the next stage
-    time by the angle-addition rotation with cos_step, sin_step = cos/sin(omega step):
-    (s, c) <- (s cos + c sin, c cos - s sin). It agrees with :func:`disturbance_at` at each
-    stage to the rounding of the latter's own argument omega t + p (1.8e-14 of the amplitude
-    at t = 4.3 s here: the recurrence adds a few ulps per stage), at a quarter of the cost
-    of 2 substeps + 1 sine evaluations per component.
-    """
-    for j in range(D.shape[0]):
-        for c in range(4):
-            D[j, c] = 0.0
-    for c in range(4):
-        for i in range(weight.shape[1]):
-            arg = omega[c, i] * t0 + phase[c, i]
-            s, co = math.sin(arg), math.cos(arg)
-            cs, sn, w = cos_step[c, i], sin_step[c, i], weight[c, i]
-            for j in range(D.shape[0]):
-                D[j, c] += w * s
-                s, co = s * cs + co * sn, co * cs - s * sn
-
-
-@kernel
 def plant_rhs(pp, arm, x, ua, d, dx, ms):
     """State derivative dx (16,) of the flexible-joint arm holding the tethered target.
 
@@ -75,21 +44,20 @@ def plant_rhs(pp, arm, x, ua, d, dx, ms):
         F_e = k_g (X - p_o) + b_g (Xd - v_o)                           grasp force
 
     ``ua`` (3,) the applied (saturated) motor torque, ``d`` (4,) the disturbance
-    [F_d, a_base]. ``ms`` (8,) receives Xdd, F_e, X, Xd (MS_* layout).
+    [F_d, a_base] (a_base enters as the change of gravity g - a_base). ``ms`` (8,) receives
+    Xdd, F_e, X, Xd (MS_* layout).
     """
     q0, q1, q2 = x[0], x[1], x[2]
     w0, w1, w2 = x[3], x[4], x[5]
     px, pz, vx, vz = x[12], x[13], x[14], x[15]
     Mv, h, X, Xd, J, Jdqd = arm_terms(arm, q0, q1, q2, w0, w1, w2,
                                       pp[PP_G] - d[2], pp[PP_G + 1] - d[3])
-    kg, bg = pp[PP_KG], pp[PP_BG]
-    Fx = kg * (X[0] - px) + bg * (Xd[0] - vx)
-    Fz = kg * (X[1] - pz) + bg * (Xd[1] - vz)
+    # the world's forces at the gripper (uam_sim.world): F_e on the target, F_d - F_e on the arm
+    Fx, Fz, ex, ez = gripper_forces(pp[PP_KG], pp[PP_BG], X[0], X[1], Xd[0], Xd[1], px, pz, vx, vz, d)
     # cable torques tau_c = K (theta - q) + D_c (thetad - qd)
     c0 = pp[PP_K] * (x[6] - q0) + pp[PP_DC] * (x[9] - w0)
     c1 = pp[PP_K + 1] * (x[7] - q1) + pp[PP_DC + 1] * (x[10] - w1)
     c2 = pp[PP_K + 2] * (x[8] - q2) + pp[PP_DC + 2] * (x[11] - w2)
-    ex, ez = d[0] - Fx, d[1] - Fz
     jx0, jx1, jx2, jz0, jz1, jz2 = J
     a0, a1, a2 = solve_spd3(Mv,
                             c0 - pp[PP_DQ] * w0 - h[0] + jx0 * ex + jz0 * ez,

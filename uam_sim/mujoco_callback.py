@@ -105,7 +105,7 @@ def _compile(off: dict):
     from numba import carray, cfunc, types
     from numba.extending import intrinsic
 
-    from uam_sim.kernels import disturbance_at
+    from uam_sim.world import disturbance_at, gripper_forces
 
     @intrinsic
     def _f64p(typingctx, addr):
@@ -165,10 +165,8 @@ def _compile(off: dict):
             rx, ry, rz = X - anchor[j, 0], Y - anchor[j, 1], Z - anchor[j, 2]
             xd += (ay * rz - az * ry) * qvel[j]
             zd += (ax * ry - ay * rx) * qvel[j]
-        kg, bg = ud[UD_KG], ud[UD_BG]
-        fx = kg * (X - qpos[tx]) + bg * (xd - qvel[tx])
-        fz = kg * (Z - qpos[tz]) + bg * (zd - qvel[tz])
-        gx, gz = d[0] - fx, d[1] - fz
+        fx, fz, gx, gz = gripper_forces(ud[UD_KG], ud[UD_BG], X, Z, xd, zd, qpos[tx], qpos[tz], qvel[tx],
+                                        qvel[tz], d)
         for j in range(3):     # J^T (F_d - F_e) - (sum_i m_i J_ci)^T a_base
             ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
             rx, ry, rz = X - anchor[j, 0], Y - anchor[j, 1], Z - anchor[j, 2]

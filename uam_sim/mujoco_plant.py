@@ -40,7 +40,7 @@ import numpy as np
 from uam_control.jit import kernel
 from uam_sim import kernels as kn
 from uam_sim import mujoco_callback
-from uam_sim.kernels import disturbance_at
+from uam_sim.world import disturbance_at, gripper_forces
 from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
 from uam_sim.plant import (SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant,
                            measurement)
@@ -75,9 +75,7 @@ def passive_forces(par, t, qpos, qvel, site_x, jp, js, weight, omega, phase, qfr
         zd += jp[2, j] * qvel[j]
     tx, tz = int(par[PF_TX]), int(par[PF_TZ])
     X, Z = site_x[0], site_x[2]
-    fx = par[PF_KG] * (X - qpos[tx]) + par[PF_BG] * (xd - qvel[tx])
-    fz = par[PF_KG] * (Z - qpos[tz]) + par[PF_BG] * (zd - qvel[tz])
-    gx, gz = d[0] - fx, d[1] - fz
+    fx, fz, gx, gz = gripper_forces(par[PF_KG], par[PF_BG], X, Z, xd, zd, qpos[tx], qpos[tz], qvel[tx], qvel[tz], d)
     mx, mz = -par[PF_MASS] * d[2], -par[PF_MASS] * d[3]
     for j in range(nv):
         qfrc[j] += jp[0, j] * gx + jp[2, j] * gz + js[0, j] * mx + js[2, j] * mz
