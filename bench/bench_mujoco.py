@@ -40,10 +40,9 @@ def _torques(plant, n, dt):
 
 def agreement(cfg, seconds=2.0) -> dict:
     from uam_control.trajectory import case_plan
-    from uam_sim.mujoco_plant import MujocoPlant
     from uam_sim.plant import Plant
     q0 = case_plan(cfg, 'case2').q_start
-    a, b = Plant(cfg, q0), MujocoPlant(cfg, q0)
+    a, b = Plant(cfg, q0), Plant(cfg, q0, engine='mujoco')
     n = int(round(seconds / cfg.simulation.dt)) + 1
     tau = _torques(a, n, cfg.simulation.dt)
     err, rng = {}, {}

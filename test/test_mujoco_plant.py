@@ -1,4 +1,4 @@
-"""The MuJoCo plant (uam_sim.mujoco_plant) against the built-in one (uam_sim.plant).
+"""The MuJoCo plant (uam_sim.mujoco_engine) against the built-in one (uam_sim.plant).
 
 Stated tolerances (docs/decisions.md §25 gives the measured figures, about 100x below):
 
@@ -41,11 +41,11 @@ def _torques(plant, n, dt):
 
 def _run_open_loop(cfg_a, cfg_b, seconds, callback='compiled'):
     from uam_control.trajectory import case_plan
-    from uam_sim.mujoco_plant import MujocoPlant
     from uam_sim.plant import Plant
     q0 = case_plan(cfg_a, 'case2').q_start
-    a, b = Plant(cfg_a, q0), MujocoPlant(cfg_b, q0, callback=callback)
-    assert b.callback == callback     # the compiled callback is available here
+    a, b = Plant(cfg_a, q0), Plant(cfg_b, q0, engine='mujoco', callback=callback)
+    assert a.engine == 'builtin' and b.engine == 'mujoco'
+    assert b.dynamics.callback == callback     # the compiled callback is available here
     n = int(round(seconds / cfg_a.simulation.dt)) + 1
     tau = _torques(a, n, cfg_a.simulation.dt)
     keys = ('q', 'qd', 'theta', 'thetad', 'F_e', 'q_true', 'F_e_true', 'Xdd', 'disturbance')
@@ -65,8 +65,8 @@ def _run_open_loop(cfg_a, cfg_b, seconds, callback='compiled'):
 @pytest.mark.unit
 @pytest.mark.parametrize('callback', ['compiled', 'python'])
 def test_the_same_torques_give_the_same_motion_over_2_s(callback):
-    """Both implementations of the passive forces (uam_sim.mujoco_callback, and
-    mujoco_plant.passive_forces called from Python)."""
+    """Both callers of the passive forces (the compiled callback of uam_sim.mujoco_callback,
+    and the Python one)."""
     from uam_control.config import load_config
     cfg = load_config()
     assert np.any(cfg.disturbance.force_amplitude) and np.any(cfg.disturbance.base_accel_amplitude)

@@ -19,7 +19,7 @@ so a positive angle turns the arm from x toward +z. Model (docs/decisions.md §3
     cable_1..3     fixed tendons theta_i - q_i, stiffness K, damping D_c, rest length 0:
                    tau_c = K (theta - q) + D_c (thetad - qd) on both sides
 
-Not native (applied by :class:`uam_sim.mujoco_plant.MujocoPlant` as passive forces at every
+Not native (applied by :class:`uam_sim.mujoco_engine.MujocoEngine` as passive forces at every
 RK4 stage): the grasp spring-damper between the gripper point and the target, the
 disturbance force at the gripper and the hover acceleration of the quadrotor.
 

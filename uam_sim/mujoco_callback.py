@@ -1,6 +1,6 @@
 """The MuJoCo plant's passive forces as a compiled C callback (a numba ``cfunc``).
 
-The same forces as :func:`uam_sim.mujoco_plant.passive_forces` (the grasp, the disturbance
+The same forces as :func:`uam_sim.mujoco_engine.passive_forces` (the grasp, the disturbance
 force at the gripper, the hover acceleration), computed in machine code that MuJoCo calls
 directly at every RK4 stage, with no Python in between: a Python callback costs about
 4 us a stage (16 a tick), more than MuJoCo's own step on this model.

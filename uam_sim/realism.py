@@ -10,7 +10,7 @@ the draws of another):
 * :class:`Sensors`: encoders (resolution, noise), velocities differentiated from the measured
   angles, the wrist force sensor (noise, a per-run bias), the accelerometer (``sensing``);
 * :func:`actuation`: the torque-constant error per joint and the command delay
-  (``actuation``), applied by :func:`uam_sim.kernels.actuate`.
+  (``actuation``), applied by :class:`Actuators` (:func:`uam_sim.kernels.actuate`).
 
 All zero (the shipped config): the true parameters are the nominal ones, the sensors exact,
 the actuators ideal, and every run is the same as without this module, bit for bit.
@@ -137,3 +137,29 @@ class Sensors:
     def read(self, k: int, x: np.ndarray, ms: np.ndarray, dt: float, out: np.ndarray) -> None:
         """The measurements of tick k from the true state ``x`` and outputs ``ms`` into ``out``."""
         kn.sense(self.sp, self.ss, dt, x, ms, self.row(k), out)
+
+
+class Actuators:
+    """The plant's motor drives for one run: the command of tick k through the saturation of
+    eq. (15), the torque-constant error and the delay (:func:`uam_sim.kernels.actuate`, with
+    the parameters of the plant's vector ``pp``: PP_TAUMAX, PP_KAPPA, PP_DELAY).
+
+    ``buf`` (max(delay, 1), 3) holds the commands in flight; until the first command arrives
+    the drives apply ``hold``, the torque that held the arm at rest.
+    """
+
+    def __init__(self, pp: np.ndarray, hold):
+        self.pp = pp
+        self.hold = np.array(hold, dtype=float)
+        #: the run's delay (ticks), torque-constant factors 1 + e_j and torque limits (N m)
+        self.delay = int(pp[kn.PP_DELAY])
+        self.kappa = pp[kn.PP_KAPPA:kn.PP_KAPPA + 3].copy()
+        self.tau_max = pp[kn.PP_TAUMAX:kn.PP_TAUMAX + 3].copy()
+        self.reset()
+
+    def reset(self) -> None:
+        self.buf = np.tile(self.hold, (max(self.delay, 1), 1))
+
+    def apply(self, tau: np.ndarray, k: int, ua: np.ndarray) -> None:
+        """The torque applied over [t_k, t_k+1) for the command ``tau`` (3,) of tick k, into ``ua``."""
+        kn.actuate(self.pp, tau, self.buf, k, ua)

@@ -47,8 +47,8 @@ def warm(log=print) -> float:
             _ = ctrl.info
         plant.step(tau)
     plant.derivatives(0.0, plant.x, plant.tau_applied)
-    from uam_sim.mujoco_plant import MujocoPlant   # its Python callback's kernel (the compiled
-    mj = MujocoPlant(cfg, plan.q_start, callback='python')   # one is compiled in each process)
+    # the MuJoCo engine with its Python callback: the kernels both of its callbacks run
+    mj = Plant(cfg, plan.q_start, engine='mujoco', callback='python')
     mj.measure()
     mj.step(mj.tau_applied)
     saturate(np.zeros(3), cfg.transmission.torque_limit)

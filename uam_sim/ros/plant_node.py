@@ -109,9 +109,10 @@ wait_for_recorder (bool, false), recorder_node (string, recorder), ready_settle 
 wait_for_nodes (string, comma-separated, default ''): nodes whose ``ready`` the plant
     awaits before tick 0 (``uam-case``: planner, observer, controller).
 log_npz (string, default ''): where to write the run log (see common.save_run_log).
-engine (string, builtin | mujoco, default builtin): the dynamics, :class:`uam_sim.plant.Plant`
-    or :class:`uam_sim.mujoco_plant.MujocoPlant` (the same world, topics and log; the
-    ``engine`` is in the log's meta and the end record).
+engine (string, builtin | mujoco, default builtin): the dynamics of the
+    :class:`uam_sim.plant.Plant`, its built-in equations or MuJoCo's
+    (:class:`uam_sim.mujoco_engine.MujocoEngine`; the same world, sensors, actuators, topics
+    and log; the ``engine`` is in the log's meta and the end record).
 status_every (int, ticks, 100): period of /plant_status.
 """
 from __future__ import annotations

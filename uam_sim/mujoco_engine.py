@@ -1,6 +1,6 @@
-"""The simulated world in MuJoCo: :class:`MujocoPlant`, the API of :class:`uam_sim.plant.Plant`.
+"""The simulated world in MuJoCo: :class:`MujocoEngine`, an engine of :class:`uam_sim.plant.Plant`.
 
-The same world as the built-in plant (its equations: :mod:`uam_sim.plant`), with the
+The same world as the built-in engine (its equations: :mod:`uam_sim.plant`), with the
 dynamics of another code: MuJoCo (PyPI ``mujoco``) builds the model from the MJCF of
 :func:`uam_sim.mjcf.make_mjcf` (generated from the config, like the URDF) and integrates it
 with its own RK4 (``integrator="RK4"``, timestep dt / substeps). MuJoCo computes the arm's
@@ -18,21 +18,19 @@ mass (``mj_jacSubtreeCom``):
 * the hover acceleration a_base(t) of the quadrotor, as the change of gravity on every link,
   -m_i a_base at each centre of mass: -M J_com^T a_base for the subtree of link 1.
 
-The disturbance is evaluated at each stage's time (MuJoCo sets ``d.time`` for the stages),
-as the built-in plant does. Everything around the dynamics is the built-in plant's own code,
-inherited: the actuators (saturation of eq. 15, torque-constant error, delay:
-:func:`uam_sim.kernels.actuate`), the sensors (:class:`uam_sim.realism.Sensors`), the true
-parameters of a run with model error (:func:`uam_sim.realism.true_config`, from which the MJCF
-is generated), the initial state (equilibrium with the cables pre-loaded).
+The forces are :mod:`uam_sim.world`'s, the built-in engine's own. The disturbance is
+evaluated at each stage's time (MuJoCo sets ``d.time`` for the stages), as the built-in
+engine does. Everything around the dynamics is the plant's, the same for both engines
+(:class:`uam_sim.plant.Plant`): the actuators (saturation of eq. 15, torque-constant error,
+delay: :class:`uam_sim.realism.Actuators`), the sensors (:class:`uam_sim.realism.Sensors`),
+the world (:class:`uam_sim.engine.World`: the true parameters of a run with model error, from
+which the MJCF is generated, and the initial state, equilibrium with the cables pre-loaded).
 
-MuJoCo's callbacks are process-wide: one passive callback serves every MujocoPlant of the
-process, by its model, and it is installed only around the plant's own MuJoCo calls (the one
-before restored after), so other MuJoCo models of the process see no force from it.
+MuJoCo's callbacks are process-wide: the passive callback is installed only around the
+engine's own MuJoCo calls (the one before restored after), and acts only on the data of an
+engine (a tag in its ``userdata``), so other MuJoCo models of the process see no force from it.
 """
 from __future__ import annotations
-
-import math
-import weakref
 
 import mujoco
 import numpy as np
@@ -40,10 +38,9 @@ import numpy as np
 from uam_control.jit import kernel
 from uam_sim import kernels as kn
 from uam_sim import mujoco_callback
-from uam_sim.world import disturbance_at, gripper_forces
+from uam_sim.engine import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, World, finite
 from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
-from uam_sim.plant import (SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE, Plant,
-                           measurement)
+from uam_sim.world import D_SIZE, disturbance_at, gripper_forces
 
 #: Parameters of :func:`passive_forces`: grasp stiffness and damping, the arm's mass, the
 #: qvel indices of the target's two slides.
@@ -86,21 +83,11 @@ def passive_forces(par, t, qpos, qvel, site_x, jp, js, weight, omega, phase, qfr
     out[kn.MS_XD], out[kn.MS_XD + 1] = xd, zd
 
 
-#: The plants of this process by id(model) (the callback's dispatch).
-_PLANTS: "weakref.WeakValueDictionary[int, MujocoPlant]" = weakref.WeakValueDictionary()
-
-
-def _passive(m, d) -> None:
-    plant = _PLANTS.get(id(m))
-    if plant is not None:
-        plant._passive(m, d)
-
-
 class _Forces:
     """``with _Forces(cb):`` the passive callback ``cb`` is installed for the MuJoCo calls
     inside, and the one before (normally none) restored after; MuJoCo calls the callback
     from elsewhere too (compiling a model runs its forward dynamics, for a model that has no
-    Python object yet), so it is installed only around the plant's own steps."""
+    Python object yet), so it is installed only around the engine's own steps."""
 
     def __init__(self, cb):
         self.cb = cb
@@ -113,55 +100,53 @@ class _Forces:
         mujoco.set_mjcb_passive(self.prev)
 
 
-class MujocoPlant(Plant):
-    """:class:`uam_sim.plant.Plant` with MuJoCo's dynamics (same constructor and methods).
+class MujocoEngine:
+    """MuJoCo's dynamics of the :class:`uam_sim.engine.World` (the engine protocol,
+    :class:`uam_sim.engine.Engine`).
 
-    ``model`` / ``data`` are MuJoCo's; ``mjcf`` the XML it was built from. ``x`` (16,) is
-    the state in the built-in plant's layout, copied from MuJoCo's after every step.
+    ``model`` / ``data`` are MuJoCo's; ``mjcf`` the XML it was built from (the world's true
+    parameters, q0 and anchor). The state stays the plant's (``x`` in the engine layout):
+    it is written into ``data`` before every MuJoCo call and read back after a step.
     ``callback``: 'compiled' (default, :mod:`uam_sim.mujoco_callback`; where it cannot be
     had, the Python one) or 'python' (:func:`passive_forces` called from Python); the one in
     use is ``self.callback``.
     """
 
-    engine = 'mujoco'
+    name = 'mujoco'
 
-    def __init__(self, cfg, q0, callback: str = 'compiled'):
+    def __init__(self, world: World, callback: str = 'compiled'):
         if callback not in ('compiled', 'python'):
             raise ValueError(f"callback = {callback!r}: must be 'compiled' or 'python'")
-        self.model = None
-        self._want = callback
-        super().__init__(cfg, q0)
-
-    # ------------------------------------------------------------------ model
-    def _build(self) -> None:
-        self.mjcf = make_mjcf(self.truth, q0=self.q0, anchor=self.anchor)
+        self.world = world
+        self.substeps = world.substeps
+        self.mjcf = make_mjcf(world.truth, q0=world.q0, anchor=world.anchor)
         m = self.model = mujoco.MjModel.from_xml_string(self.mjcf)
         self.data = mujoco.MjData(m)
-        jadr = [int(m.joint(n).qposadr[0]) for n in JOINTS + MOTORS + TARGET_JOINTS]
-        vadr = [int(m.joint(n).dofadr[0]) for n in JOINTS + MOTORS + TARGET_JOINTS]
-        self._qadr = np.array(jadr)
-        self._vadr = np.array(vadr)
+        names = JOINTS + MOTORS + TARGET_JOINTS
+        self._qadr = np.array([int(m.joint(n).qposadr[0]) for n in names])
+        self._vadr = np.array([int(m.joint(n).dofadr[0]) for n in names])
         self._site = m.site('gripper').id
         self._link1 = m.body('link_1').id
         par = np.zeros(PF_SIZE)
-        tg = self.truth.target
+        tg = world.truth.target
         par[PF_KG], par[PF_BG] = tg.grasp_stiffness, tg.grasp_damping
         par[PF_MASS] = m.body_subtreemass[self._link1]
-        par[PF_TX], par[PF_TZ] = vadr[6], vadr[7]
+        par[PF_TX], par[PF_TZ] = self._vadr[6], self._vadr[7]
         self._par = par
         self._jp = np.zeros((3, m.nv))
         self._js = np.zeros((3, m.nv))
         self._jd = np.zeros((3, m.nv))
         self._po = np.zeros(PO_SIZE)
         self._w = tuple(np.ascontiguousarray(a, dtype=float)
-                        for a in (self.dist.weight, self.dist._omega, self.dist.phase))
-        _PLANTS[id(m)] = self
-        cb = mujoco_callback.callback(self.data) if self._want == 'compiled' else None
+                        for a in (world.dist.weight, world.dist._omega, world.dist.phase))
+        cb = mujoco_callback.callback(self.data) if callback == 'compiled' else None
         self.callback = 'compiled' if cb is not None else 'python'
-        self._cb = cb if cb is not None else _passive
+        self._cb = cb if cb is not None else self._passive
+        self.reset()
+        self._prime()
 
     def _fill(self, d) -> None:
-        """The parameters the compiled callback reads from ``d.userdata``."""
+        """The parameters the callbacks read from ``d.userdata``."""
         m = self.model
         bodies = [int(m.jnt_bodyid[m.joint(n).id]) for n in JOINTS]
         mujoco_callback.fill_userdata(d, kg=self._par[PF_KG], bg=self._par[PF_BG], tx=self._par[PF_TX],
@@ -170,6 +155,10 @@ class MujocoPlant(Plant):
                                       omega=self._w[1], phase=self._w[2], out=self._po)
 
     def _passive(self, m, d) -> None:
+        """The Python callback: MuJoCo's Jacobians of the gripper site and of the arm's centre
+        of mass, then :func:`passive_forces`; only on the data of an engine (the tag)."""
+        if d.userdata[mujoco_callback.UD_TAG] != mujoco_callback.TAG:
+            return
         mujoco.mj_jacSite(m, d, self._jp, None, self._site)
         mujoco.mj_jacSubtreeCom(m, d, self._js, self._link1)
         w, om, ph = self._w
@@ -177,12 +166,14 @@ class MujocoPlant(Plant):
                        w, om, ph, d.qfrc_passive, self._po)
 
     def _prime(self) -> None:
-        super()._prime()
+        """One MuJoCo step on a scratch copy of the data: the callback's kernel loads (or
+        compiles) now, not in the first tick of a run."""
         d = mujoco.MjData(self.model)
         self._fill(d)
-        self._put(self.x, d)
+        self._put(self.world.x0, d)
+        d.ctrl[:] = self.world.hold
         with _Forces(self._cb):
-            mujoco.mj_step(self.model, d)   # the callback's kernel loads (or compiles) now
+            mujoco.mj_step(self.model, d)
 
     def _put(self, x, d) -> None:
         d.qpos[self._qadr[0:3]] = x[SL_Q]
@@ -200,24 +191,20 @@ class MujocoPlant(Plant):
         x[SL_THD] = d.qvel[self._vadr[3:6]]
         x[SL_VO] = d.qvel[self._vadr[6:8]]
 
-    # ------------------------------------------------------------------ state
+    # ------------------------------------------------------------------ the protocol
     def reset(self) -> None:
-        super().reset()
-        if self.model is None:
-            self._build()
         mujoco.mj_resetData(self.model, self.data)
         self._fill(self.data)
-        self._put(self.x, self.data)
+        self._put(self.world.x0, self.data)
         self.data.time = 0.0
 
-    # ------------------------------------------------------------------ dynamics
-    def _forward(self, t: float, x, tau_applied) -> None:
-        """MuJoCo's forward dynamics at (t, x) under ``tau_applied``: the passive callback fills
-        F_e, X, Xd and the disturbance (``_po``); returns Xdd (2,)."""
+    def _forward(self, t: float, x, ua) -> None:
+        """MuJoCo's forward dynamics at (t, x) under ``ua``: the passive callback fills F_e,
+        X, Xd and the disturbance (``_po``); returns Xdd (2,) = J qacc + Jdot qvel."""
         d = self.data
         self._put(x, d)
         d.time = t
-        d.ctrl[:] = tau_applied
+        d.ctrl[:] = ua
         with _Forces(self._cb):
             mujoco.mj_forward(self.model, d)
         jp, jd = self._jp, self._jd
@@ -225,51 +212,36 @@ class MujocoPlant(Plant):
         mujoco.mj_jacDot(self.model, d, jd, None, d.site_xpos[self._site], self.model.site_bodyid[self._site])
         return (jp @ d.qacc + jd @ d.qvel)[[0, 2]]
 
-    def derivatives(self, t: float, x, tau_applied):
-        """State derivative (16,) and (qdd (3,), Xdd (2,), F_e (2,)) at time t, from MuJoCo."""
-        saved = self.x.copy()
-        Xdd = self._forward(float(t), np.asarray(x, dtype=float), np.asarray(tau_applied, dtype=float))
+    def outputs(self, t, x, ua, d, ms) -> None:
+        Xdd = self._forward(t, x, ua)
+        po = self._po
+        ms[:] = po[:kn.MS_SIZE]
+        ms[kn.MS_XDD:kn.MS_XDD + 2] = Xdd
+        d[:] = po[PO_D:PO_D + D_SIZE]
+
+    def derivatives(self, t, x, ua, dx, ms) -> None:
+        self.outputs(t, x, ua, np.empty(D_SIZE), ms)
         d = self.data
-        dx = np.zeros(STATE_SIZE)
         dx[SL_Q] = d.qvel[self._vadr[0:3]]
         dx[SL_TH] = d.qvel[self._vadr[3:6]]
         dx[SL_PO] = d.qvel[self._vadr[6:8]]
         dx[SL_QD] = d.qacc[self._vadr[0:3]]
         dx[SL_THD] = d.qacc[self._vadr[3:6]]
         dx[SL_VO] = d.qacc[self._vadr[6:8]]
-        F_e = self._po[kn.MS_FE:kn.MS_FE + 2].copy()
-        self._put(saved, d)
-        return dx, dx[SL_QD].copy(), Xdd, F_e
 
-    def advance(self) -> None:
-        """Advance the state over one control period with ``tau_applied`` held: MuJoCo's RK4,
-        ``substeps`` steps of dt / substeps."""
+    def step(self, x, ua, t0) -> bool:
+        """MuJoCo's RK4, ``substeps`` steps of dt / substeps, from (t0, x) with ``ua`` held."""
         d = self.data
-        self._put(self.x, d)
-        d.time = self.k * self.dt
-        d.ctrl[:] = self.tau_applied
+        self._put(x, d)
+        d.time = t0
+        d.ctrl[:] = ua
         with _Forces(self._cb):
             mujoco.mj_step(self.model, d, self.substeps)
-        xn = np.empty(STATE_SIZE)
+        xn = np.empty_like(x)
         self._get(d, xn)
-        if not all(map(math.isfinite, xn.tolist())) or d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
-            d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number = 0
-            self._put(self.x, d)
-            raise FloatingPointError(f"the plant state is not finite after tick {self.k} "
-                                     f"(applied torque {list(self.tau_applied)})")
-        self.x = xn
-        self.k += 1
-        self.t = self.k * self.dt
-
-    # ------------------------------------------------------------------ outputs
-    def measure(self) -> dict:
-        """As :meth:`uam_sim.plant.Plant.measure`, the true values from MuJoCo."""
-        Xdd = self._forward(self.t, self.x, np.array(self.tau_applied, dtype=float))
-        po = self._po
-        ms = self._ms
-        ms[:] = po[:kn.MS_SIZE]
-        ms[kn.MS_XDD:kn.MS_XDD + 2] = Xdd
-        mv = self._meas
-        self.sensors.read(self.k, self.x, ms, self.dt, mv)
-        return measurement(self.t, self.k, mv, self.x, ms, po[PO_D:PO_D + 4].copy())
-
+        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
+        if not finite(xn) or bad.number:
+            bad.number = 0
+            return False
+        x[:] = xn
+        return True
