@@ -90,6 +90,69 @@ def test_the_same_torques_give_the_same_motion_over_2_s(callback):
 
 
 @pytest.mark.unit
+def test_the_compiled_and_the_python_callback_are_the_same_kernel():
+    """Both callers hand uam_sim.mujoco_callback.passive_forces the same inputs (MuJoCo's
+    time, userdata and Jacobians): the runs are equal bit for bit, with model error, noise
+    and delay on."""
+    from uam_control.config import config_dir, load_config
+    from uam_sim.plant import Plant
+    cfg = load_config(config_dir() / 'realistic.yaml')
+    q0 = [0.1, 0.9, 0.7]
+    a = Plant(cfg, q0, engine='mujoco', callback='compiled')
+    b = Plant(cfg, q0, engine='mujoco', callback='python')
+    assert (a.dynamics.callback, b.dynamics.callback) == ('compiled', 'python')
+    tau = _torques(a, 301, cfg.simulation.dt)
+    for k in range(301):
+        ma, mb = a.measure(), b.measure()
+        for key in ('q_true', 'qd_true', 'theta_true', 'F_e_true', 'Xdd_true', 'X', 'disturbance', 'q', 'F_e'):
+            assert np.array_equal(ma[key], mb[key]), (k, key)
+        a.step(tau[k])
+        b.step(tau[k])
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('nuserdata', [0, 'engine'])
+def test_the_callbacks_leave_other_models_alone(nuserdata):
+    """Installed while another model steps (MuJoCo's callbacks are process-wide), neither
+    callback adds a force: a model with no userdata, or with as much as the engine's but
+    not its tag."""
+    from uam_control.config import load_config
+    from uam_sim.mujoco_callback import UD_SIZE, compiled_callback, python_callback
+    from uam_sim.plant import Plant
+    n = UD_SIZE if nuserdata == 'engine' else 0
+    Plant(load_config(), [0.0, 0.9, 0.9], engine='mujoco')     # an engine exists in the process
+    xml = (f'<mujoco><size nuserdata="{n}"/><worldbody><body><joint type="hinge" axis="0 1 0"/>'
+           '<inertial pos="0.1 0 0" mass="1" diaginertia="1 1 1"/><site pos="0.2 0 0"/></body>'
+           '<body><joint type="slide" axis="1 0 0"/><inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>'
+           '</body></worldbody></mujoco>')
+    m = mujoco.MjModel.from_xml_string(xml)
+    z = np.zeros((3, m.nv))
+    for cb in (compiled_callback(), python_callback(z, z.copy(), np.zeros((4, 1)), np.zeros((4, 1)),
+                                                    np.zeros((4, 1)), np.zeros(12))):
+        assert cb is not None
+        d = mujoco.MjData(m)
+        d.qvel[:] = [1.0, -0.5]
+        mujoco.set_mjcb_passive(cb)
+        try:
+            mujoco.mj_forward(m, d)
+        finally:
+            mujoco.set_mjcb_passive(None)
+        assert np.array_equal(d.qfrc_passive, np.zeros(m.nv))
+
+
+@pytest.mark.unit
+def test_the_builtin_plant_imports_nothing_of_mujoco():
+    """The built-in plant (the default: every in-process run and study, the plant node)
+    does not pay for importing MuJoCo (0.3 s); make_plant(..., 'mujoco') imports it."""
+    import subprocess
+    prog = ('import sys; from uam_control.config import load_config; from uam_sim.plant import make_plant; '
+            'import uam_sim.simulate; make_plant(load_config(), [0.0, 0.9, 0.9]); '
+            'assert "mujoco" not in sys.modules, "imported"; '
+            'make_plant(load_config(), [0.0, 0.9, 0.9], "mujoco"); assert "mujoco" in sys.modules')
+    subprocess.run([sys.executable, '-c', prog], check=True, timeout=300)
+
+
+@pytest.mark.unit
 def test_the_comparison_sees_a_small_model_difference():
     """The tolerance above is tight: 0.1 % more target mass in MuJoCo's MJCF alone breaks it."""
     import dataclasses

@@ -35,7 +35,7 @@ KERNEL_SOURCES = (
     _HERE / "kernels.py",
     _HERE.parent / "uam_sim" / "kernels.py",
     _HERE.parent / "uam_sim" / "world.py",
-    _HERE.parent / "uam_sim" / "mujoco_engine.py",
+    _HERE.parent / "uam_sim" / "mujoco_callback.py",
 )
 _ROOT = str(_HERE.parent)
 

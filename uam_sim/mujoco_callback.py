@@ -1,204 +1,243 @@
-"""The MuJoCo plant's passive forces as a compiled C callback (a numba ``cfunc``).
+"""The MuJoCo engine's passive forces: one kernel, called by a compiled C callback or from Python.
 
-The same forces as :func:`uam_sim.mujoco_engine.passive_forces` (the grasp, the disturbance
-force at the gripper, the hover acceleration), computed in machine code that MuJoCo calls
-directly at every RK4 stage, with no Python in between: a Python callback costs about
-4 us a stage (16 a tick), more than MuJoCo's own step on this model.
+MuJoCo calls its passive-force callback (``mjcb_passive``) at every stage of its RK4, after
+its own springs and dampers and before the accelerations; the callback adds to
+``mjData.qfrc_passive`` the forces MJCF cannot state, mapped to joint space through the
+Jacobians (MuJoCo's documented use of it: docs APIglobals, ``mjcb_passive``).
+:func:`passive_forces` is those forces, the world's (:mod:`uam_sim.world`)::
 
-MuJoCo hands a C callback only its ``mjModel*`` and ``mjData*``. The callback reads two
-fields of the mjData struct: the simulation time and the ``userdata`` pointer, at offsets
-that :func:`callback` finds once per process by scanning a live mjData for a time value
-set for the purpose and for the address of its userdata (the struct's layout is fixed for
-a MuJoCo build; checked again on every plant's data, else the Python callback is used).
-The data's ``userdata`` holds the rest (UD_* layout; the first word a tag, so data of other
-models get no force): the plant's parameters and the addresses of the arrays it reads and
-writes (this data's qpos, qvel, qfrc_passive, xanchor, xaxis, site_xpos, subtree_com; the
-plant's disturbance tables and output), exact in a double below 2^53. The Jacobians are MuJoCo's kinematics read out: for a hinge j, the gripper
-point's column is axis_j x (X - anchor_j) and the arm's mass-weighted centre-of-mass column
-is M_j axis_j x (c_j - anchor_j), with M_j, c_j the mass and centre of mass of the subtree
-of joint j's body (what mj_jacSite and mj_jacSubtreeCom compute).
+    d(t) = [F_d, a_base]                      at the stage's time
+    F_e = k_g (X - p_o) + b_g (Xd - v_o)      +F_e on the target's slides
+    qfrc += J^T (F_d - F_e) - (M J_com)^T a_base
+
+with X, Xd = J qvel and J the gripper site's (``mj_jacSite``), J_com the Jacobian of the
+arm's centre of mass (``mj_jacSubtreeCom`` of link 1) and M the arm's mass.
+
+Two callers of the same kernel, with the same inputs:
+
+* the compiled callback (:func:`compiled_callback`): a numba ``cfunc`` that MuJoCo calls as C,
+  installed through ctypes as the Python bindings document it (docs python.rst,
+  "Callbacks": a ctypes function pointer is assigned to the raw callback, the GIL is not
+  taken). It reads the mjData it is given only through MuJoCo's documented C API, called
+  through ctypes from MuJoCo's own library (the one the package ships): ``mj_stateSize`` and
+  ``mj_getState`` (``mjSTATE_TIME | mjSTATE_USERDATA``: the stage's time and the data's
+  ``userdata``, which MuJoCo leaves to the user, "for example ... by callbacks"), and
+  ``mj_jacSite``, ``mj_jacSubtreeCom``. No offset into the mjData struct is used;
+* the Python callback (:func:`python_callback`): the same calls from Python, about 4 us a
+  stage more (the bindings take the GIL for each call, 16 stages a tick).
+
+The ``userdata`` of an engine's data (UD_* layout, float64 words; the first word a tag, so
+data of other models get no force) holds the engine's parameters and the addresses of the
+arrays the kernel reads and writes: this data's ``qpos``, ``qvel``, ``qfrc_passive`` and the
+gripper's row of ``site_xpos`` (the bindings' NumPy views are MuJoCo's memory, "without
+copying or buffering", docs python.rst "Structs"; fixed for the life of an MjData), the
+engine's disturbance tables, output and Jacobian scratch. Addresses are exact in a double
+below 2^53.
 """
 from __future__ import annotations
 
 import ctypes
+import functools
+from pathlib import Path
 
+import mujoco
 import numpy as np
+from llvmlite import ir
+from numba import carray, cfunc, types
+from numba.core import cgutils
+from numba.core.errors import NumbaError
+from numba.extending import intrinsic
 
-#: userdata layout (float64 words): tag, grasp k_g and b_g, the target's two dof indices,
-#: the gripper site, number of disturbance components, addresses of the disturbance
-#: weight, omega, phase tables (4, n) and of the output (PO_SIZE,), then per arm joint j
-#: (joint index = dof index = j) the body and its subtree mass.
-UD_TAG, UD_KG, UD_BG, UD_TX, UD_TZ, UD_SITE, UD_NCOMP = 0, 1, 2, 3, 4, 5, 6
-UD_WEIGHT, UD_OMEGA, UD_PHASE, UD_OUT, UD_BODY, UD_MSUB = 7, 8, 9, 10, 11, 14
-#: then the addresses of this data's arrays the callback reads and writes
-UD_ARRAYS = 17
-ARRAYS = ('qpos', 'qvel', 'qfrc_passive', 'xanchor', 'xaxis', 'site_xpos', 'subtree_com')
-UD_SIZE = UD_ARRAYS + len(ARRAYS)
-TAG = 1.4142135623730951e7     # an unlikely value: this is one of the plant's data
+from uam_control.jit import kernel
+from uam_sim import kernels as kn
+from uam_sim.world import D_ACCEL, D_SIZE, disturbance_at, gripper_forces
 
-_FIELDS = ('userdata',)
-_CACHE: dict = {}
+#: userdata layout (float64 words): tag; grasp k_g, b_g; the arm's mass (subtree of link 1);
+#: the target's two dof indices; the gripper site and link 1's body; nv; number of
+#: disturbance components; then addresses: the disturbance weight, omega, phase tables
+#: (4, n), the output (PO_SIZE,), the Jacobian scratch (3, nv) of the site and of the centre
+#: of mass, and this data's qpos, qvel, qfrc_passive and gripper row of site_xpos.
+UD_TAG, UD_KG, UD_BG, UD_MASS, UD_TX, UD_TZ, UD_SITE, UD_BODY, UD_NV, UD_NCOMP = range(10)
+UD_WEIGHT, UD_OMEGA, UD_PHASE, UD_OUT, UD_JP, UD_JS, UD_QPOS, UD_QVEL, UD_QFRC, UD_SITEX = range(10, 20)
+UD_SIZE = 20
+TAG = 1.4142135623730951e7     # an unlikely value: this is one of the engine's data
 
+#: Outputs of :func:`passive_forces`: F_e, X, Xd as in kernels.MS_* (at 2, 4, 6), then the
+#: disturbance (4,) at 8.
+PO_D = kn.MS_SIZE
+PO_SIZE = kn.MS_SIZE + D_SIZE
 
-def _scan_offsets(d) -> dict | None:
-    """Word offsets of ``time`` and of the ``userdata`` pointer in the mjData struct at
-    ``d._address``, or None when not found. The time must be found exactly once (a value
-    set for the purpose); the pointer may appear twice (an empty array of the struct shares
-    the address of the next one: either reads the same memory), the first is taken, and
-    :func:`offsets_hold` checks it on every data the callback is given."""
-    base = d._address
-    want = {name: getattr(d, name).ctypes.data for name in _FIELDS}
-    saved = d.time
-    probe = 7.389056098930650e5   # a time nobody sets
-    d.time = probe
-    try:
-        found: dict[str, int] = {}
-        n, chunk, limit = 0, 4096, 1 << 20
-        words = np.zeros(0, dtype=np.int64)
-        while len(found) < len(want) and n < limit:
-            block = np.frombuffer(ctypes.string_at(base + 8 * n, 8 * chunk), dtype=np.int64)
-            words = np.concatenate([words, block])
-            for name, addr in want.items():
-                if name not in found:
-                    hit = np.nonzero(words == addr)[0]
-                    if hit.size:
-                        found[name] = int(hit[0])
-            n += chunk
-        if len(found) < len(want):
-            return None
-        end = max(found.values()) + 1
-        words = words[:end]
-        hit = np.nonzero(words.view(np.float64) == probe)[0]
-        if hit.size != 1:
-            return None
-        found['time'] = int(hit[0])
-        return found
-    finally:
-        d.time = saved
+#: What the compiled callback reads with mj_getState: the time, then userdata.
+STATE_SIG = int(mujoco.mjtState.mjSTATE_TIME) | int(mujoco.mjtState.mjSTATE_USERDATA)
+STATE_SIZE = 1 + UD_SIZE
 
 
-def offsets_hold(off: dict, d) -> bool:
-    """Whether the offsets ``off`` point at this data's arrays and time."""
-    w = np.frombuffer(ctypes.string_at(d._address, 8 * (max(off.values()) + 1)), dtype=np.int64)
-    if any(int(w[off[n]]) != getattr(d, n).ctypes.data for n in _FIELDS):
-        return False
-    return float(w[off['time']:off['time'] + 1].view(np.float64)[0]) == float(d.time)
+@kernel
+def passive_forces(ud, t, qpos, qvel, site_x, jp, js, weight, omega, phase, qfrc, out):
+    """Add the world's forces to ``qfrc`` (MuJoCo's qfrc_passive, nv):
+
+        grasp       F_e = k_g (X - p_o) + b_g (Xd - v_o): -F_e at the gripper, +F_e on the target
+        disturbance F_d(t) at the gripper, a_base(t) as -m a_base at the arm's centre of mass
+
+    with the parameters of ``ud`` (UD_* layout), from the gripper site's position ``site_x``
+    (3,) and Jacobian ``jp`` (3, nv), and the Jacobian of the arm's centre of mass ``js``
+    (3, nv) (world x, z = rows 0, 2). Writes F_e, X, Xd and the disturbance into ``out``
+    (PO_* layout)."""
+    d = out[PO_D:PO_D + D_SIZE]
+    disturbance_at(weight, omega, phase, t, d)
+    nv = qvel.shape[0]
+    xd = 0.0
+    zd = 0.0
+    for j in range(nv):
+        xd += jp[0, j] * qvel[j]
+        zd += jp[2, j] * qvel[j]
+    tx, tz = int(ud[UD_TX]), int(ud[UD_TZ])
+    X, Z = site_x[0], site_x[2]
+    fx, fz, gx, gz = gripper_forces(ud[UD_KG], ud[UD_BG], X, Z, xd, zd, qpos[tx], qpos[tz], qvel[tx], qvel[tz], d)
+    mx, mz = -ud[UD_MASS] * d[D_ACCEL], -ud[UD_MASS] * d[D_ACCEL + 1]
+    for j in range(nv):
+        qfrc[j] += jp[0, j] * gx + jp[2, j] * gz + js[0, j] * mx + js[2, j] * mz
+    qfrc[tx] += fx
+    qfrc[tz] += fz
+    out[kn.MS_FE], out[kn.MS_FE + 1] = fx, fz
+    out[kn.MS_X], out[kn.MS_X + 1] = X, Z
+    out[kn.MS_XD], out[kn.MS_XD + 1] = xd, zd
 
 
-def callback(d):
-    """The compiled callback (a ctypes function pointer for ``mujoco.set_mjcb_passive``),
-    compiled once per process; None if numba or the struct scan cannot provide it."""
-    if 'cb' in _CACHE:
-        cb, off = _CACHE['cb'], _CACHE['off']
-        return cb if cb is not None and offsets_hold(off, d) else None
-    try:
-        off = _scan_offsets(d)
-        cb = _compile(off) if off is not None else None
-    except Exception:  # noqa: BLE001 - any failure: the Python callback is used instead
-        off, cb = None, None
-    _CACHE['cb'], _CACHE['off'] = cb, off
-    return cb
+def fill_userdata(d, *, kg, bg, mass, tx, tz, site, body, weight, omega, phase, out, jp, js) -> None:
+    """Write the engine's parameters and the addresses of the arrays into ``d.userdata``
+    (UD_* layout); the engine's arrays must stay alive as long as the data is stepped."""
+    ud = d.userdata
+    if ud.shape != (UD_SIZE,):
+        raise ValueError(f'the model has nuserdata = {ud.shape[0]}, the callbacks need {UD_SIZE}')
+    arrays = {UD_WEIGHT: weight, UD_OMEGA: omega, UD_PHASE: phase, UD_OUT: out, UD_JP: jp, UD_JS: js,
+              UD_QPOS: d.qpos, UD_QVEL: d.qvel, UD_QFRC: d.qfrc_passive, UD_SITEX: d.site_xpos[site]}
+    for a in arrays.values():
+        if a.dtype != np.float64 or not a.flags.c_contiguous:
+            raise ValueError('the callbacks read contiguous float64 arrays')
+        if a.ctypes.data >= 2 ** 53:   # pragma: no cover - addresses are exact in a double
+            raise ValueError('address beyond 2^53')
+    if jp.shape != (3, d.qvel.shape[0]) or js.shape != jp.shape:
+        raise ValueError('the Jacobian scratch arrays must be (3, nv)')
+    ud[:] = 0.0
+    ud[UD_TAG] = TAG
+    ud[UD_KG], ud[UD_BG], ud[UD_MASS], ud[UD_TX], ud[UD_TZ] = kg, bg, mass, tx, tz
+    ud[UD_SITE], ud[UD_BODY], ud[UD_NV], ud[UD_NCOMP] = site, body, d.qvel.shape[0], weight.shape[1]
+    for at, a in arrays.items():
+        ud[at] = a.ctypes.data
 
 
-def _compile(off: dict):
-    from llvmlite import ir
-    from numba import carray, cfunc, types
-    from numba.extending import intrinsic
+def python_callback(jp, js, weight, omega, phase, out):
+    """The passive callback in Python (for ``mujoco.set_mjcb_passive``) of an engine whose
+    arrays are these: MuJoCo's Jacobians, then :func:`passive_forces`, on the data of an
+    engine only (the tag)."""
+    def passive(m, d):
+        ud = d.userdata
+        if ud.shape[0] != UD_SIZE or ud[UD_TAG] != TAG:
+            return
+        site = int(ud[UD_SITE])
+        mujoco.mj_jacSite(m, d, jp, None, site)
+        mujoco.mj_jacSubtreeCom(m, d, js, int(ud[UD_BODY]))
+        passive_forces(ud, d.time, d.qpos, d.qvel, d.site_xpos[site], jp, js, weight, omega, phase,
+                       d.qfrc_passive, out)
+    return passive
 
-    from uam_sim.world import disturbance_at, gripper_forces
 
-    @intrinsic
-    def _f64p(typingctx, addr):
-        sig = types.CPointer(types.float64)(addr)
+# ---------------------------------------------------------------------- the compiled callback
+@intrinsic
+def _voidptr(typingctx, addr):
+    """An address (int64) as a void*."""
+    sig = types.voidptr(addr)
 
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.float64)))
-        return sig, codegen
+    def codegen(context, builder, signature, args):
+        return builder.inttoptr(args[0], ir.IntType(8).as_pointer())
+    return sig, codegen
 
-    @intrinsic
-    def _i64p(typingctx, addr):
-        sig = types.CPointer(types.int64)(addr)
 
-        def codegen(context, builder, signature, args):
-            return builder.inttoptr(args[0], context.get_value_type(types.CPointer(types.int64)))
-        return sig, codegen
+@intrinsic
+def _f64ptr(typingctx, p):
+    """A void* as a double*."""
+    sig = types.CPointer(types.float64)(p)
 
-    @intrinsic
-    def _addr(typingctx, p):
-        sig = types.int64(p)
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType().as_pointer())
+    return sig, codegen
 
-        def codegen(context, builder, signature, args):
-            return builder.ptrtoint(args[0], ir.IntType(64))
-        return sig, codegen
 
-    T, UD = off['time'], off['userdata']
-    NW = max(off.values()) + 1
-    A = UD_ARRAYS
+@intrinsic
+def _stack(typingctx, n):
+    """A buffer of ``n`` (a literal) doubles on the callback's stack, as a void*."""
+    if not isinstance(n, types.IntegerLiteral):
+        return None
+    size = n.literal_value
+
+    def codegen(context, builder, signature, args):
+        p = cgutils.alloca_once(builder, ir.DoubleType(), size=size)
+        return builder.bitcast(p, ir.IntType(8).as_pointer())
+    return types.voidptr(n), codegen
+
+
+def _library():
+    """MuJoCo's C library as the package ships it (ctypes), the one its bindings call: the
+    same version, else None."""
+    here = Path(mujoco.__file__).resolve().parent
+    for pattern in ('libmujoco.so*', 'libmujoco*.dylib', 'mujoco*.dll'):
+        for path in sorted(here.glob(pattern)):
+            lib = ctypes.CDLL(str(path))
+            lib.mj_version.restype = ctypes.c_int
+            if lib.mj_version() == mujoco.mj_version():
+                return lib
+    return None
+
+
+def _function(lib, name, restype, *argtypes):
+    f = getattr(lib, name)
+    f.restype, f.argtypes = restype, list(argtypes)
+    return f
+
+
+def _compile(lib):
+    """The cfunc, with MuJoCo's functions of ``lib`` (their addresses are constants of the
+    machine code: compiled once a process, not cached)."""
+    vp, i32 = ctypes.c_void_p, ctypes.c_int
+    state_size = _function(lib, 'mj_stateSize', i32, vp, i32)
+    get_state = _function(lib, 'mj_getState', None, vp, vp, vp, i32)
+    jac_site = _function(lib, 'mj_jacSite', None, vp, vp, vp, vp, i32)
+    jac_subtree_com = _function(lib, 'mj_jacSubtreeCom', None, vp, vp, vp, i32)
+    SIG, N = STATE_SIG, STATE_SIZE
 
     @cfunc(types.void(types.voidptr, types.voidptr), nopython=True)
-    def passive(m, dp):
-        w = carray(_i64p(_addr(dp)), (NW,))
-        ud = carray(_f64p(w[UD]), (UD_SIZE,))
+    def passive(m, d):
+        if state_size(m, SIG) != N:      # not a model of the engine (another nuserdata)
+            return
+        buf = _stack(STATE_SIZE)
+        get_state(m, d, buf, SIG)        # [time, userdata...]
+        s = carray(_f64ptr(buf), (N,))
+        ud = s[1:]
         if ud[UD_TAG] != TAG:
             return
-        t = carray(_f64p(_addr(dp)), (NW,))[T]
-        tx, tz, site, nc = int(ud[UD_TX]), int(ud[UD_TZ]), int(ud[UD_SITE]), int(ud[UD_NCOMP])
-        qpos = carray(_f64p(int(ud[A])), (tz + 1,))
-        qvel = carray(_f64p(int(ud[A + 1])), (tz + 1,))
-        qfrc = carray(_f64p(int(ud[A + 2])), (tz + 1,))
-        anchor = carray(_f64p(int(ud[A + 3])), (3, 3))
-        axis = carray(_f64p(int(ud[A + 4])), (3, 3))
-        sx = carray(_f64p(int(ud[A + 5])), (site + 1, 3))
-        body_max = int(max(ud[UD_BODY], ud[UD_BODY + 1], ud[UD_BODY + 2]))
-        sc = carray(_f64p(int(ud[A + 6])), (body_max + 1, 3))
-        out = carray(_f64p(int(ud[UD_OUT])), (12,))
-        weight = carray(_f64p(int(ud[UD_WEIGHT])), (4, nc))
-        omega = carray(_f64p(int(ud[UD_OMEGA])), (4, nc))
-        phase = carray(_f64p(int(ud[UD_PHASE])), (4, nc))
-        d = out[8:12]
-        disturbance_at(weight, omega, phase, t, d)
-        X, Y, Z = sx[site, 0], sx[site, 1], sx[site, 2]
-        xd = 0.0
-        zd = 0.0
-        for j in range(3):     # the gripper's velocity, J qd (columns axis_j x (X - anchor_j))
-            ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
-            rx, ry, rz = X - anchor[j, 0], Y - anchor[j, 1], Z - anchor[j, 2]
-            xd += (ay * rz - az * ry) * qvel[j]
-            zd += (ax * ry - ay * rx) * qvel[j]
-        fx, fz, gx, gz = gripper_forces(ud[UD_KG], ud[UD_BG], X, Z, xd, zd, qpos[tx], qpos[tz], qvel[tx],
-                                        qvel[tz], d)
-        for j in range(3):     # J^T (F_d - F_e) - (sum_i m_i J_ci)^T a_base
-            ax, ay, az = axis[j, 0], axis[j, 1], axis[j, 2]
-            rx, ry, rz = X - anchor[j, 0], Y - anchor[j, 1], Z - anchor[j, 2]
-            b = int(ud[UD_BODY + j])
-            ms = ud[UD_MSUB + j]
-            px, py, pz = sc[b, 0] - anchor[j, 0], sc[b, 1] - anchor[j, 1], sc[b, 2] - anchor[j, 2]
-            qfrc[j] += ((ay * rz - az * ry) * gx + (ax * ry - ay * rx) * gz
-                        - ms * (ay * pz - az * py) * d[2] - ms * (ax * py - ay * px) * d[3])
-        qfrc[tx] += fx
-        qfrc[tz] += fz
-        out[2], out[3] = fx, fz
-        out[4], out[5] = X, Z
-        out[6], out[7] = xd, zd
+        nv, nc, site = int(ud[UD_NV]), int(ud[UD_NCOMP]), int(ud[UD_SITE])
+        jp_p, js_p = _voidptr(int(ud[UD_JP])), _voidptr(int(ud[UD_JS]))
+        jac_site(m, d, jp_p, _voidptr(0), site)
+        jac_subtree_com(m, d, js_p, int(ud[UD_BODY]))
+
+        def arr(at, shape):
+            return carray(_f64ptr(_voidptr(int(ud[at]))), shape)
+        passive_forces(ud, s[0], arr(UD_QPOS, (nv,)), arr(UD_QVEL, (nv,)), arr(UD_SITEX, (3,)),
+                       carray(_f64ptr(jp_p), (3, nv)), carray(_f64ptr(js_p), (3, nv)),
+                       arr(UD_WEIGHT, (4, nc)), arr(UD_OMEGA, (4, nc)), arr(UD_PHASE, (4, nc)),
+                       arr(UD_QFRC, (nv,)), arr(UD_OUT, (PO_SIZE,)))
 
     return passive.ctypes
 
 
-def fill_userdata(d, *, kg, bg, tx, tz, site, bodies, subtree_mass, weight, omega, phase, out) -> None:
-    """Write the plant's parameters and table addresses into ``d.userdata`` (UD_* layout);
-    the arrays must stay alive (the plant holds them) as long as the data is stepped."""
-    ud = d.userdata
-    arrays = [getattr(d, name) for name in ARRAYS]
-    for a in [weight, omega, phase, out] + arrays:
-        if a.dtype != np.float64 or not a.flags.c_contiguous:
-            raise ValueError('the callback reads contiguous float64 arrays')
-        if a.ctypes.data >= 2 ** 53:   # pragma: no cover - addresses are exact in a double
-            raise ValueError('address beyond 2^53')
-    ud[UD_TAG] = TAG
-    ud[UD_KG], ud[UD_BG], ud[UD_TX], ud[UD_TZ], ud[UD_SITE] = kg, bg, tx, tz, site
-    ud[UD_NCOMP] = weight.shape[1]
-    ud[UD_WEIGHT], ud[UD_OMEGA], ud[UD_PHASE] = weight.ctypes.data, omega.ctypes.data, phase.ctypes.data
-    ud[UD_OUT] = out.ctypes.data
-    ud[UD_BODY:UD_BODY + 3] = bodies
-    ud[UD_MSUB:UD_MSUB + 3] = subtree_mass
-    ud[UD_ARRAYS:UD_ARRAYS + len(ARRAYS)] = [a.ctypes.data for a in arrays]
+@functools.lru_cache(maxsize=1)
+def compiled_callback():
+    """The compiled callback (a ctypes function pointer, for ``mujoco.set_mjcb_passive``),
+    compiled once a process; None where it cannot be had (MuJoCo's library not found beside
+    its bindings, numba failing): the engine then uses :func:`python_callback`."""
+    try:
+        lib = _library()
+        return _compile(lib) if lib is not None else None
+    except (OSError, AttributeError, NumbaError):
+        return None

@@ -35,52 +35,11 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from uam_control.jit import kernel
 from uam_sim import kernels as kn
-from uam_sim import mujoco_callback
 from uam_sim.engine import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, World, finite
 from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
-from uam_sim.world import D_SIZE, disturbance_at, gripper_forces
-
-#: Parameters of :func:`passive_forces`: grasp stiffness and damping, the arm's mass, the
-#: qvel indices of the target's two slides.
-PF_KG, PF_BG, PF_MASS, PF_TX, PF_TZ = 0, 1, 2, 3, 4
-PF_SIZE = 5
-#: Outputs of :func:`passive_forces`: F_e, X, Xd as in kernels.MS_* (at 2, 4, 6), then the
-#: disturbance (4,) at 8.
-PO_D = kn.MS_SIZE
-PO_SIZE = kn.MS_SIZE + 4
-
-
-@kernel
-def passive_forces(par, t, qpos, qvel, site_x, jp, js, weight, omega, phase, qfrc, out):
-    """Add the forces MJCF cannot state to ``qfrc`` (MuJoCo's qfrc_passive, nv):
-
-        grasp      F_e = k_g (X - p_o) + b_g (Xd - v_o): -F_e at the gripper, +F_e on the target
-        disturbance F_d(t) at the gripper, a_base(t) as -m a_base at the arm's centre of mass
-
-    from the gripper site's position ``site_x`` (3,) and Jacobian ``jp`` (3, nv), and the
-    Jacobian of the arm's centre of mass ``js`` (3, nv) (world x, z = rows 0, 2). Writes F_e,
-    X, Xd and the disturbance into ``out`` (PO_* layout)."""
-    d = out[PO_D:PO_D + 4]
-    disturbance_at(weight, omega, phase, t, d)
-    nv = qvel.shape[0]
-    xd = 0.0
-    zd = 0.0
-    for j in range(nv):
-        xd += jp[0, j] * qvel[j]
-        zd += jp[2, j] * qvel[j]
-    tx, tz = int(par[PF_TX]), int(par[PF_TZ])
-    X, Z = site_x[0], site_x[2]
-    fx, fz, gx, gz = gripper_forces(par[PF_KG], par[PF_BG], X, Z, xd, zd, qpos[tx], qpos[tz], qvel[tx], qvel[tz], d)
-    mx, mz = -par[PF_MASS] * d[2], -par[PF_MASS] * d[3]
-    for j in range(nv):
-        qfrc[j] += jp[0, j] * gx + jp[2, j] * gz + js[0, j] * mx + js[2, j] * mz
-    qfrc[tx] += fx
-    qfrc[tz] += fz
-    out[kn.MS_FE], out[kn.MS_FE + 1] = fx, fz
-    out[kn.MS_X], out[kn.MS_X + 1] = X, Z
-    out[kn.MS_XD], out[kn.MS_XD + 1] = xd, zd
+from uam_sim.mujoco_callback import PO_D, PO_SIZE, compiled_callback, fill_userdata, python_callback
+from uam_sim.world import D_SIZE
 
 
 class _Forces:
@@ -107,9 +66,9 @@ class MujocoEngine:
     ``model`` / ``data`` are MuJoCo's; ``mjcf`` the XML it was built from (the world's true
     parameters, q0 and anchor). The state stays the plant's (``x`` in the engine layout):
     it is written into ``data`` before every MuJoCo call and read back after a step.
-    ``callback``: 'compiled' (default, :mod:`uam_sim.mujoco_callback`; where it cannot be
-    had, the Python one) or 'python' (:func:`passive_forces` called from Python); the one in
-    use is ``self.callback``.
+    ``callback``: 'compiled' (default; where it cannot be had, the Python one) or 'python',
+    the two callers of :func:`uam_sim.mujoco_callback.passive_forces`; the one in use is
+    ``self.callback``.
     """
 
     name = 'mujoco'
@@ -125,45 +84,33 @@ class MujocoEngine:
         names = JOINTS + MOTORS + TARGET_JOINTS
         self._qadr = np.array([int(m.joint(n).qposadr[0]) for n in names])
         self._vadr = np.array([int(m.joint(n).dofadr[0]) for n in names])
+        if m.nq != m.nv or list(self._qadr) != list(self._vadr):
+            raise ValueError('the MJCF must have one-dof joints only (qpos index = dof index)')
         self._site = m.site('gripper').id
         self._link1 = m.body('link_1').id
-        par = np.zeros(PF_SIZE)
+        # the callbacks' parameters (uam_sim.mujoco_callback: userdata) and arrays
         tg = world.truth.target
-        par[PF_KG], par[PF_BG] = tg.grasp_stiffness, tg.grasp_damping
-        par[PF_MASS] = m.body_subtreemass[self._link1]
-        par[PF_TX], par[PF_TZ] = self._vadr[6], self._vadr[7]
-        self._par = par
-        self._jp = np.zeros((3, m.nv))
-        self._js = np.zeros((3, m.nv))
-        self._jd = np.zeros((3, m.nv))
+        self._par = {'kg': tg.grasp_stiffness, 'bg': tg.grasp_damping,
+                     'mass': float(m.body_subtreemass[self._link1]), 'tx': int(self._vadr[6]),
+                     'tz': int(self._vadr[7]), 'site': self._site, 'body': self._link1}
+        self._tables = tuple(np.ascontiguousarray(a, dtype=float)
+                             for a in (world.dist.weight, world.dist._omega, world.dist.phase))
         self._po = np.zeros(PO_SIZE)
-        self._w = tuple(np.ascontiguousarray(a, dtype=float)
-                        for a in (world.dist.weight, world.dist._omega, world.dist.phase))
-        cb = mujoco_callback.callback(self.data) if callback == 'compiled' else None
+        self._cjp = np.zeros((3, m.nv))
+        self._cjs = np.zeros((3, m.nv))
+        # Xdd = J qacc + Jdot qvel, after a forward pass
+        self._jp = np.zeros((3, m.nv))
+        self._jd = np.zeros((3, m.nv))
+        cb = compiled_callback() if callback == 'compiled' else None
         self.callback = 'compiled' if cb is not None else 'python'
-        self._cb = cb if cb is not None else self._passive
+        self._cb = cb if cb is not None else python_callback(self._cjp, self._cjs, *self._tables, self._po)
         self.reset()
         self._prime()
 
     def _fill(self, d) -> None:
-        """The parameters the callbacks read from ``d.userdata``."""
-        m = self.model
-        bodies = [int(m.jnt_bodyid[m.joint(n).id]) for n in JOINTS]
-        mujoco_callback.fill_userdata(d, kg=self._par[PF_KG], bg=self._par[PF_BG], tx=self._par[PF_TX],
-                                      tz=self._par[PF_TZ], site=self._site, bodies=bodies,
-                                      subtree_mass=m.body_subtreemass[bodies], weight=self._w[0],
-                                      omega=self._w[1], phase=self._w[2], out=self._po)
-
-    def _passive(self, m, d) -> None:
-        """The Python callback: MuJoCo's Jacobians of the gripper site and of the arm's centre
-        of mass, then :func:`passive_forces`; only on the data of an engine (the tag)."""
-        if d.userdata[mujoco_callback.UD_TAG] != mujoco_callback.TAG:
-            return
-        mujoco.mj_jacSite(m, d, self._jp, None, self._site)
-        mujoco.mj_jacSubtreeCom(m, d, self._js, self._link1)
-        w, om, ph = self._w
-        passive_forces(self._par, d.time, d.qpos, d.qvel, d.site_xpos[self._site], self._jp, self._js,
-                       w, om, ph, d.qfrc_passive, self._po)
+        """The parameters and arrays the callbacks read from ``d.userdata``."""
+        w, om, ph = self._tables
+        fill_userdata(d, **self._par, weight=w, omega=om, phase=ph, out=self._po, jp=self._cjp, js=self._cjs)
 
     def _prime(self) -> None:
         """One MuJoCo step on a scratch copy of the data: the callback's kernel loads (or
