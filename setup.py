@@ -37,7 +37,7 @@ NODES = {
 # Command-line tools (on PATH after pip install; in lib/uam_impedance under colcon).
 TOOLS = {
     'uam-case': 'uam_control.tools.launcher:main',
-    'uam-replay': 'uam_control.tools.replay:main',
+    'uam-replay': 'uam_control.ros.replay:main',
     'uam-analyze': 'uam_control.tools.analyze:main',
     'uam-study': 'uam_sim.study.cli:main',
 }
@@ -63,6 +63,8 @@ EXTRAS_REQUIRE = {
         # stray joined (an open finding, docs/decisions.md section 23), and only then
         'pytest-rerunfailures>=14',
         'hypothesis>=6.0',
+        # test_layers: the layer contracts of .importlinter (docs/decisions.md)
+        'import-linter>=2.0',
         'rosbags>=0.9',
         # Only for test_packaging's colcon build check; pure Python, ~7 s.
         'colcon-common-extensions>=0.3',

@@ -167,7 +167,7 @@ def test_replayed_session_recorded_again_is_the_same(recorded, procs, tmp_path):
     procs.start('recorder', [sys.executable, '-m', 'uam_control.ros.recorder']
                 + recorder_arguments(again, session=original.session, topics=topics))
     procs.wait_for_output('recorder', 'recording to', STARTUP)
-    procs.start('replay', [sys.executable, '-m', 'uam_control.tools.replay', str(path), '--live',
+    procs.start('replay', [sys.executable, '-m', 'uam_control.ros.replay', str(path), '--live',
                            '--topics', *topics, '--wait-for-subscribers', '60', '--delay', '1'])
     assert procs.wait('replay', STARTUP + 30) == 0, procs.describe()
     procs.procs['recorder'].send_signal(signal.SIGINT)

@@ -108,7 +108,7 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
                                 '-p', 'startup_timeout:=4.0'])
     for name, extra in (('replay', []), ('replay_live', ['--live'])):
         # (at a tenth of the speed: 3 s, long enough for the nodes' graph look once a second)
-        procs.start(name, [sys.executable, '-m', 'uam_control.tools.replay', str(recording),
+        procs.start(name, [sys.executable, '-m', 'uam_control.ros.replay', str(recording),
                            '--quiet', '--rate', '0.1', *extra])
     procs.start('param', INTRUDER + ['param', '/controller', 'controller.fontsm_dob.k', '1.0',
                                      'use_sim_time', 'false'])

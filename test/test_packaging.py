@@ -45,7 +45,7 @@ NODES = {
 }
 TOOLS = {
     'uam-case': 'uam_control.tools.launcher',
-    'uam-replay': 'uam_control.tools.replay',
+    'uam-replay': 'uam_control.ros.replay',
     'uam-analyze': 'uam_control.tools.analyze',
 }
 # A node must strip ROS arguments before argparse sees them.

@@ -82,7 +82,7 @@ def recorder_argv(output, **kw):
 
 
 def replay_argv(*args):
-    return [sys.executable, '-m', 'uam_control.tools.replay', *map(str, args)]
+    return [sys.executable, '-m', 'uam_control.ros.replay', *map(str, args)]
 
 
 def by_topic(path):
@@ -189,7 +189,7 @@ def test_replay_of_a_cut_short_file_says_so_and_replays_what_is_there(procs, tmp
 
 @pytest.mark.cli
 def test_replay_rejects_bad_arguments_and_files(tmp_path, capsys):
-    from uam_control.tools.replay import main
+    from uam_control.ros.replay import main
     assert main(['--rate', '0', 'x.mcap']) == 2
     assert main(['--namespace', 'no spaces', 'x.mcap']) == 2
     assert main(['--namespace', '/', 'x.mcap']) == 2
@@ -204,7 +204,7 @@ def test_replay_rejects_bad_arguments_and_files(tmp_path, capsys):
 
 @pytest.mark.unit
 def test_replay_names_are_under_its_namespace_unless_live():
-    from uam_control.tools.replay import build_parser, out_name
+    from uam_control.ros.replay import build_parser, out_name
     p = build_parser()
     assert out_name('/effort_command', p.parse_args(['f.mcap'])) == '/replay/effort_command'
     assert out_name('/clock', p.parse_args(['f.mcap', '--namespace', '/old/'])) == '/old/clock'
@@ -213,7 +213,7 @@ def test_replay_names_are_under_its_namespace_unless_live():
 
 def test_replay_qos_follows_the_recorded_offers():
     from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-    from uam_control.tools.replay import replay_qos
+    from uam_control.ros.replay import replay_qos
     latched = mcap_io.qos_profile(history='unknown', depth=0, durability='transient_local')
     best = mcap_io.qos_profile(reliability='best_effort', depth=5)
     q = replay_qos([latched, latched], 1000)

@@ -19,6 +19,9 @@ from typing import Any, Mapping
 
 # ----------------------------------------------------------------------------- topics
 
+#: The environment variable Fast DDS reads its XML profiles from (a run's partition profile).
+FASTDDS_PROFILES_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+
 #: key -> (topic name, message type, QoS key of :data:`QOS`, publisher)
 TOPIC_TABLE = {
     'clock': ('/clock', 'rosgraph_msgs/msg/Clock', 'stream', 'plant'),

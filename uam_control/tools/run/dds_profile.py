@@ -20,9 +20,8 @@ import secrets
 from pathlib import Path
 from typing import MutableMapping, Sequence
 
-from uam_control.ros.interface import STACK_TOPIC_NAMES, run_partition
+from uam_control.ros.interface import FASTDDS_PROFILES_VARIABLE, STACK_TOPIC_NAMES, run_partition
 
-FASTDDS_PROFILES_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 #: The run token of this launcher process (its partition's name).
 RUN_TOKEN = secrets.token_hex(8)
 

@@ -23,7 +23,7 @@ from typing import Mapping, Sequence
 from uam_control.ros.interface import EXIT_ABORTED, read_end_record
 from uam_control.tools.run import RunError
 from uam_control.tools.run.options import RunPlan
-from uam_control.tools.run.progress import PlantMonitor, ProgressLine
+from uam_control.tools.run.progress import ProgressLine
 from uam_control.tools.run.session import blame, describe_exit, end_record_path, last_error
 
 
@@ -190,7 +190,7 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
         # second saved), and none publishes a tick before the recorder records every topic
         # of it (wait_for_recorder; the latched /plan and /run_status reach it late anyway).
         rec = popen('recorder', recorder)
-        monitor = PlantMonitor(env) if opts.progress else None
+        monitor = _monitor(env) if opts.progress else None
         for n, argv in nodes.items():
             procs[n] = popen(n, argv)
         if not wait_for_record(rec, end_record_path(log_dir, 'recorder'), 'recording',
@@ -253,3 +253,15 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
         raise RunError(f'{label}: the recorder {describe_exit(rec.returncode)}'
                        + (f': {detail}' if detail else '') + f'\n  logs: {log_dir}', 'recorder')
     return exit_codes
+
+
+def _monitor(env):
+    """The /plant_status monitor, or None where rclpy cannot be loaded (the run goes on without
+    progress). Imported here, not at the top: a run without progress (``--quiet``) never loads
+    rclpy into the launcher."""
+    try:
+        from uam_control.ros.monitor import PlantMonitor
+    except ImportError as exc:
+        print(f'uam-case: no progress display ({exc})', file=sys.stderr)
+        return None
+    return PlantMonitor(env)

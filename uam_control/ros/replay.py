@@ -56,7 +56,7 @@ CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='uam-replay', description=__doc__.splitlines()[0],
-                                epilog='See the module uam_control.tools.replay for details.')
+                                epilog='See the module uam_control.ros.replay for details.')
     p.add_argument('file', help='the .mcap recording')
     p.add_argument('--rate', type=float, default=1.0,
                    help='speed factor: recorded time deltas are divided by it (default 1)')
