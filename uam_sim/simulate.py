@@ -8,10 +8,12 @@ One tick k (t_k = k dt), in the same order as the node stack in lockstep mode:
    tau_k;
 4. the plant applies delta(tau_k) over [t_k, t_k+1).
 
-:func:`simulate` runs the built-in plant's loop as one compiled kernel; :func:`simulate_ticks`
-runs the same loop tick by tick in Python over the objects' APIs (the plant's
-measure/actuate/advance, the observer's and the controller's step), for a plant the kernel
-cannot call: ``engine='mujoco'`` (:class:`uam_sim.mujoco_plant.MujocoPlant`).
+:func:`simulate` runs the built-in plant's loop as one compiled kernel
+(:func:`uam_sim.kernels.closed_loop`); :func:`simulate_ticks` runs the same ticks from Python for
+a plant the kernel cannot call (``engine='mujoco'``): the plant's measure/actuate/advance, and
+the robot side of each tick through the same compiled :func:`uam_sim.kernels.robot_tick` and
+:func:`~uam_sim.kernels.record_tick` as the compiled loop. The controller's step enters both as
+a first-class function (docs/decisions.md §26).
 """
 from __future__ import annotations
 
