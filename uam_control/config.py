@@ -19,6 +19,7 @@ import dataclasses
 import functools
 import math
 import os
+import sys
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -424,10 +425,13 @@ def config_dir() -> Path:
     here = Path(__file__).resolve().parent.parent / "config"
     if (here / "uam.yaml").is_file():
         return here
-    import sys
-    cand = Path(sys.prefix) / "share" / "uam_impedance" / "config"
-    if (cand / "uam.yaml").is_file():
-        return cand
+    # the prefix this package is installed in (.../lib/python3.X/site-packages/uam_control), then
+    # the running interpreter's (a venv that sees the package through a .pth file)
+    parents = Path(__file__).resolve().parents
+    for prefix in ((parents[4],) if len(parents) > 4 else ()) + (Path(sys.prefix),):
+        cand = prefix / "share" / "uam_impedance" / "config"
+        if (cand / "uam.yaml").is_file():
+            return cand
     try:  # a colcon install
         from ament_index_python.packages import get_package_share_directory
         cand = Path(get_package_share_directory("uam_impedance")) / "config"
