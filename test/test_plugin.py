@@ -127,7 +127,7 @@ def test_uam_case_lockstep_equals_simulate_and_realtime_runs(plugin_py, ros_env,
                                       '--out', str(out), *extra], env=env)
         assert procs.wait(name, RUN_TIMEOUT) == 0, procs.describe([name])
         # (the table names it by name, not label: metrics.CONTROLLER_LABELS is hard-coded)
-        assert '| admittance |' in procs.stdout(name)
+        assert '| Admittance |' in procs.stdout(name)
     got = _script(plugin_py, f'''
         import json, numpy as np
         from uam_control.config import load_config
@@ -191,7 +191,7 @@ def test_controller_node_console_script_takes_the_plugin(plugin_py, ros_env, tmp
 
 def test_uam_study_with_the_plugin_and_its_tuning(plugin_py, ros_env, tmp_path):
     """uam-study on a tiny spec with the plugin, then with a tune section of budget 2."""
-    from uam_sim import study_report
+    from uam_sim.study import report as study_report
     base = {'name': 'tiny', 'cases': ['case2'], 'controllers': ['admittance', 'pd_leso'],
             'seeds': [0], 'duration': 0.2, 'scenarios': [{'name': 'nominal'}]}
     spec = tmp_path / 'tiny.yaml'
@@ -206,11 +206,14 @@ def test_uam_study_with_the_plugin_and_its_tuning(plugin_py, ros_env, tmp_path):
         'budget': 2, 'seeds': [1000], 'max_effort': 1.0e9, 'max_saturation': 1.0}}))
     out = tmp_path / 'tuned'
     r = _run(plugin_py, [BIN / 'uam-study', spec, '--out', out, '--scheduler', 'serial'], ros_env, 300)
-    if r.returncode != 0 and "'admittance'" in r.stderr and 'study_tune' in r.stderr:
-        pytest.skip("uam-study's tuning refuses the plugin: uam_sim/study_tune.py parse_tune reads the "
-                    "hard-coded SPACES[c] instead of the registry's ControllerSpec.tuning (to be fixed there)")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert 'controller.admittance' in (out / 'profile_tuned.yaml').read_text()
+    prof = yaml.safe_load((out / 'profile_tuned.yaml').read_text())
+    tuned = prof['/**']['ros__parameters']['controller']['admittance']
+    # the tuned gains are the plugin's declared tuning keys, every joint the same value
+    for key in ('kp', 'kd', 'ik_gain'):
+        v = tuned[key]
+        vals = v if isinstance(v, list) else [v]
+        assert len(set(vals)) == 1 and vals[0] > 0, (key, v)
 
 
 def test_uam_analyze_of_a_plugin_recording(plugin_py, ros_env, tmp_path, procs):

@@ -72,15 +72,24 @@ def _verdict(res: list[dict], duration_of, lim: dict) -> tuple[float, str, dict]
     return J, "", info
 
 
+def _setting(key: str, v: float, before: dict):
+    """The config value of a tuned scalar ``v``: every element of an array parameter (x and z
+    alike, or each joint of a plugin's per-joint gain), or the scalar itself."""
+    old = before.get(key)
+    return [v] * len(old) if isinstance(old, (list, tuple)) else v
+
+
 def tune(st: Study, cache, executor, out: Path, *, quiet: bool = False) -> dict:
     """Run the tuning of ``st.tune`` through the engine; write ``out/profile_tuned.yaml``."""
     t = st.tune
     base = {s.name: s for s in st.scenarios}
+    # the study profile's own gains: the shape a tuned value takes, and the report's "before"
+    before = flatten(to_dict(load_profile(st.profile, {})))
     plan = []   # (controller, index, gains, [runs])
     all_runs = []
     for ctrl in st.controllers:
         for i, gains in enumerate(candidates(t["spaces"][ctrl], t["budget"])):
-            over = {k: [v, v] for k, v in gains.items()}
+            over = {k: _setting(k, v, before) for k, v in gains.items()}
             runs = []
             for sname in t["scenarios"]:
                 sc = base[sname]
@@ -105,8 +114,6 @@ def tune(st: Study, cache, executor, out: Path, *, quiet: bool = False) -> dict:
             res.append(x)
         J, why, info = _verdict(res, duration_of, t)
         per[ctrl].append({**info, "index": i, "gains": gains, "objective_m": J, "rejected": why})
-    # the study profile's own gains, for the report (not a candidate: the budget is the same)
-    before = flatten(to_dict(load_profile(st.profile, {})))
     best = {}
     for ctrl, pts in per.items():
         feas = [p for p in pts if math.isfinite(p["objective_m"])]
@@ -132,7 +139,7 @@ def write_profile(path: Path, st, t: dict, best: dict, per: dict, before: dict) 
     for c, b in best.items():
         if b is not None:
             for k, v in b["gains"].items():
-                ctrl_keys[k] = [v, v]
+                ctrl_keys[k] = _setting(k, v, before)
     lines = [
         "# Gain profile written by uam-study (uam_sim/study_tune.py); do not edit by hand.",
         f"# Study spec {st.source}, base profile {Path(st.profile).name}.",
