@@ -16,6 +16,7 @@ import re
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -302,3 +303,41 @@ def test_failed_node_names_the_culprit_not_the_relays():
     assert failed_node(rec) == ('controller', 'run aborted: failed plant: ...')
     assert failed_node(None) == (None, '')
     assert failed_node({'exit_code': 0, 'nodes': []}) == (None, '')
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('bad, message', [
+    ({'case': 'case9'}, "case = 'case9': must be one of case1, case2"),
+    ({'mode': 'fast'}, "mode = 'fast': must be one of lockstep, realtime"),
+    ({'processes': 'threads'}, "processes = 'threads': must be one of separate, composed"),
+    ({'engine': 'ode'}, "engine = 'ode': must be one of builtin, mujoco"),
+    ({'interface': 'ros2_control'}, 'interface = ros2_control needs mode = realtime'),
+    ({'profile': 'nosuch'}, "profile = 'nosuch': must be one of"),
+    ({'lockstep_timeout': 0}, 'lockstep_timeout = 0: must be a number > 0 (s)'),
+    ({'startup_timeout': float('nan')}, 'startup_timeout = nan: must be a number > 0 (s)'),
+    ({'duration': -1.0}, 'duration = -1.0: must be a number > 0 (s)'),
+    ({'domain_id': 233}, 'domain_id = 233: must be an integer in 0..232'),
+    ({'domain_id': 5.0}, 'domain_id = 5.0: must be an integer in 0..232'),
+])
+def test_run_options_refuse_a_bad_option_in_one_line(tmp_path, bad, message):
+    """run_case's options are checked once, when its RunOptions is built: a ConfigError of
+    one line naming the option, before anything is written."""
+    import dataclasses
+
+    from uam_control.config import ConfigError
+    from uam_control.tools.launcher import RunOptions
+    out = tmp_path / 'out'
+    kw = dict(case='case2', controller='fontsm', out=out) | bad
+    with pytest.raises(ConfigError) as err:
+        RunOptions(**kw)
+    assert message in str(err.value) and '\n' not in str(err.value)
+    assert not out.exists()
+    good = RunOptions(case='case2', controller='fontsm', out=str(out), params_files=['a.yaml'],
+                      domain_id=7, env={'A': '1'})
+    assert good.out == out and good.params_files == ((Path.cwd() / 'a.yaml').resolve(),)
+    assert good.run_dir == out.resolve() / 'case2_fontsm' and good.main_process == 'plant'
+    assert good.label == 'case2/fontsm (lockstep, separate)'
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        good.case = 'case1'
+    with pytest.raises(TypeError):
+        good.env['A'] = '2'        # a read-only copy
