@@ -277,7 +277,15 @@ def test_killed_recorder_fails_the_run_and_leaves_an_analysable_file(procs, tmp_
     procs.start('uam-case', LAUNCHER + ['--case', 'case1', '--controller', 'fontsm',
                                         '--duration', '3', '--no-plots', '--out', str(out)])
     pid = _wait_running(procs, run, 'recorder')
-    time.sleep(1.2)   # more than the recorder's flush period: some chunks are on disk
+    # until more than 100 ticks are on disk (chunks the recorder flushed): judged on the file,
+    # not on a wall-clock sleep, which a loaded machine's slower lockstep run would not fill
+    deadline = time.monotonic() + RUN_TIMEOUT
+    while time.monotonic() < deadline:
+        if (run / 'session.mcap').is_file() and \
+                mcap_io.scan(run / 'session.mcap').message_counts.get('/joint_states', 0) > 100:
+            break
+        assert procs.procs['uam-case'].poll() is None, procs.describe()
+        time.sleep(0.1)
     os.kill(pid, signal.SIGKILL)
     t0 = time.monotonic()
     assert procs.wait('uam-case', 60) == 1
