@@ -5,7 +5,8 @@
 1. the same torque sequence on both plants over 2 s (disturbances on): the largest
    difference of q, qdot, theta, thetadot, F_e, Xdd;
 2. closed-loop case 2 (5 s) for the three controllers on both plants: metrics side by side;
-3. the speed of the plant objects in-process (measure + step per tick, ticks/s, x real time)
+3. the speed of the plant objects in-process (measure + step per tick, ticks/s, x real time;
+   MuJoCo with the compiled and with the Python callback)
    and of the whole in-process loop;
 4. the plant node in lockstep and in real time (uam-case, composed and separate processes,
    recorded) on both engines: x real time and, in real time, on time and within 1 ms.
@@ -87,24 +88,28 @@ def plant_speed(cfg, seconds=5.0, repeats=3) -> dict:
     q0 = case_plan(cfg, 'case2').q_start
     n = int(round(seconds / cfg.simulation.dt))
     out = {}
-    for engine in ('builtin', 'mujoco'):
+    # the MuJoCo engine with either caller of its passive forces (uam_sim.mujoco_callback)
+    for engine, label, options in (('builtin', 'builtin', {}), ('mujoco', 'mujoco', {}),
+                                   ('mujoco', 'mujoco (Python callback)', {'callback': 'python'})):
         best = np.inf
         for _ in range(repeats):
-            p = make_plant(cfg, q0, engine)
+            p = make_plant(cfg, q0, engine, **options)
             tau = _torques(p, n, cfg.simulation.dt)
             t0 = time.perf_counter()
             for k in range(n):
                 p.measure()
                 p.step(tau[k])
             best = min(best, time.perf_counter() - t0)
-        out[engine] = {'us_per_tick': 1e6 * best / n, 'ticks_per_s': n / best,
-                       'x_real_time': n * cfg.simulation.dt / best}
+        out[label] = {'us_per_tick': 1e6 * best / n, 'ticks_per_s': n / best,
+                      'x_real_time': n * cfg.simulation.dt / best}
+        if options:
+            continue
         t0 = time.perf_counter()
         if engine == 'builtin':
             simulate(cfg, case='case2', controller='fontsm_dob')
         else:
             simulate_ticks(cfg, case='case2', controller='fontsm_dob', engine='mujoco')
-        out[engine]['closed_loop_case2_wall_s'] = time.perf_counter() - t0
+        out[label]['closed_loop_case2_wall_s'] = time.perf_counter() - t0
     t0 = time.perf_counter()
     simulate_ticks(cfg, case='case2', controller='fontsm_dob')
     out['builtin']['python_loop_case2_wall_s'] = time.perf_counter() - t0
@@ -143,6 +148,10 @@ def node_runs(duration: float, quick: bool) -> list:
     return rows
 
 
+def _f(v) -> str:
+    return '-' if v is None else f'{v:.2f}'
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     p.add_argument('--quick', action='store_true', help='fewer repeats, composed node runs only')
@@ -178,7 +187,7 @@ def main(argv=None) -> int:
     print('| engine | us/tick | ticks/s | x real time | closed loop case 2 (s) |\n|---|---:|---:|---:|---:|')
     for eng, v in sp.items():
         print(f"| {eng} | {v['us_per_tick']:.1f} | {v['ticks_per_s']:.0f} | {v['x_real_time']:.1f} | "
-              f"{v['closed_loop_case2_wall_s']:.2f} |")
+              f"{_f(v.get('closed_loop_case2_wall_s'))} |")
     print(f"(built-in plant in the same Python loop: {sp['builtin']['python_loop_case2_wall_s']:.2f} s)")
 
     if not args.no_ros:
