@@ -22,7 +22,7 @@ from uam_control.kernels import (ALG_FONTSM_DOB, IN_PHIHAT, IN_S, IN_U, IN_XR, O
                                  solve_spd3)
 from uam_sim.world import disturbance_at, disturbance_stages, gripper_forces
 
-#: Plant parameter vector (see :meth:`uam_sim.plant.Plant.parameter_vector`).
+#: Plant parameter vector (see :func:`uam_sim.engine.parameter_vector`).
 PP_K, PP_DC, PP_JM, PP_DM, PP_DQ, PP_TAUMAX = 0, 3, 6, 9, 12, 15
 PP_ME, PP_KE, PP_BE, PP_KG, PP_BG, PP_ANCHOR, PP_G, PP_DT, PP_SUB = 18, 19, 20, 21, 22, 23, 25, 27, 28
 PP_DELAY, PP_KAPPA = 29, 30            # actuation: delay (ticks), torque-constant factors 1 + e_j
