@@ -492,7 +492,9 @@ class RecordedMessage:
 
 @dataclass
 class DamagedChunk:
-    """A chunk that fails its checks (see :class:`RecordingReader`): its messages are lost."""
+    """A chunk that fails its checks (see :class:`RecordingReader`): its messages are lost.
+    Also (``kind='region'``) bytes of a file without a usable index that were passed over
+    unread: whatever chunks they held are lost, which topics is not known."""
     offset: int                        # byte offset of the chunk record
     length: int                        # bytes of the record
     error: str                         # what failed
@@ -502,11 +504,13 @@ class DamagedChunk:
     #: topic -> messages it held, from its message indexes (records of their own, after the
     #: chunk); None for a topic whose index is unreadable too
     messages: dict[str, int | None] = field(default_factory=dict)
+    kind: str = 'chunk'
 
     def describe(self, chunks: int | None = None) -> str:
         which = f'chunk {self.index + 1}' + (f' of {chunks}' if chunks else '') \
             if self.index is not None else 'a chunk'
-        held = ', '.join(f'{t} {"?" if n is None else n}' for t, n in sorted(self.messages.items()))
+        held = ', '.join(f'{t} {"?" if n is None else n}'
+                         for t, n in sorted(self.messages.items()))
         return (f'{which} (bytes {self.offset}-{self.offset + self.length}) {self.error}: its '
                 f'messages are lost ({held or "which topics it held is not known"})')
 
@@ -530,6 +534,7 @@ class RecordingInfo:
     #: every check the file failed, one sentence each (empty: none failed)
     damage: list[str] = field(default_factory=list)
     damaged_chunks: list[DamagedChunk] = field(default_factory=list)
+    lost_regions: list[DamagedChunk] = field(default_factory=list)   # (kind 'region')
     chunks: int = 0                         # chunks read whole
     #: what was checked: 'summary_crc', 'data_crc', 'metadata_crc' -> 'ok', 'failed' or
     #: 'absent' (a file written without it), 'chunk_crcs' -> 'ok' or 'failed'
@@ -688,6 +693,7 @@ class RecordingReader:
         self.error: str | None = None
         self.damage: list[str] = []
         self.damaged_chunks: list[DamagedChunk] = []
+        self.lost_regions: list[DamagedChunk] = []
         self.chunks = 0
         self.checks: dict[str, str] = {}
         self.summary: Summary | None = None
@@ -758,7 +764,7 @@ class RecordingReader:
                     summary.chunk_indexes.append(rec)
                 elif isinstance(rec, MetadataIndex):
                     summary.metadata_indexes.append(rec)
-        except Exception as exc:  # noqa: BLE001 - a summary that passed its CRC yet does not parse
+        except Exception as exc:  # noqa: BLE001 - passed its CRC, yet does not parse
             self.damage.append(f'the summary does not parse ({_why(exc)}): its indexes are '
                                f'not used')
             return None
@@ -788,13 +794,20 @@ class RecordingReader:
         # with a summary, every record of the data section starts where an index says
         chunk_at: dict[int, tuple[int, ChunkIndex]] = {}
         meta_at: dict[int, MetadataIndex] = {}
+        kind_at: dict[int, int] = {}              # offset -> the opcode an index says is there
         starts: list[int] = []
         if summary is not None:
-            chunk_at = {ci.chunk_start_offset: (i, ci) for i, ci in enumerate(summary.chunk_indexes)}
+            chunk_at = {ci.chunk_start_offset: (i, ci)
+                        for i, ci in enumerate(summary.chunk_indexes)}
             meta_at = {mi.offset: mi for mi in summary.metadata_indexes}
-            starts = sorted({*chunk_at, *meta_at, data_end, *(
-                o for ci in summary.chunk_indexes for o in ci.message_index_offsets.values())})
+            kind_at = {data_end: Opcode.DATA_END, **{o: Opcode.METADATA for o in meta_at}, **{
+                o: Opcode.MESSAGE_INDEX for ci in summary.chunk_indexes
+                for o in ci.message_index_offsets.values()}}
+            starts = sorted({*chunk_at, *kind_at})
         n_chunks = len(chunk_at) or None
+        #: a file with chunks has its messages, channels and schemas in them: one of those
+        #: records outside a chunk is a damaged record (another's opcode flipped)
+        chunked = bool(chunk_at)
         channels: dict[int, Channel] = {}
         schemas: dict[int, Schema] = {}
         metadata: dict[str, dict[str, str]] = {}
@@ -814,6 +827,16 @@ class RecordingReader:
                 if self.on_damage is not None:
                     self.on_damage(pending)
                 pending = None
+
+        def skipped(start: int, stop: int, why: str) -> None:
+            """Bytes passed over unread: without an index they may have held chunks, whose
+            loss is told (on_damage) as a region of unknown content."""
+            self.damage.append(why)
+            if summary is None:
+                region = DamagedChunk(start, stop - start, why, kind='region')
+                self.lost_regions.append(region)
+                if self.on_damage is not None:
+                    self.on_damage(region)
 
         def define(cid: int) -> Iterator[Any]:
             """The summary's Schema and Channel of a message whose chunk defining them
@@ -856,21 +879,33 @@ class RecordingReader:
                                   if op is not None else f'EndOfFile: a record header is cut at '
                                                          f'byte {o} ({size} bytes)')
                     break
-                flush()
+                if op == Opcode.MESSAGE_INDEX:
+                    if pending is not None and summary is None:
+                        pending.messages.setdefault('<unreadable index>', None)
+                else:
+                    flush()     # (a lost chunk's further message indexes still count)
                 located = True
                 if nxt is None:
-                    self.damage.append(f'bytes {o}-{limit} of the data section do not parse '
-                                       f'(a record length is damaged) and no index says where '
-                                       f'the next record starts: they are not read')
+                    skipped(o, limit, f'bytes {o}-{limit} of the data section do not parse '
+                                      f'(a record length is damaged) and no index says where '
+                                      f'the next record starts: they are not read')
                     break
                 self.damage.append(f'bytes {o}-{nxt} of the data section do not parse (a '
-                                   f'damaged record); read on at byte {nxt}, which an index names')
+                                   f'damaged record); read on at byte {nxt}, which an index '
+                                   f'names')
                 o = nxt
                 continue
             body = buf[o + 9:end]
+            if o in kind_at and op != kind_at[o]:
+                self.damage.append(f'byte {o}: the record where an index names a '
+                                   f'{_RECORD_NAMES[kind_at[o]]} is damaged (opcode 0x{op:02x}); '
+                                   f'read as one')
+                located = True
+                op = kind_at[o]
             if op != Opcode.MESSAGE_INDEX:
                 flush()
             if op == Opcode.CHUNK:
+                chunked = True
                 i, ci = expected if expected is not None else (None, None)
                 got, error, note = self._open_chunk(body, ci)
                 if note:
@@ -883,6 +918,9 @@ class RecordingReader:
                     pending = DamagedChunk(o, end - o, error, i,
                                            ci.message_start_time if ci else None,
                                            ci.message_end_time if ci else None)
+                    # the index names the topics it held; their message indexes, the counts
+                    pending.messages = {topic(cid): None for cid in
+                                        (ci.message_index_offsets if ci else ())}
                     self.damaged_chunks.append(pending)
                     last = None
                     o = end
@@ -904,11 +942,11 @@ class RecordingReader:
                 rec = self._read_record(op, body, length)
             except Exception as exc:  # noqa: BLE001 - any record that does not parse
                 what = _RECORD_NAMES.get(op, f'record of opcode 0x{op:02x}')
-                if op == Opcode.MESSAGE_INDEX and pending is not None:
-                    pending.messages['<unreadable index>'] = None
+                if op == Opcode.MESSAGE_INDEX and pending is not None and summary is None:
+                    pending.messages.setdefault('<unreadable index>', None)
                 elif op == Opcode.METADATA and o in meta_at:
                     what = f'metadata record {meta_at[o].name}'
-                self.damage.append(f'the {what} at byte {o} does not parse ({_why(exc)})')
+                skipped(o, end, f'the {what} at byte {o} does not parse ({_why(exc)})')
                 located = True
                 o = end
                 continue
@@ -929,7 +967,13 @@ class RecordingReader:
                     located = True
                 metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Header) and o != len(MAGIC):
-                self.damage.append(f'a second header at byte {o} (a damaged record)')
+                skipped(o, end, f'a second header at byte {o} (a damaged record)')
+                located = True
+                o = end
+                continue
+            elif isinstance(rec, (Channel, Schema, Message)) and chunked:
+                skipped(o, end, f'byte {o}: a {type(rec).__name__.lower()} record outside any '
+                                f'chunk of a chunked file (a damaged record)')
                 located = True
                 o = end
                 continue
@@ -940,8 +984,8 @@ class RecordingReader:
             elif isinstance(rec, Message):
                 yield from define(rec.channel_id)
             elif rec is None:
-                self.damage.append(f'byte {o}: a record of unknown kind (opcode 0x{op:02x}) '
-                                   f'in the data section')
+                skipped(o, end, f'byte {o}: a record of unknown kind (opcode 0x{op:02x}) '
+                                f'in the data section')
                 located = True
                 o = end
                 continue
@@ -990,7 +1034,7 @@ class RecordingReader:
         """The data section against the CRC in its DataEnd record."""
         if rec.data_section_crc == 0:
             self.checks['data_crc'] = 'absent'
-        elif zlib.crc32(buf[:data_end]) == rec.data_section_crc:
+        elif _crc32(buf, 0, data_end) == rec.data_section_crc:
             self.checks['data_crc'] = 'ok'
         else:
             self.checks['data_crc'] = 'failed'
@@ -1060,7 +1104,8 @@ class RecordingReader:
                 compression, size = own.compression, own.uncompressed_size
                 used = 40 + len(own.compression.encode()) + len(own.data)
                 if used != len(body):
-                    return [], f'does not parse (its fields take {used} of {len(body)} bytes)', None
+                    return [], (f'does not parse (its fields take {used} of {len(body)} '
+                                f'bytes)'), None
         except Exception as exc:  # noqa: BLE001 - a header that does not parse
             if ci is None:
                 return [], f'does not parse ({_why(exc)})', None
@@ -1102,6 +1147,14 @@ class RecordingReader:
                 in_summary = True
 
 
+def _crc32(buf, start: int, stop: int, step: int = 1 << 20) -> int:
+    """CRC-32 of ``buf[start:stop]``, a MiB at a time (not the whole section copied)."""
+    crc = 0
+    for i in range(start, stop, step):
+        crc = zlib.crc32(buf[i:min(i + step, stop)], crc)
+    return crc
+
+
 def _why(exc: BaseException) -> str:
     return f'{type(exc).__name__}: {exc}'.rstrip(': ')
 
@@ -1112,7 +1165,7 @@ def scan(path: str | os.PathLike, on_message=None, on_damage=None) -> RecordingI
     ``on_message(channel, schema, message)``, if given, is called for every message record
     (with its Channel and Schema records; schema None if it was not read) as it is read:
     one pass over the file for tools that also want the messages (``uam-analyze``).
-    ``on_damage(DamagedChunk)``, if given, for every chunk lost, in file order.
+    ``on_damage(DamagedChunk)``, if given, for every chunk (or region) lost, in file order.
     """
     reader = RecordingReader(path)
     reader.on_damage = on_damage
@@ -1147,6 +1200,7 @@ def scan(path: str | os.PathLike, on_message=None, on_damage=None) -> RecordingI
     info.error = reader.error
     info.damage = list(reader.damage)
     info.damaged_chunks = list(reader.damaged_chunks)
+    info.lost_regions = list(reader.lost_regions)
     info.chunks = reader.chunks
     info.checks = dict(reader.checks)
     return info
