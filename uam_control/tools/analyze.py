@@ -227,7 +227,7 @@ class _Collector:
         """A chunk lost (mcap_io.scan's on_damage, in file order between the messages
         before and after it): a gap opens on each topic it held."""
         held = {self.alias.get(t, t): n for t, n in chunk.messages.items()}
-        unknown = not held or any(n is None or t.startswith('<') for t, n in held.items())
+        unknown = not held or any(t.startswith('<') for t in held)    # which topics: not known
         for topic, n in held.items():
             if not topic.startswith('<'):
                 had = self.lost_messages.get(topic, 0)
@@ -396,7 +396,8 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
             magic = f.read(8)
     except OSError as exc:
         raise AnalysisError(f'{path}: cannot read: {exc.strerror or exc}') from None
-    if magic != b'\x89MCAP0\r\n':
+    if magic != mcap_io.MAGIC and not mcap_io.scan(path).complete:
+        # (a finished file whose leading magic is damaged is read on, as damaged)
         raise AnalysisError(f'{path}: not an MCAP file')
     # The session record comes first: read it before the messages (to know dt).
     session = _first_session_record(path)
@@ -581,7 +582,10 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
         reasons.append(f'the file is damaged ({_count(len(info.damage), "check")} failed'
                        + (f'; {_count(len(info.damaged_chunks), "chunk")} of '
                           f'{len(info.damaged_chunks) + info.chunks} lost'
-                          if info.damaged_chunks else '; no chunk lost') + ')')
+                          if info.damaged_chunks else '; no chunk lost')
+                       + (f'; {len(info.lost_regions)} stretch'
+                          f'{"" if len(info.lost_regions) == 1 else "es"} of the data section '
+                          f'unread' if info.lost_regions else '') + ')')
     if not info.complete:
         reasons.append(f'the file has no summary (its recorder did not finish); read up to '
                        f'byte {info.truncated_at} of {path.stat().st_size} ({info.error})')
@@ -647,8 +651,8 @@ def _lost(col: _Collector, info: mcap_io.RecordingInfo, expected: int | None
         if topic in PER_TICK_TOPICS:
             ranges = []
             for after, before, m in gaps:
-                if m is None and len(gaps) == 1:
-                    m = by_stats.get(topic)
+                if len(gaps) == 1 and topic in by_stats:
+                    m = by_stats[topic]     # the summary's count (its CRC passed) first
                 if after is not None and before is not None:
                     first, last = after + 1, before - 1
                 elif after is not None:
@@ -747,7 +751,8 @@ def session_row(a: SessionAnalysis) -> dict[str, Any]:
     r = a.run
     row = {'case': a.case, 'controller': a.controller, 'mode': r.get('mode'),
            'processes': r.get('processes'), 'interface': r.get('interface'), 'ticks': a.ticks,
-           'expected_ticks': a.expected_ticks, 'cut_short': a.cut_short,
+           'first_tick': a.first_tick, 'expected_ticks': a.expected_ticks,
+           'cut_short': a.cut_short,
            'sim_time': r.get('sim_time'), 'speed': r.get('speed')}
     if r.get('mode') == 'realtime':
         n = max(1, a.ticks - 1)
@@ -822,7 +827,8 @@ def write_report(analyses: Sequence[SessionAnalysis], out: str | os.PathLike,
                 parts.append(f'Damaged: {n} ({a.path}): metrics over ticks {a.first_tick}-'
                              f'{a.first_tick + a.ticks - 1} only. ' + ' '.join(
                                  f'{d[0].upper()}{d[1:]}.' for d in a.damage)
-                             + (' Lost: ' + '; '.join(format_lost(a.lost)) + '.' if a.lost else '')
+                             + (' Lost: ' + '; '.join(format_lost(a.lost)) + '.'
+                                if a.lost else '')
                              + '\n')
         if plots:
             good = {n: a.result for n, a in runs if a.metrics}

@@ -28,8 +28,9 @@ publishes no /clock at all (and drops a recorded one).
 A file whose recorder was killed (no summary) is replayed up to its last complete chunk,
 with a note on stderr. A damaged file (a chunk, the summary or the session record fails its
 checks: :class:`uam_control.mcap_io.RecordingReader`) is refused, what failed said, unless
-``--accept-partial``: then every message of the chunks that pass is replayed. ``--loop`` starts over at the end until SIGINT (a replayed /clock then jumps back: nodes with
-``use_sim_time`` see time reset each round). ROS arguments may
+``--accept-partial``: then every message of the chunks that pass is replayed.
+``--loop`` starts over at the end until SIGINT (a replayed /clock then jumps back: nodes
+with ``use_sim_time`` see time reset each round). ROS arguments may
 follow ``--ros-args`` (e.g. remappings).
 
 Exit status: 0 when everything was published (or SIGINT/SIGTERM stopped a run), 1 on an
