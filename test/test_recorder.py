@@ -292,6 +292,49 @@ def test_cut_at_record_boundaries_reads_a_prefix_and_recovers():
 
 
 @pytest.mark.unit
+def test_a_damaged_file_is_told_from_a_cut_one(tmp_path):
+    """A file as written passes every check (chunk, data-section and summary CRCs, the
+    session record's checksum); bits flipped inside a chunk are damage, not a cut: that
+    chunk is named and lost, the chunks after it read through the summary's index, and
+    recover() rewrites what passes into a clean file marked cut short (issue 21; the fuzz
+    test of a real session is test_damaged.py)."""
+    from mcap.reader import make_reader
+    full = _full_session()
+    path = tmp_path / 'ok.mcap'
+    path.write_bytes(full['data'])
+    info = mcap_io.scan(path)
+    assert info.checks == {'summary_crc': 'ok', 'data_crc': 'ok', 'chunk_crcs': 'ok',
+                           'metadata_crc': 'ok'}
+    assert not info.damaged and not info.cut_short
+    with open(path, 'rb') as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) == 6                      # one per flush, 50 ticks each
+    third = chunks[2]
+    b = bytearray(full['data'])
+    for o in (third.chunk_start_offset + 99, third.chunk_start_offset + third.chunk_length - 10):
+        b[o] ^= 0x40
+    bad = tmp_path / 'bad.mcap'
+    bad.write_bytes(bytes(b))
+    reader = mcap_io.RecordingReader(bad)
+    got = [(m.topic, m.log_time, m.data) for m in reader.messages()]
+    lost = {10**9 + k * 10**6 for k in range(100, 150)}
+    assert got == [m for m in full['msgs'] if m[1] not in lost]
+    assert reader.complete and reader.truncated_at is None
+    assert [(c.index, c.messages) for c in reader.damaged_chunks] == [
+        (2, {t: 50 for t in TOPICS})]
+    assert len(reader.damage) == 1 and reader.damage[0].startswith('chunk 3 of 6 (bytes ')
+    info = mcap_io.scan(bad)
+    assert info.damaged and info.cut_short and info.lost_counts == {t: 50 for t in TOPICS}
+    assert info.checks['chunk_crcs'] == 'failed' and info.checks['summary_crc'] == 'ok'
+    report = mcap_io.recover(bad, tmp_path / 'fixed.mcap')
+    assert report.messages == 750 and report.damage == reader.damage
+    fixed = mcap_io.scan(tmp_path / 'fixed.mcap')
+    assert not fixed.damaged and fixed.cut_short and sum(fixed.message_counts.values()) == 750
+    end = mcap_io.decode_values(fixed.metadata['uam_recording'])
+    assert end['end_reason'] == 'recovered' and end['damage'] == reader.damage
+
+
+@pytest.mark.unit
 def test_recover_in_place_and_of_a_complete_file(tmp_path):
     path = tmp_path / 's.mcap'
     write_session(path, ticks=100)
