@@ -418,3 +418,19 @@ def test_a_damaged_session_record_is_not_trusted(base, tmp_path, capsys):
     path.write_bytes(_flip(data, 3))
     code, _, err = _analyze(capsys, path, tmp_path / 'b')
     assert code == EXIT_DAMAGED and 'leading magic' in err and 'not an MCAP file' not in err, err
+
+
+@pytest.mark.closed_loop
+@pytest.mark.cli
+def test_uam_replay_refuses_a_damaged_file(base, tmp_path, capsys):
+    """uam-replay reads files as uam-analyze does: a damaged one is refused, what failed
+    said, exit 6, before anything is published (--accept-partial replays what passes)."""
+    from uam_control.tools.replay import main
+    off, length, _, _ = base.chunks[3]
+    path = tmp_path / 'flipped.mcap'
+    path.write_bytes(_flip(base.data, off + length // 2))
+    capsys.readouterr()
+    assert main([str(path)]) == EXIT_DAMAGED
+    err = capsys.readouterr().err
+    assert 'is damaged' in err and 'chunk 4 of' in err and 'not replayed' in err, err
+    assert 'Traceback' not in err and 'publishing' not in err
