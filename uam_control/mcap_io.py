@@ -665,15 +665,18 @@ class RecordingReader:
       lost, and reading goes on after it. With a summary that passes its CRC, every record
       of the data section is where the summary's chunk, message and metadata indexes say:
       each chunk is read at its index's offset with its index's length, compression and
-      sizes (so a damaged length or header field loses nothing), and a region that does
-      not parse is skipped to the next record the indexes name. The chunks' message
+      sizes (so a damaged length or header field loses nothing), a record whose opcode is
+      not the kind its index names is read as that kind, and a region that does not parse
+      is skipped to the next record the indexes name. The chunks' message
       indexes are checked against the chunks' messages, the channels and schemas a damaged
       chunk defined come from the summary, the data section is checked against DataEnd's
       CRC and the session record against its checksum in the end record
       (:func:`metadata_crc`). Without a usable summary (it fails its CRC, or the file has
       none) the data section is read record by record, a damaged record skipped by its
-      length; a damaged length there loses the rest of the file (nothing says where the
-      next record starts).
+      length (and told as a lost region, :attr:`lost_regions`: chunks it may have held are
+      lost); a damaged length there loses the rest of the file (nothing says where the
+      next record starts). A message, channel or schema record outside a chunk of a
+      chunked file is a damaged record (another's opcode flipped) and is not yielded.
 
     A file written without CRCs (mcap writes chunk and summary CRCs by default; the data
     section CRC and the metadata checksum only this module's writer, since issue 21) is
