@@ -1,22 +1,7 @@
 """The study engine: a study's runs, their cache, their execution on Dask (or serially), the rows.
 
-Every run is a :class:`uam_sim.batch.RunSpec` whose overrides are the run's *whole resolved
-configuration* (every key, built once per scenario through :func:`load_config`), so a run
-depends on its spec and the code only, wherever it executes. Its cache key is the SHA-256 of
-that spec and of the code version (:func:`code_version`: a hash of the core's sources and of
-the numeric libraries' versions). Finished runs are appended, one JSON line each, to
-``DIR/cache.jsonl`` as soon as their task returns (one ``write`` per line, flushed and
-fsynced per task): a SIGKILL loses at most the runs of the tasks in flight, and a re-run (or
-a spec extended by seeds or scenarios) computes only what is not in the cache.
-
-Execution: batches of runs are Dask tasks, sized to about TASK_TARGET_S of work each once
-the first runs have timed one (two tasks in flight per worker), or ``batch`` runs if the spec
-says so (``--scheduler tcp://HOST:PORT`` joins a running
-cluster; the default starts a LocalCluster on 127.0.0.1 with one single-threaded worker
-process per core, every port on the loopback; ``--scheduler serial`` runs in this process without Dask).
-Progress with ETA goes to stderr. A run that diverges or is refused by its configuration is
-recorded as failed with its reason and the study goes on; so is a run that saturates for more
-than ``saturation_failure`` of its ticks (sustained saturation).
+The run specs, their cache keys and file, the Dask execution and the progress are described
+for users in :mod:`uam_sim.study.cli` (``uam-study --help``); this module is their code.
 """
 from __future__ import annotations
 
