@@ -425,7 +425,7 @@ def test_a_damaged_session_record_is_not_trusted(base, tmp_path, capsys):
 def test_uam_replay_refuses_a_damaged_file(base, tmp_path, capsys):
     """uam-replay reads files as uam-analyze does: a damaged one is refused, what failed
     said, exit 6, before anything is published (--accept-partial replays what passes)."""
-    from uam_control.tools.replay import main
+    from uam_control.ros.replay import main
     off, length, _, _ = base.chunks[3]
     path = tmp_path / 'flipped.mcap'
     path.write_bytes(_flip(base.data, off + length // 2))
