@@ -96,7 +96,8 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     assert procs.wait('uam-case-src', RUN_TIMEOUT) == 0, procs.describe()
     recording = src / 'case2_fontsm_dob' / 'session.mcap'
 
-    out, duration = tmp_path / 'out', 3.0
+    # 6 s: the strays start one after another, the replays once the second controller is named
+    out, duration = tmp_path / 'out', 6.0
     run_dir = out / 'case2_fontsm_dob'
     procs.start('uam-case', _case(out, duration=duration))
     _wait_running(procs, run_dir)
@@ -106,6 +107,15 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     procs.start('controller2', [sys.executable, '-m', 'uam_control.ros.controller_node',
                                 '--ros-args', '-p', 'use_sim_time:=true',
                                 '-p', 'startup_timeout:=4.0'])
+    # the replays only once the plant has named the second controller: the --live replay's
+    # 'done' may end it at once, before the plant's graph look (once a second) has seen it
+    plant_log = run_dir / 'logs' / 'plant.err'
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline and not any(
+            "/effort_command: a publisher that is not this run's own: /controller" in line
+            for line in (plant_log.read_text().splitlines() if plant_log.is_file() else [])):
+        assert procs.procs['uam-case'].poll() is None, procs.describe()
+        time.sleep(0.1)
     for name, extra in (('replay', []), ('replay_live', ['--live'])):
         # (at a tenth of the speed: 3 s, long enough for the nodes' graph look once a second)
         procs.start(name, [sys.executable, '-m', 'uam_control.ros.replay', str(recording),
