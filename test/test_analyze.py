@@ -281,8 +281,11 @@ def test_killed_recorder_fails_the_run_and_leaves_an_analysable_file(procs, tmp_
     # not on a wall-clock sleep, which a loaded machine's slower lockstep run would not fill
     deadline = time.monotonic() + RUN_TIMEOUT
     while time.monotonic() < deadline:
-        if (run / 'session.mcap').is_file() and \
-                mcap_io.scan(run / 'session.mcap').message_counts.get('/joint_states', 0) > 100:
+        # every per-tick topic (a tick is complete with all of them): > 100 each
+        counts = mcap_io.scan(run / 'session.mcap').message_counts if (run / 'session.mcap').is_file() else {}
+        per_tick = [n for t, n in counts.items()
+                    if t not in ('/plan', '/run_status', '/rosout', '/parameter_events', '/plant_status')]
+        if per_tick and min(per_tick) > 110:
             break
         assert procs.procs['uam-case'].poll() is None, procs.describe()
         time.sleep(0.1)

@@ -237,7 +237,12 @@ def test_a_killed_uam_case_takes_its_children_with_it(procs, tmp_path):
     plant_log = run / 'logs' / 'plant.err'
     names = ('recorder', 'planner', 'controller', 'plant')
     pids = _wait_running(procs, plant_log, names)
-    time.sleep(0.5)
+    # until more than 100 ticks are on disk (judged on the file, not a wall-clock sleep, which
+    # a loaded machine's slower run did not fill: 76)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not ((run / 'session.mcap').is_file() and mcap_io.scan(
+            run / 'session.mcap').message_counts.get('/joint_states', 0) > 100):
+        time.sleep(0.1)
     try:
         os.kill(procs.procs['uam-case'].pid, signal.SIGKILL)
         t0 = time.monotonic()
