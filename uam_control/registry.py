@@ -215,12 +215,6 @@ def names() -> tuple[str, ...]:
     return tuple(_REGISTRY.load())
 
 
-def builtin_names() -> tuple[str, ...]:
-    """The three built-ins, in the order of every table."""
-    _REGISTRY.load()
-    return tuple(_REGISTRY.builtin)
-
-
 def refused() -> dict[str, str]:
     """Plugins that were refused: entry-point name -> the one-line reason."""
     _REGISTRY.load()
