@@ -59,9 +59,6 @@ EXTRAS_REQUIRE = {
     'test': [
         'pytest>=7.0',
         'pytest-timeout>=2.1',  # pytest.ini: a hung ROS test fails instead of hanging CI
-        # test_integrity: one rerun of a partitioned run whose recorder lost messages when a
-        # stray joined (an open finding, docs/decisions.md section 23), and only then
-        'pytest-rerunfailures>=14',
         'hypothesis>=6.0',
         # test_layers: the layer contracts of .importlinter (docs/decisions.md)
         'import-linter>=2.0',

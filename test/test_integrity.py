@@ -31,13 +31,6 @@ RUN_TIMEOUT = 180.0
 
 pytestmark = [pytest.mark.ros, pytest.mark.cli, pytest.mark.slow]
 
-#: A stray participant that joins the domain mid-run (another partition) has twice made the
-#: recorder of the run lose a stretch of messages (67 ticks of /disturbance and /base_accel;
-#: the plant published them all), and uam-case then fails the run on its incomplete
-#: recording. Open (docs/decisions.md section 23, "Left as is"); these runs are retried once
-#: on exactly that failure, and fail if it comes again.
-RETRY_RECORDER_LOSS = pytest.mark.flaky(reruns=1, only_rerun=['recording is incomplete'])
-
 
 def _case(out, *extra, duration=2.0, controller='fontsm_dob'):
     return LAUNCHER + ['--case', 'case2', '--controller', controller, '--duration',
@@ -83,7 +76,6 @@ def _shared_profile(tmp_path) -> dict:
     return {FASTDDS_PROFILES_VARIABLE: str(xml)}
 
 
-@RETRY_RECORDER_LOSS
 def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ros_env):
     """Lockstep: intruders on /effort_command, /joint_states and /reference, a second
     controller, uam-replay (default and --live) and parameter sets, all during one run:
@@ -208,7 +200,6 @@ def test_a_stray_matched_in_lockstep_ends_the_run_naming_the_conflict(procs, tmp
           f'recording cut short: {session.cut_reasons[0][:160]}')
 
 
-@RETRY_RECORDER_LOSS
 def test_realtime_a_stray_out_of_the_partition_changes_nothing(procs, tmp_path):
     out = tmp_path / 'out'
     run_dir = out / 'case2_fontsm_dob'

@@ -33,10 +33,11 @@ only, no backlog). LATCHED = reliable, keep_last 1,
 transient_local (a late subscriber still gets the plan, or the latest plant status). STATUS = reliable, keep_last 5,
 transient_local (a node that starts or joins late still learns that the run ended).
 Those depths are the subscriptions'. Every volatile publisher of a RunNode keeps the last
-``PUBLISHER_DEPTH`` (1000) samples instead (:meth:`RunNode.create_publisher`): a reader
+``PUBLISHER_DEPTH`` (5000) samples instead (:meth:`RunNode.create_publisher`): a reader
 that fell behind (the recorder, under load) is repaired by the reliable protocol from
 that history instead of losing samples (keep_last 10 lost one or two here under heavy
-load). The readers' own depth, and so the lockstep and real-time semantics, is unchanged.
+load; 1000 lost stretches whenever a repair came after Fast DDS's 3 s heartbeat: see
+:mod:`uam_control.tools.run.dds_profile`). The readers' own depth, and so the lockstep and real-time semantics, is unchanged.
 /plant_status is published with keep_last 10 (two statuses go out back to back at the end).
 
 Recording (``wait_for_recorder``)

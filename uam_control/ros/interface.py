@@ -94,8 +94,9 @@ QOS = {
     #: newest only, so a slow listener loses samples instead of holding back the loop
     'monitor': QosSpec(1, reliable=False),
 }
-#: History depth of every volatile publisher of a RunNode.
-PUBLISHER_DEPTH = 1000
+#: History depth of every volatile publisher of a RunNode: 5 s at 1 kHz, for a reader that
+#: fell behind to be repaired from (docs/decisions.md section 23, the recorder's losses).
+PUBLISHER_DEPTH = 5000
 
 # ----------------------------------------------------------------------------- layouts
 
@@ -243,3 +244,30 @@ def read_end_record(path: str | os.PathLike) -> dict | None:
     if not isinstance(rec, dict) or not isinstance(rec.get('nodes'), list):
         return None
     return rec
+
+
+def end_process(code: int) -> None:
+    """End the process with ``code`` now that its run is over: the rclpy context destroyed
+    (the DDS participant deleted: its peers hear of it at once, its shared memory is
+    freed), stdout and stderr flushed, then ``os._exit``.
+
+    What this skips is the interpreter's own finalization, with nothing left for it to do:
+    it tears down the compiled kernels' LLVM objects, 0.3-0.7 s of a node's exit on a quiet
+    machine and over a second under load, on the path of every run's end. Only where the
+    process is the program (not when ``main(argv)`` is called from Python), and only after
+    a normal return (an exception still prints its traceback the usual way).
+    """
+    import os
+    import sys
+
+    import rclpy
+    try:
+        rclpy.get_default_context().destroy()
+    except Exception:  # noqa: BLE001 - the context is gone already
+        pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)

@@ -20,8 +20,8 @@ What is recorded
 
 Subscriptions are raw (the CDR bytes, never deserialized). QoS requested as rosbag2 does:
 reliable if every publisher offers it (else best effort), transient_local if every
-publisher offers it (else volatile), keep_last ``queue_depth`` (1000: a second at 1 kHz
-of slack). A topic subscribed before its publishers were known (typed entries) is
+publisher offers it (else volatile), keep_last ``queue_depth`` (5000: five seconds at
+1 kHz of slack, as the publishers keep). A topic subscribed before its publishers were known (typed entries) is
 re-subscribed if they turn out best effort, or all transient_local while nothing was
 received yet (so a latched message is still had). The channel of a topic is written at
 its first message, with the offered QoS of its publishers then (``offered_qos_profiles``)
@@ -68,7 +68,7 @@ package version, git commit ...), written as the ``uam_session`` metadata record
 the recorder adds ``package_version`` and ``git_commit`` when absent and its own
 ``recorder_*`` and ``time_source`` keys. Pass it quoted for YAML, as
 :func:`recorder_arguments` does.
-queue_depth (int, 1000), discovery_period (s, 0.5), flush_period (s, 0.5),
+queue_depth (int, 5000), discovery_period (s, 0.5), flush_period (s, 0.5),
 chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
 expect_done (bool, false): a session without ``done`` on /run_status is cut short.
 end_record (string, default none): a JSON file (uam_control.ros.interface.write_end_record)
@@ -90,7 +90,7 @@ from typing import Any, Mapping, Sequence
 from uam_control import mcap_io
 from uam_control.stop import StopRequest
 
-from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, stack_topics,  # noqa: F401
+from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, end_process, stack_topics,  # noqa: F401
                                        write_end_record)
 
 CLOCK_TOPIC = TOPICS['clock']
@@ -241,7 +241,7 @@ class Recorder:
         except re.error as exc:
             raise ValueError(f'exclude: not a regular expression: {exc}') from None
         self.include_hidden = p('include_hidden', False)
-        self.depth = int(p('queue_depth', 1000))
+        self.depth = int(p('queue_depth', 5000))
         self.discovery_period = float(p('discovery_period', 0.5))
         self.flush_period = float(p('flush_period', 0.5))
         chunk_size = int(p('chunk_size', 1 << 20))
@@ -586,6 +586,7 @@ def qos_dict(q) -> dict[str, Any]:
 def main(argv=None) -> int:
     import argparse
 
+    own_process = argv is None
     argv = list(sys.argv if argv is None else argv)
     from rclpy.utilities import remove_ros_args
     parser = argparse.ArgumentParser(
@@ -624,6 +625,8 @@ def main(argv=None) -> int:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if own_process:   # the file is finished: no interpreter finalization (see end_process)
+        end_process(code)
     return code
 
 

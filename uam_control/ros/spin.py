@@ -7,7 +7,8 @@ from typing import Sequence
 
 from uam_control.config import ConfigError
 from uam_control.ros.interface import (END_RECORD_PARAMETER, END_RECORD_VERSION, ENDED,
-                                       EXIT_ABORTED, EXIT_ERROR, EXIT_OK, write_end_record)
+                                       EXIT_ABORTED, EXIT_ERROR, EXIT_OK, end_process,
+                                       write_end_record)
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError
 from uam_control.ros.node import INTERRUPTED_ACK_WAIT, STOP, RunNode
@@ -261,6 +262,9 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     ``add_arguments(parser)`` (options of the program's own, before --ros-args) it is
     called as ``make_nodes(args)``. A ConfigError (a user mistake) is reported in one line
     without a traceback.
+
+    With ``argv`` None (the process's own command line: ``ros2 run``, ``python -m``), the
+    process ends here once all is done (:func:`end_process`) instead of returning.
     """
     import argparse
     import signal
@@ -273,6 +277,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
 
     from uam_control.kinematics import UnreachableTargetError
 
+    own_process = argv is None
     argv = sys.argv if argv is None else argv
     parser = argparse.ArgumentParser(
         prog=prog, description=description,
@@ -344,4 +349,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             n.destroy_node()
         rclpy.try_shutdown()
         STOP.restore(saved)
+    if own_process:
+        end_process(code)
     return code
+

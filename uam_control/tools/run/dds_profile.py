@@ -12,7 +12,14 @@ the environment gives a profile of its own), :func:`fastdds_profile`:
   listener without this profile (``ros2 topic pub`` from another shell, another run, a
   replay, a second controller) is never matched with the run's endpoints. The graph
   still shows it; the nodes log it as foreign (docs/decisions.md, "Loop integrity").
-  Services, /parameter_events and /rosout stay in the default partition.
+  Services, /parameter_events and /rosout stay in the default partition;
+* every stack writer heartbeats every 50 ms instead of Fast DDS's 3 s. A reliable reader
+  that lost a sample in the transport (the recorder, descheduled while ten thousand
+  samples a second arrive) asks for it again only when a heartbeat comes, and the
+  writer's history must still hold it then: with 3 s heartbeats and a 1 s history, a
+  quiet real-time run on this two-core machine lost a stretch of 9 to 330 samples in 6 of
+  9 runs; with 50 ms heartbeats and the 5 s history (``PUBLISHER_DEPTH``), in 0 of 8
+  (docs/decisions.md section 23).
 """
 from __future__ import annotations
 
@@ -21,6 +28,11 @@ from pathlib import Path
 from typing import MutableMapping, Sequence
 
 from uam_control.ros.interface import FASTDDS_PROFILES_VARIABLE, STACK_TOPIC_NAMES, run_partition
+
+#: The heartbeat period of the run's stack writers (see above).
+HEARTBEAT_NS = 50_000_000
+WRITER_TIMES = ('      <times><heartbeatPeriod><sec>0</sec>'
+                f'<nanosec>{HEARTBEAT_NS}</nanosec></heartbeatPeriod></times>\n')
 
 #: The run token of this launcher process (its partition's name).
 RUN_TOKEN = secrets.token_hex(8)
@@ -33,9 +45,10 @@ def fastdds_profile(partition: str | None, extra_topics: Sequence[str] = ()) -> 
     if partition is not None:
         for topic in sorted(STACK_TOPIC_NAMES | set(extra_topics)):
             for kind in ('data_writer', 'data_reader'):
+                times = WRITER_TIMES if kind == 'data_writer' else ''
                 endpoints += (f'    <{kind} profile_name="{topic}">\n'
                               f'      <qos><partition><names><name>{partition}</name></names>'
-                              f'</partition></qos>\n'
+                              f'</partition></qos>\n{times}'
                               f'    </{kind}>\n')
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">

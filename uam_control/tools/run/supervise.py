@@ -5,7 +5,8 @@ until the recorder's run record says it records, then until the process hosting 
 has ended (the others end by themselves soon after), one fails, or the recorder goes.
 Whatever ends it (a failure, an exception, SIGINT or SIGTERM to the launcher), every
 process is ended by pid before :func:`supervise` returns or raises: the nodes with SIGINT,
-then SIGTERM, then SIGKILL; the recorder last, with SIGINT, which finishes its file. A
+then SIGTERM, then SIGKILL; the recorder with SIGINT (it finishes its file) once each node
+has gone or written its end record, its last samples out. A
 launcher killed outright takes its children with it (PR_SET_PDEATHSIG). Which process
 failed first is decided here, from the order of the exits; which node in it, and why, by
 :func:`uam_control.tools.run.session.blame`.
@@ -18,7 +19,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 from uam_control.ros.interface import EXIT_ABORTED, read_end_record
 from uam_control.tools.run import RunError
@@ -49,26 +50,42 @@ def die_with_launcher():
     return setup
 
 
-def stop(procs: Mapping[str, subprocess.Popen], grace=(5.0, 3.0, 2.0)) -> None:
-    """End the processes still running: SIGINT, SIGTERM, SIGKILL to each pid and its group."""
-    alive = [p for p in procs.values() if p.poll() is None]
-    for sig, wait in zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL), grace):
+def _signal(p: subprocess.Popen, sig: int) -> None:
+    """``sig`` to ``p``'s group (what it started too) when it leads one, else to its pid."""
+    try:
+        if os.getpgid(p.pid) == p.pid:
+            os.killpg(p.pid, sig)
+        else:
+            os.kill(p.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def stop(procs: Mapping[str, subprocess.Popen], grace=(5.0, 3.0, 2.0), *,
+         interrupted: bool = False,
+         settled: Callable[[str], bool] | None = None) -> None:
+    """End the processes still running: SIGINT, SIGTERM, SIGKILL to each, ``grace`` s apart.
+
+    SIGINT goes once (a second one would interrupt a node's own clean shutdown); with
+    ``interrupted`` it was sent already and the wait for it is what is left. With
+    ``settled`` (name -> bool), the SIGINT stage returns as soon as every process still
+    running is settled (has written its end record: what the recorder needs of it is out),
+    without escalating: call again with ``interrupted`` to reap them.
+    """
+    alive = {n: p for n, p in procs.items() if p.poll() is None}
+    for stage, (sig, wait) in enumerate(zip((signal.SIGINT, signal.SIGTERM, signal.SIGKILL),
+                                            grace)):
         if not alive:
             return
-        for p in alive:
-            # its group (what it started too) when it leads one, else the pid alone: once
-            # (a second SIGINT would interrupt the node's own clean shutdown)
-            try:
-                if os.getpgid(p.pid) == p.pid:
-                    os.killpg(p.pid, sig)
-                else:
-                    os.kill(p.pid, sig)
-            except (ProcessLookupError, PermissionError):
-                pass
+        if stage or not interrupted:
+            for p in alive.values():
+                _signal(p, sig)
         deadline = time.monotonic() + wait
         while alive and time.monotonic() < deadline:
-            time.sleep(0.02)
-            alive = [p for p in alive if p.poll() is None]
+            if stage == 0 and settled is not None and all(settled(n) for n in alive):
+                return
+            time.sleep(0.01)
+            alive = {n: p for n, p in alive.items() if p.poll() is None}
 
 
 def stop_recorder(rec: subprocess.Popen, timeout: float = 20.0) -> None:
@@ -238,9 +255,14 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
     finally:
         with NoInterrupts():
             if procs:
-                stop(procs)
+                # the recorder is ended once every node has written its end record (its
+                # last samples are acknowledged or given up on by then): the nodes' own
+                # teardown (DDS and the interpreter, 0.3-0.7 s) runs beside the recorder's
+                stop(procs, settled=lambda n: end_record_path(log_dir, n).is_file())
             if rec is not None:
                 stop_recorder(rec)
+            if procs:
+                stop(procs, interrupted=True)
             if monitor is not None:
                 monitor.close()
         if not completed and recording.is_file() and sys.exc_info()[0] is not None:
