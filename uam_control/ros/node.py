@@ -93,6 +93,9 @@ class RunNode(Node):
         self.stack_topic_names = STACK_TOPIC_NAMES
         #: topic -> the one node of the run that publishes it (a topic interface adds its own)
         self.topic_owners = dict(TOPIC_PUBLISHER)
+        #: the node's place on the tick's path (its class's name, whatever a remap makes of
+        #: its node name): what its process's real-time priority follows (uam_control.realtime)
+        self.path_role = name
         super().__init__(name, **kwargs)
         self.exit_code: int | None = None
         self.reason = ''

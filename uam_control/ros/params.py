@@ -11,6 +11,7 @@ from rclpy.node import Node
 from uam_control.config import (ConfigError, describe_parameters, flatten, from_dict,
                                 load_config, to_dict, unflatten)
 from uam_control.ros.interface import END_RECORD_PARAMETER, MODES
+from uam_control import realtime
 
 
 _UNITS = {name: (unit, desc) for name, unit, desc in describe_parameters()}
@@ -99,7 +100,9 @@ def refuse_changes(node: Node) -> None:
 
 
 def declare_run_parameters(node: Node) -> dict[str, Any]:
-    """Parameters every node has: mode and the lockstep time limits (wall-clock seconds)."""
+    """Parameters every node has: mode, the lockstep time limits (wall-clock seconds), the
+    recording and the real-time scheduling (``rt_priority``: an int, 0 off; ``rt_cpus``: a
+    frozenset of CPUs or None; ``rt_lock_memory``: :mod:`uam_control.realtime`)."""
     p = {
         'mode': declare(node, 'mode', 'lockstep', 'lockstep (deterministic, sim time) or realtime '
                         '(the plant steps on a 1/dt wall-clock timer)'),
@@ -119,6 +122,8 @@ def declare_run_parameters(node: Node) -> dict[str, Any]:
                                       'file the process writes its end record to (JSON: per node '
                                       'how and why it ended, published and rejected counts); '
                                       'empty: none'),
+        **{name: declare(node, name, default, desc)
+           for name, (default, desc) in realtime.RT_PARAMETERS.items()},
     }
     if p['mode'] not in MODES:
         raise ConfigError(f"mode = {p['mode']!r}: must be one of {', '.join(MODES)}")
@@ -128,6 +133,9 @@ def declare_run_parameters(node: Node) -> dict[str, Any]:
         raise ConfigError(f"{END_RECORD_PARAMETER} = {p[END_RECORD_PARAMETER]!r}: must be a file name")
     if not isinstance(p['recorder_node'], str) or not p['recorder_node']:
         raise ConfigError(f"recorder_node = {p['recorder_node']!r}: must be a node name")
+    p['rt_priority'] = realtime.check_priority(p['rt_priority'])
+    p['rt_cpus'] = realtime.parse_cpus(p['rt_cpus'])
+    realtime.check_bool(p['rt_lock_memory'], 'rt_lock_memory')
     rs = p['ready_settle']
     if isinstance(rs, bool) or not (isinstance(rs, (int, float)) and math.isfinite(rs) and rs >= 0):
         raise ConfigError(f'ready_settle = {rs!r}: must be a number >= 0 (s)')

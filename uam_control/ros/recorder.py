@@ -72,7 +72,12 @@ queue_depth (int, 5000), discovery_period (s, 0.5), flush_period (s, 0.5),
 chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
 expect_done (bool, false): a session without ``done`` on /run_status is cut short.
 end_record (string, default none): a JSON file (uam_control.ros.interface.write_end_record)
-with ``state: recording`` once it records, then ``state: ended``, the end reason and counts.
+with ``state: recording`` once it records, then ``state: ended``, the end reason and counts;
+both with ``scheduling``, what is in force (uam_control.realtime.in_force).
+rt_priority (int, 0 = off), rt_cpus (string, ''), rt_lock_memory (bool, true): real-time scheduling
+(uam_control.realtime): SCHED_FIFO at rt_priority - 4, below every loop process of a run at
+rt_priority (uam-case gives the run's), memory locked, pinned to rt_cpus; applied before
+the loop, to every thread.
 """
 from __future__ import annotations
 
@@ -87,7 +92,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from uam_control import mcap_io
+from uam_control import mcap_io, realtime
 from uam_control.stop import StopRequest
 
 from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, end_process, stack_topics,  # noqa: F401
@@ -248,6 +253,12 @@ class Recorder:
         compression = p('compression', 'zstd')
         self.expect_done = bool(p('expect_done', False))
         self.end_record = str(p('end_record', '') or '')
+        # real-time scheduling (uam_control.realtime): the run's rt_priority, less the
+        # recorder's place below every loop process; applied by apply_scheduling()
+        self.rt_priority = realtime.check_priority(p('rt_priority', 0))
+        self.rt_cpus = realtime.parse_cpus(p('rt_cpus', ''))
+        self.rt_lock_memory = realtime.check_bool(p('rt_lock_memory', True), 'rt_lock_memory')
+        self.scheduling: realtime.Applied | None = None
         self.run_status: str | None = None   # the last 'done' / 'failed ...' seen
         meta_text = p('session_metadata', '{}') or '{}'
         self.sim_time = bool(node.get_parameter('use_sim_time').value)
@@ -509,6 +520,20 @@ class Recorder:
 
     # -- the loop -------------------------------------------------------------
 
+    def apply_scheduling(self) -> None:
+        """SCHED_FIFO below the loop (``rt_priority`` less PATH_OFFSETS['recorder']), memory
+        locked and ``rt_cpus``, for every thread of the process (docs/decisions.md section
+        28); a refusal is one warning line and the recording goes on with normal
+        scheduling."""
+        priority = realtime.process_priority(self.rt_priority, ['recorder'])
+        self.scheduling = realtime.apply(priority, self.rt_cpus,
+                                         lock_memory=bool(priority) and self.rt_lock_memory)
+        if self.scheduling.problems:
+            self.log.warning(self.scheduling.warning())
+        elif priority or self.rt_cpus:
+            self.log.info('scheduling: '
+                          + realtime.summary(realtime.in_force(self.scheduling)))
+
     def run(self) -> None:
         self.log.info(f'recording to {self.output} ({len(self.topics)} topics subscribed, '
                       f'{"all topics" if self.all_topics else "listed topics only"}, '
@@ -566,7 +591,9 @@ class Recorder:
         try:
             write_end_record(self.end_record, {'version': 1, 'process': 'recorder',
                                                'state': state, 'output': str(self.output),
-                                               'nodes': [], **info})
+                                               'nodes': [],
+                                               'scheduling': realtime.in_force(self.scheduling),
+                                               **info})
         except OSError as exc:
             self.log.warning(f'cannot write the end record {self.end_record!r}: {exc}')
 
@@ -613,6 +640,7 @@ def main(argv=None) -> int:
             print(f'recorder: {exc}', file=sys.stderr)
             return EXIT_ERROR
         try:
+            rec.apply_scheduling()
             rec.run()
         except Exception as exc:  # keep what was recorded: finish the file, then report
             rec.close(f'error: {type(exc).__name__}: {exc}', failed=True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from typing import Sequence
 
+from uam_control import realtime
 from uam_control.config import ConfigError
 from uam_control.ros.interface import (END_RECORD_PARAMETER, END_RECORD_VERSION, ENDED,
                                        EXIT_ABORTED, EXIT_ERROR, EXIT_OK, end_process,
@@ -207,11 +208,36 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float,
             pass
 
 
+def apply_scheduling(nodes: Sequence[RunNode]) -> realtime.Applied:
+    """The real-time scheduling of this process (:func:`uam_control.realtime.apply`), from
+    the parameters of its node highest on the tick's path (``rt_priority``, ``rt_cpus``,
+    ``rt_lock_memory``):
+    every thread of the process, the DDS threads made with the first node included; a
+    composed process at the plant's priority. A refusal is one warning line (the node's
+    logger) and the process goes on with normal scheduling."""
+    ordered = sorted(nodes, key=lambda n: realtime.PATH_OFFSETS.get(
+        n.path_role, realtime.PATH_OFFSETS['planner']))
+    if not ordered:
+        return realtime.Applied()
+    lead = ordered[0]
+    cpus = lead.run['rt_cpus']
+    priority = realtime.process_priority(lead.run['rt_priority'], [n.path_role for n in nodes])
+    applied = realtime.apply(priority, cpus,
+                             lock_memory=bool(priority) and lead.run['rt_lock_memory'])
+    if applied.problems:
+        lead.get_logger().warning(applied.warning())
+    elif priority or cpus:
+        lead.get_logger().info(f'scheduling: {realtime.summary(realtime.in_force(applied))}')
+    return applied
+
+
 def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool = False,
-               error: str = '') -> dict:
+               error: str = '', scheduling: dict | None = None) -> dict:
     """The structured end of a process's run (see :func:`uam_control.ros.interface.
     write_end_record`): per node its exit code, how and why it ended, what it published on
-    the stack's topics and what it rejected. The launcher reads this, not the log text."""
+    the stack's topics and what it rejected; ``scheduling``, the process's real-time
+    scheduling in force (:func:`uam_control.realtime.in_force`). The launcher reads this,
+    not the log text."""
     out = []
     for n in nodes:
         c = n.exit_code
@@ -237,7 +263,7 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
             'reason': error or next((r['reason'] for r in sorted(
                 out, key=lambda r: r['exit_code'] == EXIT_ABORTED)
                 if r['exit_code'] not in (None, EXIT_OK)), ''),
-            'nodes': out}
+            'nodes': out, 'scheduling': scheduling}
 
 
 def _end_record_path(nodes: Sequence[RunNode], argv: Sequence[str]) -> str:
@@ -300,8 +326,12 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     code = EXIT_ERROR
     interrupted = False
     error = ''
+    applied = None
     try:
         nodes = make_nodes(args) if add_arguments is not None else make_nodes()
+        # the nodes exist (their parameters declared, the DDS participant and its threads
+        # made): real-time scheduling of every thread of the process, before the spin loop
+        applied = apply_scheduling(nodes)
         code = spin_nodes(nodes)
         # recorded: up to 5 s for the recorder to acknowledge the last samples (a recorder
         # that fell behind under load still gets them; Fast DDS acknowledges at its next
@@ -342,7 +372,8 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         path = _end_record_path(nodes, argv)
         if path:
             try:
-                write_end_record(path, end_record(prog, nodes, code, interrupted, error))
+                write_end_record(path, end_record(prog, nodes, code, interrupted, error,
+                                                  scheduling=realtime.in_force(applied)))
             except OSError as exc:
                 print(f'{prog}: cannot write the end record {path!r}: {exc}', file=sys.stderr)
         for n in nodes:

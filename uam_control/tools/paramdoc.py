@@ -1,10 +1,11 @@
 """docs/parameters.md: every parameter with its value in the shipped files, unit and meaning,
-then the nodes' topic interface: ``python -m uam_control.tools.paramdoc > docs/parameters.md``
+then the nodes' topic interface and real-time scheduling: ``python -m uam_control.tools.paramdoc > docs/parameters.md``
 (test/test_docs.py checks it is current)."""
 from __future__ import annotations
 
 import sys
 
+from uam_control import realtime
 from uam_control.config import Config, describe_parameters, flatten, load_config, to_dict
 from uam_control.ros.interface import interface_parameters_markdown
 
@@ -21,7 +22,8 @@ def parameters_markdown(cfg: Config | None = None) -> str:
            "| parameter | value | unit | meaning |", "|---|---|---|---|"]
     for name, unit, desc in describe_parameters():
         out.append(f"| `{name}` | `{flat[name]}` | {unit} | {desc} |")
-    return "\n".join(out) + "\n\n" + interface_parameters_markdown() + "\n" + RUNTIME_CHANGES + "\n"
+    return ("\n".join(out) + "\n\n" + interface_parameters_markdown() + "\n"
+            + realtime.markdown() + "\n" + RUNTIME_CHANGES + "\n")
 
 
 #: docs/parameters.md, after the table: what a node does with a parameter set while it runs.
@@ -29,7 +31,8 @@ RUNTIME_CHANGES = """## Changes at run time
 
 Every parameter of every node (the table above as ROS parameters, `profile`, and the
 run-level ones: `mode`, `duration`, the time limits, `wait_for_*`, `log_npz`, `end_record`,
-the controller's `hold_limit`, the plant's `command_watchdog` ...) is fixed for the run.
+`rt_priority`, `rt_cpus`, the controller's `hold_limit`, the plant's `command_watchdog` ...)
+is fixed for the run.
 They are declared read-only: `ros2 param describe /controller controller.fontsm_dob.k`
 says so, and `ros2 param set` answers `Setting parameter failed: Trying to set a read-only
 parameter: controller.fontsm_dob.k`. `use_sim_time`, which rclpy declares itself, is refused
