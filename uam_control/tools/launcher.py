@@ -46,6 +46,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from uam_control import realtime
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError
 from uam_control.ros.interface import INTERFACES, MODES
 from uam_control.tools.run import RunError
@@ -58,7 +59,8 @@ from uam_control.tools.run.dds_profile import (FASTDDS_PROFILES_VARIABLE, RUN_TO
 from uam_control.tools.run.options import ENGINES, PROCESSES, RunOptions, RunPlan, plan_run
 from uam_control.tools.run.progress import announce
 from uam_control.tools.run.session import (EXIT_MEANING, end_record_path, failed_node,
-                                           integrity_report, published_counts, read_session)
+                                           integrity_report, published_counts, read_session,
+                                           scheduling_lines, scheduling_report)
 from uam_control.tools.run.supervise import supervise
 
 __all__ = [
@@ -82,7 +84,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
              domain_id: int | None = None, env: Mapping[str, str] | None = None,
              progress: bool = True, python: str | None = None,
              interface: str = 'native',
-             engine: str = 'builtin') -> dict[str, Any]:
+             engine: str = 'builtin', rt_priority: int = 0,
+             cpus: str | None = None, lock_memory: bool = True) -> dict[str, Any]:
     """Run one case with one controller over ROS, record it and analyse the recording.
 
     The recorder starts first (``OUT/<case>_<controller>/session.mcap``, with the session
@@ -115,6 +118,12 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
         force sensor broadcaster's wrench, Float64MultiArray commands; real time only:
         uam_control.ros.ros2_control)
     engine : the plant's dynamics, 'builtin' or 'mujoco' (the plant node's ``engine``)
+    rt_priority : 0 (normal scheduling) or the run's SCHED_FIFO priority (1..99): every
+        process at it less its place on the tick's path (plant, observer, controller,
+        planner, the recorder below them), memory locked (uam_control.realtime; a process
+        that may not warns and runs with normal scheduling)
+    cpus : CPU list the nodes are pinned to (``2-3``), or None
+    lock_memory : with ``rt_priority``, lock every process's memory (mlockall)
 
     Returns
     -------
@@ -123,7 +132,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
         (node -> stderr path), ``exit_codes``, ``analysis`` (the SessionAnalysis),
         ``result`` (SimResult from the recording), ``meta`` (speed, wall_time, realtime
         counts ... from the recording), ``metrics`` (case_metrics), ``published`` and
-        ``recorded`` (topic -> messages), ``wall`` (s, the whole run).
+        ``recorded`` (topic -> messages), ``wall`` (s, the whole run), ``scheduling``
+        (process -> the scheduling in force in it, from its end record).
 
     Raises
     ------
@@ -137,7 +147,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
                           out=out, duration=duration, params_files=params_files or (),
                           profile=profile, lockstep_timeout=lockstep_timeout,
                           startup_timeout=startup_timeout, domain_id=domain_id, env=env,
-                          progress=progress, python=python, interface=interface, engine=engine))
+                          progress=progress, python=python, interface=interface, engine=engine,
+                          rt_priority=rt_priority, cpus=cpus, lock_memory=lock_memory))
 
 
 def run(options: RunOptions) -> dict[str, Any]:
@@ -159,7 +170,8 @@ def run(options: RunOptions) -> dict[str, Any]:
         case=options.case, controller=options.controller, mode=options.mode,
         processes=options.processes, duration=plan.duration, ticks=plan.ticks, cfg=plan.cfg,
         profile=options.profile, files=plan.files, nodes=plan.processes,
-        interface=interface_record, engine=options.engine)
+        interface=interface_record, engine=options.engine, rt_priority=options.rt_priority,
+        cpus=options.cpus, lock_memory=options.lock_memory)
     rec_cmd = recorder_command(plan, session)
     commands = node_commands(plan, interface_args)
     write_commands(run_dir / 'commands.txt', env, partition, commands, rec_cmd)
@@ -171,18 +183,25 @@ def run(options: RunOptions) -> dict[str, Any]:
     wall = time.monotonic() - t_start
     analysis, published, integrity = read_session(plan)
     names = list(plan.processes)
+    scheduling = scheduling_report(log_dir, names + ['recorder'])
+    for line in scheduling_lines(scheduling):
+        print(f'uam-case: {options.label}: {line}', file=sys.stderr)
     ident = {'case': options.case, 'controller': options.controller, 'mode': options.mode,
              'processes': options.processes, 'interface': options.interface,
              'engine': options.engine}
     row = {**ident, 'recording': str(recording), 'metrics': analysis.metrics,
            'run': analysis.run, 'published': published, 'recorded': analysis.counts,
-           'partition': partition, **integrity, 'launcher_wall_time': wall}
+           'partition': partition, **integrity, 'launcher_wall_time': wall,
+           'realtime': {'rt_priority': options.rt_priority, 'cpus': options.cpus,
+                        'lock_memory': bool(options.rt_priority) and options.lock_memory},
+           'scheduling': scheduling}
     (run_dir / 'metrics.json').write_text(json.dumps(row, indent=2, default=float) + '\n')
     return {**ident, 'run_dir': run_dir, 'recording': recording,
             'logs': {n: log_dir / f'{n}.err' for n in names + ['recorder']},
             'exit_codes': exit_codes, 'analysis': analysis, 'result': analysis.result,
             'meta': analysis.run, 'metrics': analysis.metrics, 'published': published,
-            'recorded': analysis.counts, 'wall': wall, 'partition': partition, **integrity}
+            'recorded': analysis.counts, 'wall': wall, 'partition': partition, **integrity,
+            'scheduling': scheduling}
 
 
 # ----------------------------------------------------------------------------- report
@@ -214,6 +233,22 @@ def _domain(text: str) -> int:
     return int(text)
 
 
+def _rt_priority(text: str) -> int:
+    try:
+        return realtime.check_priority(text, allow_off=False)
+    except ConfigError:
+        raise argparse.ArgumentTypeError(
+            f'{text!r}: must be an integer in {realtime.range_text()} (the SCHED_FIFO '
+            'priorities of this system)') from None
+
+
+def _cpus(text: str) -> str:
+    try:
+        return realtime.format_cpus(realtime.parse_cpus(text, '--cpus') or ())
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).split(': ', 1)[-1]) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='uam-case', description=__doc__.split('\n\n')[0],
                                 epilog='Without arguments: --case all --controller all '
@@ -239,6 +274,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--lockstep-timeout', type=_positive, default=5.0, metavar='S')
     p.add_argument('--startup-timeout', type=_positive, default=30.0, metavar='S')
     p.add_argument('--domain-id', type=_domain, metavar='N', help='ROS_DOMAIN_ID of the nodes')
+    p.add_argument('--rt', type=_rt_priority, nargs='?', const=realtime.DEFAULT_PRIORITY, default=0, metavar='PRIO',
+                   help='real-time scheduling: every process SCHED_FIFO, the plant at PRIO '
+                        '(default 50), the observer, controller and planner one below the '
+                        'other, the recorder below them; memory locked; a process that may '
+                        'not warns and runs normally (docs/realtime.md)')
+    p.add_argument('--no-mlock', dest='lock_memory', action='store_false',
+                   help='with --rt: do not lock the processes\' memory (mlockall makes all of '
+                        'it resident: about 1 GB a process)')
+    p.add_argument('--cpus', type=_cpus, metavar='LIST',
+                   help='pin the nodes to these CPUs (taskset -c form: 2,3 or 2-3); the '
+                        'recorder is not pinned')
     p.add_argument('--no-plots', action='store_true', help='skip the figures')
     p.add_argument('--quiet', action='store_true', help='no progress on stderr')
     from uam_control.tools.analyze import add_animation_arguments
@@ -275,7 +321,8 @@ def main(argv=None) -> int:
                     out=args.out, duration=args.duration, params_files=args.params_file,
                     profile=args.profile, lockstep_timeout=args.lockstep_timeout,
                     startup_timeout=args.startup_timeout, domain_id=args.domain_id,
-                    progress=not args.quiet, interface=args.interface))
+                    progress=not args.quiet, interface=args.interface,
+                    rt_priority=args.rt, cpus=args.cpus, lock_memory=args.lock_memory))
     except ConfigError as exc:
         print(f'uam-case: {exc}', file=sys.stderr)
         return 2

@@ -103,12 +103,28 @@ def interface_topics(record: Mapping[str, Any]) -> list[str]:
     return [v for k, v in record.get('ros2_control', {}).items() if k.endswith('_topic')]
 
 
+def realtime_arguments(rt_priority: int, cpus: str | None,
+                       lock_memory: bool = True) -> list[str]:
+    """The nodes' ``-p`` of the real-time scheduling (``uam-case --rt``, ``--cpus``,
+    ``--no-mlock``; none when off): each process derives its own priority from the run's
+    (:func:`uam_control.realtime.process_priority`)."""
+    args = ['-p', f'rt_priority:={int(rt_priority)}'] if rt_priority else []
+    if rt_priority and not lock_memory:
+        args += ['-p', 'rt_lock_memory:=false']
+    if cpus:
+        args += ['-p', f"rt_cpus:='{cpus}'"]
+    return args
+
+
 def session_description(*, case: str, controller: str, mode: str, processes: str,
                         duration: float, ticks: int, cfg, profile: str,
                         files: Sequence[Path], nodes: Sequence[str],
                         interface: Mapping[str, Any] | None = None,
-                        engine: str = 'builtin') -> dict[str, Any]:
-    """The ``uam_session`` record of a run: what a recording alone needs to be analysed."""
+                        engine: str = 'builtin', rt_priority: int = 0,
+                        cpus: str | None = None, lock_memory: bool = True) -> dict[str, Any]:
+    """The ``uam_session`` record of a run: what a recording alone needs to be analysed;
+    ``realtime``, the scheduling asked (what was applied is in the processes' end records
+    and the run's metrics.json)."""
     # (imported here, as recorder_arguments below: mcap and the recorder's helpers, which a
     # run refused on its arguments should not wait for)
     from uam_control import mcap_io
@@ -122,6 +138,8 @@ def session_description(*, case: str, controller: str, mode: str, processes: str
         'package_version': mcap_io.package_version(), 'git_commit': git_commit(),
         'nodes': list(nodes), 'launcher': 'uam-case',
         'started_utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),
+        'realtime': {'rt_priority': int(rt_priority), 'cpus': cpus,
+                     'lock_memory': bool(rt_priority) and lock_memory},
         **(interface or {'interface': 'native'}),
     }
 
@@ -140,6 +158,7 @@ def node_commands(plan: RunPlan, interface_args: Sequence[str]) -> dict[str, lis
     ros_args += ['-p', 'wait_for_recorder:=true', '-p', f'wait_for_nodes:={",".join(plan.hosted)}',
                  '-p', 'resend_period:=1.0']
     ros_args += interface_args
+    ros_args += realtime_arguments(opts.rt_priority, opts.cpus, opts.lock_memory)
     # the plant's engine, to the process that hosts the plant
     plant_args = {n: ['-p', f'engine:={opts.engine}'] for n in ('plant', 'composed')}
     return {n: node_argv(NODE_MODULES[n], ros_args + plant_args.get(n, []) + [
@@ -153,9 +172,15 @@ def recorder_command(plan: RunPlan, session: Mapping[str, Any]) -> list[str]:
     recording without it is marked cut short."""
     from uam_control.ros.recorder import recorder_arguments
     opts = plan.options
+    # the run's rt_priority: the recorder runs below the loop (realtime.PATH_OFFSETS); not
+    # pinned to --cpus, which are the loop's (docs/decisions.md section 28)
+    rt = {'rt_priority': int(opts.rt_priority)} if opts.rt_priority else {}
+    if opts.rt_priority and not opts.lock_memory:
+        rt['rt_lock_memory'] = False
     return node_argv(RECORDER_MODULE, [], opts.python)[:-1] + recorder_arguments(
         opts.recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
-        exclude=['/parameter_events'], end_record=str(end_record_path(opts.log_dir, 'recorder')))
+        exclude=['/parameter_events'], end_record=str(end_record_path(opts.log_dir, 'recorder')),
+        **rt)
 
 
 def write_commands(path: Path, env: Mapping[str, str], partition: str | None,

@@ -15,7 +15,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
-from uam_control import registry
+from uam_control import realtime, registry
 from uam_control.config import (CASES, CONTROLLERS, PROFILES, ConfigError, config_dir,
                                 load_config, profile_path)
 from uam_control.ros.interface import INTERFACES, MODES
@@ -39,9 +39,11 @@ class RunOptions:
 
     Checked when built, in the order below (so the same call fails with the same message):
     the choices, the ros2_control interface's mode, the profile, the time limits, the
-    duration when given and the domain id when given. Normalised too: ``profile`` a shipped
-    name or the absolute path of its file (the nodes run in other folders), ``params_files``
-    a tuple of absolute paths, ``out`` a Path, ``env`` a read-only copy.
+    duration when given, the domain id when given, the real-time priority (0 off, else a
+    SCHED_FIFO priority) and the CPUs. Normalised too: ``profile`` a shipped name or the
+    absolute path of its file (the nodes run in other folders), ``params_files`` a tuple
+    of absolute paths, ``out`` a Path, ``env`` a read-only copy, ``cpus`` a CPU list
+    (``0-1,3``) or None.
     """
 
     case: str
@@ -60,6 +62,9 @@ class RunOptions:
     python: str | None = None
     interface: str = 'native'
     engine: str = 'builtin'
+    rt_priority: int = 0
+    cpus: str | None = None
+    lock_memory: bool = True
 
     def __post_init__(self):
         for name, allowed in (('case', CASES), ('controller', CONTROLLERS), ('mode', MODES),
@@ -83,6 +88,10 @@ class RunOptions:
                 self.domain_id, bool) or self.domain_id not in DOMAIN_IDS):
             raise ConfigError(f'domain_id = {self.domain_id!r}: must be an integer in '
                               f'{DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1}')
+        realtime.check_priority(self.rt_priority, 'rt_priority')
+        realtime.check_bool(self.lock_memory, 'lock_memory')
+        cpus = realtime.parse_cpus(self.cpus, 'cpus')
+        object.__setattr__(self, 'cpus', realtime.format_cpus(cpus) if cpus else None)
         object.__setattr__(self, 'params_files',
                            tuple(Path(p).resolve() for p in (self.params_files or ())))
         object.__setattr__(self, 'out', Path(self.out))

@@ -89,6 +89,28 @@ def integrity_report(paths: Sequence[Path]) -> dict[str, dict]:
             'parameters_refused': refused}
 
 
+def scheduling_report(log_dir: Path, names: Sequence[str]) -> dict[str, dict | None]:
+    """Process -> the real-time scheduling in force in it, from its end record
+    (``scheduling``, :func:`uam_control.realtime.in_force`: policy, priority, every
+    thread's, CPUs, memory locked, what was asked and the warning); None without one."""
+    return {n: (read_end_record(end_record_path(log_dir, n)) or {}).get('scheduling')
+            for n in names}
+
+
+def scheduling_lines(report: Mapping[str, dict | None]) -> list[str]:
+    """What ``uam-case`` prints of :func:`scheduling_report`: one line of every process's
+    scheduling, then each process's warning (a refusal) as it gave it; nothing when no
+    process was asked for real-time scheduling and none warned."""
+    from uam_control.realtime import summary
+    asked = any((r or {}).get('requested', {}).get('policy') or (r or {}).get('requested', {})
+                .get('cpus') for r in report.values())
+    if not asked:
+        return []
+    lines = ['scheduling: ' + '; '.join(f'{n} {summary(r)}' for n, r in report.items())]
+    lines += [f'{n}: {r["warning"]}' for n, r in report.items() if r and r.get('warning')]
+    return lines
+
+
 def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
     """(node, reason) of the node that failed first in a process's end record: one that
     ended with an exit code other than 0 and 4 (4 only relays another's failure), else
