@@ -255,9 +255,11 @@ class Recorder:
         self.end_record = str(p('end_record', '') or '')
         # real-time scheduling (uam_control.realtime): the run's rt_priority, less the
         # recorder's place below every loop process; applied by apply_scheduling()
-        self.rt_priority = realtime.check_priority(p('rt_priority', 0))
-        self.rt_cpus = realtime.parse_cpus(p('rt_cpus', ''))
-        self.rt_lock_memory = realtime.check_bool(p('rt_lock_memory', True), 'rt_lock_memory')
+        rt = {name: self._declare(name, default, dynamic=True)
+              for name, (default, _) in realtime.RT_PARAMETERS.items()}
+        self.rt_priority = realtime.check_priority(rt['rt_priority'])
+        self.rt_cpus = realtime.parse_cpus(rt['rt_cpus'])
+        self.rt_lock_memory = realtime.check_bool(rt['rt_lock_memory'], 'rt_lock_memory')
         self.scheduling: realtime.Applied | None = None
         self.run_status: str | None = None   # the last 'done' / 'failed ...' seen
         meta_text = p('session_metadata', '{}') or '{}'
@@ -316,11 +318,14 @@ class Recorder:
                                             compression=compression, chunk_size=chunk_size)
         self.discover()
 
-    def _declare(self, name, default):
+    def _declare(self, name, default, dynamic: bool = False):
         """Declare a parameter; a Parameter.Type default declares it without a value (None
-        when not given)."""
+        when not given); ``dynamic``: of any type (the value is checked by its user, which
+        names a wrong one)."""
+        from rcl_interfaces.msg import ParameterDescriptor
         from rclpy.exceptions import ParameterUninitializedException
-        self.node.declare_parameter(name, default)
+        self.node.declare_parameter(name, default,
+                                    ParameterDescriptor(dynamic_typing=dynamic))
         try:
             return self.node.get_parameter(name).value
         except ParameterUninitializedException:

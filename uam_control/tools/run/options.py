@@ -88,7 +88,8 @@ class RunOptions:
                 self.domain_id, bool) or self.domain_id not in DOMAIN_IDS):
             raise ConfigError(f'domain_id = {self.domain_id!r}: must be an integer in '
                               f'{DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1}')
-        realtime.check_priority(self.rt_priority, 'rt_priority')
+        object.__setattr__(self, 'rt_priority', realtime.check_priority(self.rt_priority,
+                                                                       'rt_priority'))
         realtime.check_bool(self.lock_memory, 'lock_memory')
         cpus = realtime.parse_cpus(self.cpus, 'cpus')
         object.__setattr__(self, 'cpus', realtime.format_cpus(cpus) if cpus else None)
