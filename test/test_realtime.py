@@ -275,21 +275,26 @@ def test_the_recorder_refuses_a_bad_rt_priority(procs, tmp_path):
 @pytest.mark.cli
 @pytest.mark.ros
 @pytest.mark.slow
+@pytest.mark.parametrize('processes', ['separate', 'composed'])
 def test_uam_case_rt_runs_every_process_at_fifo_in_the_order_of_the_tick(procs, tmp_path,
-                                                                         rt_allowed):
+                                                                         rt_allowed, processes):
     """A short lockstep run with ``--rt`` (default 50) and the nodes pinned to one CPU: each
     process's end record says SCHED_FIFO, read back, for every one of its threads, at the
-    priority of its place on the tick's path, the recorder below every loop process and not
-    pinned; the run is complete (every message recorded) and uam-case shows it all."""
+    priority of its place on the tick's path (composed: the plant's), the recorder below
+    every loop process and not pinned; the run is complete (every message recorded) and
+    uam-case shows it all."""
     from uam_control.realtime import format_cpus
     mine = sorted(os.sched_getaffinity(0))
     out = tmp_path / 'out'
     procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'fontsm_dob',
+                                        '--processes', processes,
                                         '--duration', '0.2', '--rt', '--cpus', str(mine[-1]),
                                         '--no-plots', '--out', str(out)])
     assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
     run = out / 'case2_fontsm_dob'
     expected = dict(zip(ORDER, (50, 49, 48, 47, 46)))
+    if processes == 'composed':
+        expected = {'composed': 50, 'recorder': 46}
     metrics = json.loads((run / 'metrics.json').read_text())
     for name, prio in expected.items():
         s = _record(run, name)['scheduling']
