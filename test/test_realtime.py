@@ -300,7 +300,8 @@ def test_uam_case_rt_runs_every_process_at_fifo_in_the_order_of_the_tick(procs, 
         s = _record(run, name)['scheduling']
         assert s['policy'] == 'SCHED_FIFO' and s['priority'] == prio, (name, s)
         # every thread of the process (the DDS threads made with the node included)
-        assert list(s['threads']) == [f'SCHED_FIFO {prio}'] and s['threads'][f'SCHED_FIFO {prio}'] > 5
+        key = f'SCHED_FIFO {prio}'
+        assert list(s['threads']) == [key] and s['threads'][key] > 5, s['threads']
         assert s['requested'] == {'policy': 'SCHED_FIFO', 'priority': prio,
                                   'lock_memory': True,
                                   'cpus': None if name == 'recorder' else str(mine[-1])}

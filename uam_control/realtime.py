@@ -142,7 +142,8 @@ def parse_cpus(text: Any, name: str = 'rt_cpus', *, check: bool = True) -> froze
     if check:
         online = online_cpus()
         if not cpus <= online:
-            raise ConfigError(f'{name} = {text!r}: CPU {", ".join(map(str, sorted(cpus - online)))} '
+            missing = ', '.join(map(str, sorted(cpus - online)))
+            raise ConfigError(f'{name} = {text!r}: CPU {missing} '
                               f'is not online (online: {format_cpus(online)})')
     return frozenset(cpus)
 
@@ -381,19 +382,20 @@ def in_force(applied: Applied | None = None) -> dict[str, Any]:
 
 
 def summary(rec: dict[str, Any] | None, flag: bool = True) -> str:
-    """One process's scheduling in words: ``SCHED_FIFO 50, memory locked, CPUs 0-1``
-    (with ``flag``, ``[refused in part ...]`` when a request was), from an :func:`in_force`
-    record."""
+    """One process's scheduling in words: ``SCHED_FIFO 50, memory locked, CPUs 0-1`` (with
+    ``flag``, ``[not all applied ...]`` when a request was refused), from an
+    :func:`in_force` record."""
     if not rec:
         return 'unknown (no record)'
     text = f"{rec.get('policy')}" + (f" {rec.get('priority')}" if rec.get('priority') else '')
-    mixed = [k for k in (rec.get('threads') or {}) if k != f"{rec.get('policy')} {rec.get('priority')}"]
+    main = f"{rec.get('policy')} {rec.get('priority')}"
+    mixed = [k for k in (rec.get('threads') or {}) if k != main]
     if mixed:
         text += f" (other threads: {', '.join(mixed)})"
     text += ', memory locked' if rec.get('memory_locked') else ', memory not locked'
     text += f", CPUs {rec.get('cpus')}"
     if flag and rec.get('warning'):
-        text += ' [refused in part: see the warning]'
+        text += ' [not all applied: see the warning]'
     return text
 
 

@@ -8,10 +8,10 @@ from typing import Any, Sequence
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
+from uam_control import realtime
 from uam_control.config import (ConfigError, describe_parameters, flatten, from_dict,
                                 load_config, to_dict, unflatten)
 from uam_control.ros.interface import END_RECORD_PARAMETER, MODES
-from uam_control import realtime
 
 
 _UNITS = {name: (unit, desc) for name, unit, desc in describe_parameters()}

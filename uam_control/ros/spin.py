@@ -209,12 +209,11 @@ def _end_publications(nodes: Sequence[RunNode], timeout: float,
 
 
 def apply_scheduling(nodes: Sequence[RunNode]) -> realtime.Applied:
-    """The real-time scheduling of this process (:func:`uam_control.realtime.apply`), from
-    the parameters of its node highest on the tick's path (``rt_priority``, ``rt_cpus``,
-    ``rt_lock_memory``):
-    every thread of the process, the DDS threads made with the first node included; a
-    composed process at the plant's priority. A refusal is one warning line (the node's
-    logger) and the process goes on with normal scheduling."""
+    """The real-time scheduling of this process (:func:`uam_control.realtime.apply`) from
+    the parameters (``rt_priority``, ``rt_cpus``, ``rt_lock_memory``) of its node highest on
+    the tick's path, for every thread of the process (the DDS threads made with the first
+    node included); a composed process at the plant's priority. A refusal is one warning
+    line (that node's logger), and the process goes on with normal scheduling."""
     ordered = sorted(nodes, key=lambda n: realtime.PATH_OFFSETS.get(
         n.path_role, realtime.PATH_OFFSETS['planner']))
     if not ordered:

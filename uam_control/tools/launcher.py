@@ -274,7 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--lockstep-timeout', type=_positive, default=5.0, metavar='S')
     p.add_argument('--startup-timeout', type=_positive, default=30.0, metavar='S')
     p.add_argument('--domain-id', type=_domain, metavar='N', help='ROS_DOMAIN_ID of the nodes')
-    p.add_argument('--rt', type=_rt_priority, nargs='?', const=realtime.DEFAULT_PRIORITY, default=0, metavar='PRIO',
+    p.add_argument('--rt', type=_rt_priority, nargs='?', const=realtime.DEFAULT_PRIORITY,
+                   default=0, metavar='PRIO',
                    help='real-time scheduling: every process SCHED_FIFO, the plant at PRIO '
                         '(default 50), the observer, controller and planner one below the '
                         'other, the recorder below them; memory locked; a process that may '
