@@ -26,12 +26,12 @@ from typing import Callable
 
 import numba
 import numpy as np
-from numba import typeof, types
+from numba import types
 
 from uam_control import registry
 from uam_control.config import Config, load_config
 from uam_control.controllers import ImpedanceController, Inputs, make_controller
-from uam_control.controllers.base import new_outputs
+from uam_control.controllers.base import cached_typeof, new_outputs
 from uam_control.observer import DisturbanceObserver, make_observer
 from uam_control.result import SimResult
 from uam_control.trajectory import case_plan, n_ticks  # noqa: F401 - n_ticks re-exported
@@ -234,7 +234,8 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
     """The compiled variant of ``dispatcher`` (closed_loop or robot_tick) for this controller's
     step and these arguments, the step typed as a first-class function of its signature (so
     that the variant is cached on disk: a Dispatcher-typed argument would not be)."""
-    sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.step_fn else typeof(a) for a in args)
+    sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.step_fn else cached_typeof(a)
+                for a in args)
     key = (dispatcher, sig)
     e = _ENTRIES.get(key)
     if e is None:

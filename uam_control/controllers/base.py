@@ -101,9 +101,46 @@ def _copy_record(rec):
     return type(rec)(*vals)
 
 
+def type_key(v) -> object:
+    """What numba's ``typeof(v)`` depends on, as a hashable key, at a fraction of its cost
+    (numba types a tuple of records field by field in Python: about 0.25 ms for a
+    controller's records, paid at every run's set-up): the class of a tuple and the keys of
+    its fields; an array's dtype, dimensions, layout, writability and alignment; a float's,
+    a bool's or an int64's type. Equal keys give equal numba types. Anything else (a numba
+    typed container, an object of a plugin's) raises :class:`KeyError`: type it with typeof.
+    """
+    if isinstance(v, np.ndarray):
+        f = v.flags
+        return (v.dtype.str, v.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    if isinstance(v, tuple):
+        return (type(v), tuple(type_key(e) for e in v))
+    t = type(v)
+    if t is float or t is bool or t in _NP_SCALARS or (t is int and -2**63 <= v < 2**63):
+        return t
+    raise KeyError(t)
+
+
+_NP_SCALARS = (np.float64, np.float32, np.int64, np.int32, np.bool_)
+
+
+_TYPES: dict = {}
+
+
+def cached_typeof(v):
+    """``numba.typeof(v)``, kept by :func:`type_key` (records are typed once per process)."""
+    try:
+        key = type_key(v)
+    except KeyError:
+        return typeof(v)
+    t = _TYPES.get(key)
+    if t is None:
+        t = _TYPES[key] = typeof(v)
+    return t
+
+
 def step_signature(P, S):
     """numba signature ``int(P, S, Inputs, Outputs)`` of a step over these records."""
-    return types.intp(typeof(P), typeof(S), INPUTS_TYPE, OUTPUTS_TYPE)
+    return types.intp(cached_typeof(P), cached_typeof(S), INPUTS_TYPE, OUTPUTS_TYPE)
 
 
 def _blank_inputs() -> tuple:
