@@ -163,8 +163,10 @@ def main(argv=None) -> int:
     summary = {}
     for tree in trees:
         rs = [r for r in results if r['tree'] == str(tree)]
+        commit = subprocess.run(['git', '-C', str(tree), 'rev-parse', '--short', 'HEAD'],
+                                capture_output=True, text=True).stdout.strip()
         summary[str(tree)] = {
-            'runs': len(rs), 'runs_with_loss': sum(1 for r in rs if r['lost_total']),
+            'commit': commit, 'runs': len(rs), 'runs_with_loss': sum(1 for r in rs if r['lost_total']),
             'lost_per_run': [r['lost_total'] for r in rs],
             'runs_failed': sum(1 for r in rs if r['exit'] != 0)}
         s = summary[str(tree)]

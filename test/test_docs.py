@@ -20,3 +20,30 @@ def test_readme_starts_with_the_two_commands_and_ci_runs_the_same():
     code = [ln.split("#")[0].strip() for ln in lines[:8] if ln.startswith("make ")]
     assert code == ["make demo", "make test"]
     assert "make test" in (REPO / ".ci" / "run").read_text()
+
+
+@pytest.mark.parametrize("folder", sorted(p.name for p in (REPO / "docs" / "data").iterdir()
+                                          if p.is_dir()) if (REPO / "docs" / "data").is_dir() else [])
+def test_side_by_side_pages_are_what_their_data_gives(folder, tmp_path):
+    """docs/benchmarks_<folder>.md is bench/side_by_side.py's rendering of docs/data/<folder>,
+    and a figure changed in the data changes the page (the check can fail)."""
+    import importlib.util
+    import json
+    import shutil
+    spec = importlib.util.spec_from_file_location("side_by_side", REPO / "bench" / "side_by_side.py")
+    sbs = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sbs)
+    data = REPO / "docs" / "data" / folder
+    page = REPO / "docs" / f"benchmarks_{folder}.md"
+    assert page.read_text() == sbs.render(data), f"re-run: python bench/side_by_side.py docs/data/{folder}"
+    # one figure altered in a copy of the data: the rendering no longer matches the page
+    copy = REPO / "docs" / "data" / f".tmp_{folder}_{tmp_path.name}"
+    shutil.copytree(data, copy)
+    try:
+        first = sorted(copy.glob("*.json"))[0]
+        d = json.loads(first.read_text())
+        d["machine"]["date_utc"] = "1970-01-01T00:00:00Z"
+        first.write_text(json.dumps(d))
+        assert sbs.render(copy).replace(copy.name, folder) != page.read_text()
+    finally:
+        shutil.rmtree(copy)

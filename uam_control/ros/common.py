@@ -38,7 +38,8 @@ that fell behind (the recorder, under load) is repaired by the reliable protocol
 that history instead of losing samples (keep_last 10 lost one or two here under heavy
 load; 1000 lost stretches whenever a repair came after Fast DDS's 3 s heartbeat: see
 :mod:`uam_control.tools.run.dds_profile`). The readers' own depth, and so the lockstep and real-time semantics, is unchanged.
-/plant_status is published with keep_last 10 (two statuses go out back to back at the end).
+/plant_status is published with keep_last 100 (two statuses go out back to back at the end;
+10 s of statuses at the default rate, for a recorder that fell behind).
 
 Recording (``wait_for_recorder``)
 ---------------------------------

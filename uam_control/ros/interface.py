@@ -82,14 +82,15 @@ class QosSpec:
 #: topics in real time, the newest sample only (a backlog of depth 10 at 1 kHz is 10 ms of
 #: stale data); LATCHED: a late subscriber still gets the plan; STATUS: a node that joins
 #: late still learns that the run ended; PLANT_STATUS: two statuses go out back to back at
-#: the end. These depths are the subscriptions'; volatile publishers keep
+#: the end, and 100 of them (10 s at the default rate) cover a recorder that fell behind.
+#: These depths are the subscriptions'; volatile publishers keep
 #: :data:`PUBLISHER_DEPTH` samples (a reader that fell behind is repaired from them).
 QOS = {
     'stream': QosSpec(10),
     'latest': QosSpec(1),
     'latched': QosSpec(1, transient_local=True),
     'status': QosSpec(5, transient_local=True),
-    'plant_status': QosSpec(10, transient_local=True),
+    'plant_status': QosSpec(100, transient_local=True),
     #: what outside listeners (monitors, ``ros2 topic hz``) should ask for: best effort,
     #: newest only, so a slow listener loses samples instead of holding back the loop
     'monitor': QosSpec(1, reliable=False),

@@ -66,7 +66,7 @@ Publishes
     force.x, .z: the injected disturbance force at the gripper (N), ground truth.
 /base_accel (geometry_msgs/AccelStamped, STREAM, frame body)
     linear.x, .z: the injected hover acceleration of the quadrotor (m/s^2), ground truth.
-/plant_status (std_msgs/Float64MultiArray, transient_local, keep_last 10)
+/plant_status (std_msgs/Float64MultiArray, transient_local, keep_last 100)
     every 100 ticks and at the end; columns k, t, duration, ticks, on_time, late, missing,
     resent, wall, realtime, startup_resent, overruns (see common.PLANT_STATUS_FIELDS).
 /run_status (std_msgs/String, STATUS)

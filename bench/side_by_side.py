@@ -1,0 +1,168 @@
+#!/usr/bin/env python3
+"""The side-by-side speed figures of a change, rendered from the bench JSON kept in the repo.
+
+    python bench/side_by_side.py docs/data/issue18 [--out docs/benchmarks_issue18.md] [--check]
+
+Reads what the bench scripts wrote into that folder, run against the code before the change
+(``bench_simulate.py --baseline``, ``bench_core_stack.py --baseline``, ``bench_stack.py
+--only targets --against``; any number of files of each, in name order) and writes one
+markdown page: per file the machine, commit, load and date it was measured at, and the
+figures of both codes side by side. Nothing is typed in by hand; ``--check`` exits 1 when
+the page differs from what the data gives (test_docs runs it).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _rng(values, fmt='{:.2f}', pct=False) -> str:
+    vals = [v for v in values if v is not None]
+    if not vals:
+        return '-'
+    lo, hi = min(vals), max(vals)
+    f = (lambda v: f'{100 * v:.1f} %') if pct else fmt.format
+    return f(lo) if f(lo) == f(hi) else f'{f(lo)}-{f(hi)}'
+
+
+def _measured(data: dict) -> str:
+    m = data.get('machine', {})
+    load = m.get('loadavg_at_start') or []
+    return (f"{m.get('date_utc', '?')}, commit {m.get('git_commit', '?')}, {m.get('cpu', '?')} "
+            f"{m.get('cores', '?')} cores, load average at start "
+            f"{', '.join(f'{x:.2f}' for x in load)}")
+
+
+def simulate_section(name: str, d: dict) -> list[str]:
+    base = d['baseline']
+    out = [f'### `{name}`: bench_simulate.py, best of {d["repeat"]}', '',
+           f'Measured {_measured(d)}.', '',
+           f'| simulate(), x real time (set-up included) | {base} | this tree | ratio |',
+           '|---|---|---|---|']
+    for r in d['simulate']:
+        out.append(f'| {r["run"]} | {r["baseline"]:.1f} | {r["current"]:.1f} | '
+                   f'{r["current"] / r["baseline"]:.2f} |')
+    ob, oc = d['objects_us']['baseline'], d['objects_us']['current']
+    out += ['', f'| a node\'s per-tick calls, us (case 2 FONTSM-DOB) | {base} | this tree |',
+            '|---|---|---|']
+    out += [f'| {k} | {ob[k]:.1f} | {oc[k]:.1f} |' for k in ob]
+    mr = d['many_runs']
+    out += ['', f'| many runs, 5 s case-2 runs per minute | {base} | this tree |', '|---|---|---|']
+    for w in sorted(mr['baseline'], key=int):
+        out.append(f'| {w} worker(s) | {mr["baseline"][w]["runs_per_minute"]:.0f} | '
+                   f'{mr["current"][w]["runs_per_minute"]:.0f} |')
+    return out + ['']
+
+
+def core_stack_section(name: str, d: dict) -> list[str]:
+    base, res = d['baseline'], d['results']
+
+    def col(tree, mode, key, **kw):
+        return _rng([r[key] for r in res[tree][mode]], **kw)
+    return [f'### `{name}`: bench_core_stack.py (composed, no recorder, case 2 FONTSM-DOB)', '',
+            f'Measured {_measured(d)}; ranges over the repeats.', '',
+            f'| figure | {base} | this tree |', '|---|---|---|',
+            f'| lockstep, x real time | {col("baseline", "lockstep", "speed")} | '
+            f'{col("current", "lockstep", "speed")} |',
+            f'| realtime, commands within 1 ms | {col("baseline", "realtime", "within_1ms", pct=True)} | '
+            f'{col("current", "realtime", "within_1ms", pct=True)} |',
+            f'| realtime, x real time | {col("baseline", "realtime", "speed")} | '
+            f'{col("current", "realtime", "speed")} |', '']
+
+
+STACK_FIGURES = {
+    'ls_sep': 'lockstep, separate, no recorder',
+    'ls_sep_rec': 'lockstep, separate, recorded',
+    'rt_sep': 'realtime, separate, no recorder',
+    'rt_sep_rec': 'realtime, separate, recorded',
+    'rt_comp_rec': 'realtime, composed, recorded',
+}
+
+
+def stack_section(name: str, d: dict) -> list[str]:
+    sbs = d['side_by_side']
+    trees = list(sbs['trees'])
+    out = [f'### `{name}`: bench_stack.py --only targets (case {d.get("case")}, '
+           f'{d.get("controller")}, {d.get("duration")} s)', '',
+           f'Measured {_measured(d)}; ranges over the repeats; recorded runs timed from the '
+           'recording\'s DDS source timestamps, the others from the plant.', '',
+           '| figure | ' + ' | '.join(trees) + ' |', '|---' * (len(trees) + 1) + '|']
+    for key, label in STACK_FIGURES.items():
+        rows = sbs['results'].get(key)
+        if not rows or not any(rows.get(t) for t in trees):
+            continue
+        cells = []
+        for t in trees:
+            rs = rows.get(t) or []
+            if key.startswith('ls'):
+                cells.append(f'{_rng([r["speed"] for r in rs])}x')
+            else:
+                cells.append(f'{_rng([r["within_1ms"] for r in rs], pct=True)} within 1 ms at '
+                             f'{_rng([r["speed"] for r in rs])}x')
+        out.append(f'| {label} | ' + ' | '.join(cells) + ' |')
+    return out + ['']
+
+
+def participant_join_section(name: str, d: dict) -> list[str]:
+    a = d['args']
+    out = [f'### `{name}`: participant_join.py ({a["runs"]} runs per tree, {a["mode"]}, '
+           f'{a["duration"]} s, {a["joiners"]} participants joining each run, {a["hogs"]} CPU '
+           'hogs beside it)', '', f'Measured {_measured(d)}.', '',
+           '| tree | runs | runs that lost messages | messages lost per run | runs failed |',
+           '|---|---|---|---|---|']
+    for tree, s in d['summary'].items():
+        label = Path(tree).name + (f' ({s["commit"]})' if s.get('commit') else '')
+        out.append(f'| {label} | {s["runs"]} | {s["runs_with_loss"]} | '
+                   f'{", ".join(str(n) for n in s["lost_per_run"])} | {s["runs_failed"]} |')
+    return out + ['']
+
+
+def render(folder: Path) -> str:
+    title = folder.name
+    lines = [f'# Side by side: {title}', '',
+             f'Generated by `bench/side_by_side.py {folder.relative_to(ROOT)}` from the bench '
+             'JSON files kept in that folder (each names its machine, commit and load); do not '
+             'edit by hand. Both codes of a file were measured in one session, alternating.', '']
+    for path in sorted(folder.glob('*.json')):
+        d = json.loads(path.read_text())
+        bench = d.get('bench')
+        if 'summary' in d and 'runs' in d:
+            lines += participant_join_section(path.name, d)
+        elif bench == 'simulate':
+            lines += simulate_section(path.name, d)
+        elif 'side_by_side' in d:
+            lines += stack_section(path.name, d)
+        elif 'results' in d and 'baseline' in d:
+            lines += core_stack_section(path.name, d)
+        else:
+            raise SystemExit(f'{path}: not a side-by-side bench file')
+    return '\n'.join(lines).rstrip() + '\n'
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('folder', type=Path)
+    ap.add_argument('--out', type=Path)
+    ap.add_argument('--check', action='store_true', help='exit 1 if --out is not current')
+    args = ap.parse_args(argv)
+    folder = args.folder.resolve()
+    out = args.out or ROOT / 'docs' / f'benchmarks_{folder.name}.md'
+    text = render(folder)
+    if args.check:
+        current = out.read_text() if out.is_file() else ''
+        if current != text:
+            print(f'{out} is not what {folder} gives: run bench/side_by_side.py {args.folder}',
+                  file=sys.stderr)
+            return 1
+        return 0
+    out.write_text(text)
+    print(f'wrote {out}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
