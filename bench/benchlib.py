@@ -76,3 +76,33 @@ def write_json(path: Path, data: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=2, default=float) + "\n")
     print(f"wrote {path}")
+
+
+def local_ros_env() -> dict:
+    """This environment for ROS processes kept on this machine: discovery LOCALHOST unless
+    set, a domain id of this process's own unless set, no static peers."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("ROS_DOMAIN_ID", str(1 + os.getpid() % 100))
+    env.pop("ROS_STATIC_PEERS", None)
+    return env
+
+
+class CpuHogs:
+    """``with CpuHogs(n):`` n CPU-bound processes beside the block, killed by pid after it."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.procs: list = []
+
+    def __enter__(self):
+        import sys
+        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+                      for _ in range(self.n)]
+        return self
+
+    def __exit__(self, *exc):
+        for p in self.procs:
+            p.kill()
+            p.wait()
+        return False

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import subprocess
 import sys
@@ -32,7 +31,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchlib import RESULTS, ROOT, machine, write_json  # noqa: E402
+from benchlib import RESULTS, ROOT, CpuHogs, local_ros_env, machine, write_json  # noqa: E402
 
 JOINER = r'''
 import sys, time
@@ -50,8 +49,6 @@ while time.monotonic() < t_end:
     ex.spin_once(timeout_sec=0.05)
 n.destroy_node(); rclpy.try_shutdown()
 '''
-
-HOG = 'while True: pass'
 
 
 def _published(log_dir: Path) -> dict[str, int]:
@@ -139,27 +136,18 @@ def main(argv=None) -> int:
     for t in trees:
         if not (t / '.venv' / 'bin' / 'python').is_file():
             ap.error(f'{t}: no .venv/bin/python (run make install there)')
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
-    env.pop('ROS_STATIC_PEERS', None)
+    env = local_ros_env()
     rng = random.Random(args.seed)
     info = machine()
-    hogs = [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(args.hogs)]
     results = []
-    try:
-        with tempfile.TemporaryDirectory(prefix='uam_join_') as tmp:
-            for i in range(args.runs):
-                for j, tree in enumerate(trees):
-                    r = one_run(tree, Path(tmp) / f'r{i}_{j}', args, rng, env)
-                    r['run'] = i
-                    results.append(r)
-                    print(f'run {i + 1}/{args.runs} {tree.name}: exit {r["exit"]}, lost '
-                          f'{r["lost_total"]} {r["lost"] or ""}', flush=True)
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
+    with CpuHogs(args.hogs), tempfile.TemporaryDirectory(prefix='uam_join_') as tmp:
+        for i in range(args.runs):
+            for j, tree in enumerate(trees):
+                r = one_run(tree, Path(tmp) / f'r{i}_{j}', args, rng, env)
+                r['run'] = i
+                results.append(r)
+                print(f'run {i + 1}/{args.runs} {tree.name}: exit {r["exit"]}, lost '
+                      f'{r["lost_total"]} {r["lost"] or ""}', flush=True)
     summary = {}
     for tree in trees:
         rs = [r for r in results if r['tree'] == str(tree)]

@@ -29,11 +29,9 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchlib import RESULTS, ROOT, machine, write_json  # noqa: E402
+from benchlib import RESULTS, ROOT, CpuHogs, local_ros_env, machine, write_json  # noqa: E402
 
 KINDS = ('uam-case', 'plant', 'planner', 'observer', 'controller', 'recorder', 'composed')
-HOG = 'while True: pass'
-
 
 def _children(pid: int) -> list[int]:
     """The pids of the direct children of ``pid`` (from /proc)."""
@@ -131,31 +129,22 @@ def main(argv=None) -> int:
     bad = [k for k in kinds if k not in KINDS]
     if bad:
         ap.error(f'unknown kinds {bad}; choose from {", ".join(KINDS)}')
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
-    env.pop('ROS_STATIC_PEERS', None)
+    env = local_ros_env()
     rng = random.Random(args.seed)
     info = machine()
-    hogs = [subprocess.Popen([sys.executable, '-c', HOG]) for _ in range(args.hogs)]
     results = []
-    try:
-        with tempfile.TemporaryDirectory(prefix='uam_shutdown_') as tmp:
-            i = 0
-            for kind in kinds:
-                for sig in (signal.SIGINT, signal.SIGTERM):
-                    for _ in range(args.trials):
-                        r = trial(kind, sig, Path(tmp) / f't{i}', rng, env)
-                        i += 1
-                        results.append(r)
-                        print(f'{kind:10s} {r["signal"]}: last process ended after '
-                              f'{r.get("last_s")} s, all ended {r.get("all_ended")}, exit '
-                              f'{r.get("exit")}, recording valid {r.get("recording_valid")}'
-                              + (f' ERROR {r["error"]}' if 'error' in r else ''), flush=True)
-    finally:
-        for h in hogs:
-            h.kill()
-            h.wait()
+    with CpuHogs(args.hogs), tempfile.TemporaryDirectory(prefix='uam_shutdown_') as tmp:
+        i = 0
+        for kind in kinds:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                for _ in range(args.trials):
+                    r = trial(kind, sig, Path(tmp) / f't{i}', rng, env)
+                    i += 1
+                    results.append(r)
+                    print(f'{kind:10s} {r["signal"]}: last process ended after '
+                          f'{r.get("last_s")} s, all ended {r.get("all_ended")}, exit '
+                          f'{r.get("exit")}, recording valid {r.get("recording_valid")}'
+                          + (f' ERROR {r["error"]}' if 'error' in r else ''), flush=True)
     done = [r for r in results if 'error' not in r]
     summary = {
         'trials': len(results), 'errors': len(results) - len(done),
