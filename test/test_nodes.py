@@ -441,3 +441,37 @@ def test_planner_latches_the_run_and_one_held_point_past_the_plan():
         row = table.row(k)
         for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d'):
             assert np.array_equal(row[f], getattr(ref, f)[k]), (k, f)
+
+
+_STAND_IN = '''
+import sys, time
+import rclpy
+rclpy.init()
+node = rclpy.create_node(sys.argv[1])
+time.sleep(float(sys.argv[2]))
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_planner_serving_the_plan_ends_when_the_run_has_left_without_its_done(procs):
+    """The planner ends on the run's 'done'. A 'done' that never reaches it (the plant's status
+    writer matched its reader too late, under load: seen once in CI) must not keep it up
+    forever: once the plant, observer and controller have left the graph for
+    lockstep_timeout s it ends, 0, saying why. A stand-in named 'plant' lives 3 s here and
+    sends nothing."""
+    procs.start('planner', node_argv('planner', default_files(), case='case1', mode='lockstep',
+                                     lockstep_timeout=1.0))
+    procs.start('plant', [sys.executable, '-c', _STAND_IN, 'plant', '3'])
+    assert procs.wait('plant', RUN_TIMEOUT) == 0, procs.describe()
+    t_gone = time.monotonic()
+    assert procs.wait('planner', 30) == 0, procs.describe()
+    took = time.monotonic() - t_gone
+    err = procs.stderr('planner')
+    assert 'no done on /run_status, but controller, observer, plant have left the graph' in err, err
+    assert 'run complete (its end seen in the graph' in err, err
+    # lockstep_timeout after the graph shows the stand-in gone: at least 1 s, and well before
+    # the 30 s above (the graph is looked at once a second)
+    assert took >= 1.0, took

@@ -48,8 +48,13 @@ from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     check_order, declare, declare_config, dt_nanoseconds,
                                     reference_msg, run_main, stamp_tick, tick_stamp)
 from uam_control.ros.messages import plan_msg
+from uam_control.ros.node import GRAPH_SCAN_PERIOD
 from uam_control.trajectory import case_plan
 from uam_control.trajectory import n_ticks
+
+
+#: The nodes of the run whose leaving ends a planner that only serves /plan (``_watch_peers``).
+PEERS = frozenset({'plant', 'observer', 'controller'})
 
 
 class PlannerNode(RunNode):
@@ -78,6 +83,7 @@ class PlannerNode(RunNode):
         #: after tick 0 (seen: the first 34 ticks' /reference missing from a recording)
         self.follow = self.bus is None and not self.run['wait_for_recorder']
         self.clock_sub = None
+        self._peers_seen, self._peers_gone_since, self._peers_next = False, None, 0.0
         if not self.follow:
             self.clock_sub = self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos) \
                 or True
@@ -130,7 +136,31 @@ class PlannerNode(RunNode):
             # serving the latched plan only: nothing to wait for, no time limit (the run's
             # end, or a failure, comes on /run_status)
             self.t_created = self.t_last = now
+            self._watch_peers(now)
         super().check(now)
+
+    def _watch_peers(self, now: float) -> None:
+        """Serving /plan only, the planner ends on the run's ``done`` on /run_status. Should
+        that never reach it (the plant's status writer matched this node's reader too late to
+        deliver it before the plant left, under load: seen once in CI, where the planner then
+        stayed up until the test's timeout), it ends once the run's other nodes have been gone
+        from the graph for ``lockstep_timeout`` s."""
+        if now < self._peers_next or self.exit_code is not None:
+            return
+        self._peers_next = now + GRAPH_SCAN_PERIOD
+        try:
+            names = {n for n, _ in self.get_node_names_and_namespaces()}
+        except Exception:  # noqa: BLE001 - the context going down
+            return
+        if names & PEERS:
+            self._peers_seen, self._peers_gone_since = True, None
+        elif self._peers_seen:
+            self._peers_gone_since = self._peers_gone_since or now
+            if now - self._peers_gone_since >= self.run['lockstep_timeout']:
+                self.get_logger().warning(
+                    f'no done on /run_status, but {", ".join(sorted(PEERS))} have left the graph '
+                    f'{self.run["lockstep_timeout"]:g} s ago: ending')
+                self.finish('run complete (its end seen in the graph, not on /run_status)')
 
     def awaiting(self) -> str:
         return self.waiting_for if self.clock_sub is not None else \
