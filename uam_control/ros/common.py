@@ -100,7 +100,10 @@ covers the discovery race at start-up; in a healthy run nothing is re-sent after
 Nothing for ``lockstep_timeout`` s (wall clock) ends the node with exit code 3 and a message
 naming the missing topic; before the first tick the limit is ``startup_timeout``.
 At the end the plant publishes ``done`` on ``/run_status`` and every node exits 0; a node
-that fails publishes ``failed <node>: <reason>`` and the others exit with code 4.
+that fails publishes ``failed <node>: <reason>`` and the others exit with code 4. A planner
+that only serves ``/plan`` (no time limit of its own) also ends, 0, once the plant, observer
+and controller have been gone from the graph for ``lockstep_timeout`` s: a ``done`` that
+never reached it (its reader matched too late) does not keep it up.
 
 In-process delivery (composed)
 ------------------------------
