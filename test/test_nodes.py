@@ -448,7 +448,14 @@ import sys, time
 import rclpy
 rclpy.init()
 node = rclpy.create_node(sys.argv[1])
-time.sleep(float(sys.argv[2]))
+deadline = time.monotonic() + 90
+while time.monotonic() < deadline:   # until it sees the planner (discovery both ways, under load)
+    if 'planner' in node.get_node_names():
+        break
+    time.sleep(0.1)
+else:
+    sys.exit('stand-in: the planner never showed up in the graph')
+time.sleep(float(sys.argv[2]))       # then long enough for the planner's look (once a second)
 node.destroy_node()
 rclpy.try_shutdown()
 '''
@@ -460,18 +467,17 @@ def test_a_planner_serving_the_plan_ends_when_the_run_has_left_without_its_done(
     """The planner ends on the run's 'done'. A 'done' that never reaches it (the plant's status
     writer matched its reader too late, under load: seen once in CI) must not keep it up
     forever: once the plant, observer and controller have left the graph for
-    lockstep_timeout s it ends, 0, saying why. A stand-in named 'plant' lives 3 s here and
-    sends nothing."""
+    lockstep_timeout s it ends, 0, saying why. A stand-in named 'plant' stays 3 s after it
+    sees the planner in the graph, and sends nothing."""
     procs.start('planner', node_argv('planner', default_files(), case='case1', mode='lockstep',
                                      lockstep_timeout=1.0))
     procs.start('plant', [sys.executable, '-c', _STAND_IN, 'plant', '3'])
     assert procs.wait('plant', RUN_TIMEOUT) == 0, procs.describe()
-    t_gone = time.monotonic()
+    # (the stand-in's node leaves the graph before its process has ended, by an amount this
+    # test cannot see: no lower bound on the planner's wait is derivable from here; its own
+    # line says it waited lockstep_timeout)
     assert procs.wait('planner', 30) == 0, procs.describe()
-    took = time.monotonic() - t_gone
     err = procs.stderr('planner')
-    assert 'no done on /run_status, but controller, observer, plant have left the graph' in err, err
+    assert 'no done on /run_status, but controller, observer, plant have left the graph 1 s ago' \
+        in err, err
     assert 'run complete (its end seen in the graph' in err, err
-    # lockstep_timeout after the graph shows the stand-in gone: at least 1 s, and well before
-    # the 30 s above (the graph is looked at once a second)
-    assert took >= 1.0, took
