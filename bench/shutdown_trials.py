@@ -114,7 +114,8 @@ def trial(kind: str, sig: int, out: Path, rng: random.Random, env: dict) -> dict
     last = max(ended.values()) if ended else None
     return {'kind': kind, 'signal': signal.Signals(sig).name, 'ended_s': ended,
             'last_s': last, 'all_ended': len(ended) == len(procs), 'exit': launcher.returncode,
-            'recording_valid': valid, 'stderr_tail': err.strip().splitlines()[-2:]}
+            'recording_valid': valid, 'stderr_tail': err.strip().splitlines()[-2:],
+            'failed_line': next((ln for ln in err.splitlines() if 'FAILED' in ln), '')}
 
 
 def main(argv=None) -> int:

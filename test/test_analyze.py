@@ -333,7 +333,11 @@ def test_interrupted_uam_case_ends_everything_and_finishes_the_recording(procs, 
     info = mcap_io.scan(path)
     assert info.complete and info.cut_short
     end = mcap_io.decode_values(info.metadata['uam_recording'])
-    assert end['cut_short'] is True and end['run_status'] is None and end['end_reason'] == 'SIGINT'
+    assert end['cut_short'] is True and end['end_reason'] == 'SIGINT'
+    # each node interrupted while the run was on told the others so (the last one recorded)
+    status = end['run_status']
+    assert status.startswith('failed ') and status.endswith(
+        ': interrupted by SIGINT while the run was on'), status
     from rosbags.highlevel import AnyReader
     with AnyReader([path]) as r:
         assert {c.topic: c.msgcount for c in r.connections} == info.message_counts

@@ -192,6 +192,48 @@ def test_killed_node_stops_the_run_within_2_s_naming_it(procs, tmp_path, victim)
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_node_interrupted_mid_run_ends_the_run_for_every_process_naming_it(procs, tmp_path,
+                                                                            sig):
+    """SIGINT or SIGTERM to one node (the observer) mid-run: it ends cleanly (exit 0, as on
+    any signal) and says on /run_status that it ended the run, so every other process has
+    ended within 5 s of the signal although the lockstep timeout is 30 s (none waits it
+    out); the launcher exits 1 naming the node and the signal, and the recording is a
+    finished file, marked cut short."""
+    from uam_control import mcap_io
+
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'case2', '--controller', 'fontsm_dob',
+                                        '--duration', '30', '--lockstep-timeout', '30',
+                                        '--no-plots', '--out', str(out)])
+    run = out / 'case2_fontsm_dob'
+    names = ('recorder', 'planner', 'observer', 'controller', 'plant')
+    pids = _wait_running(procs, run / 'logs' / 'plant.err', names)
+    time.sleep(0.5)
+    os.kill(pids['observer'], sig)
+    t0 = time.monotonic()
+    ended = {}
+    while time.monotonic() - t0 < 40 and len(ended) < len(names):
+        for n in names:
+            if n not in ended and not _alive(pids[n]):
+                ended[n] = time.monotonic() - t0
+        time.sleep(0.01)
+    assert procs.wait('uam-case', 60) == 1, procs.describe()
+    assert max(ended.values()) <= 5.0, ended
+    err = procs.stderr('uam-case')
+    name = signal.Signals(sig).name
+    assert f"node 'observer' was interrupted by {name} while the run was on" in err, err
+    for n in ('planner', 'controller', 'plant'):
+        log = (run / 'logs' / f'{n}.err').read_text()
+        assert f'run aborted: failed observer: interrupted by {name}' in log, (n, log)
+        assert 'Traceback' not in log, (n, log)
+    info = mcap_io.scan(run / 'session.mcap')
+    assert info.complete and info.cut_short
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_signal_to_uam_case_ends_every_process_and_finishes_the_recording(procs, tmp_path, sig):
     from uam_control import mcap_io
 

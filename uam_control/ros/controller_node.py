@@ -281,9 +281,10 @@ class ControllerNode(RunNode):
         self.pub_cmd.publish(cmd)
         return ((self.pub_robot, robot), (self.pub_cmd, cmd))
 
-    def interrupted(self) -> None:
-        super().interrupted()
+    def interrupted(self) -> bool:
+        told = super().interrupted()
         self._report_held()
+        return told
 
     def finish(self, message: str = 'run complete') -> None:
         if self.exit_code is None:

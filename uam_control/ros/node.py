@@ -47,6 +47,9 @@ STOP = StopRequest()
 #: s an interrupted node waits for its last samples to be acknowledged (a peer killed
 #: mid-run is still matched and never acknowledges; the launcher ends the rest within 2 s)
 INTERRUPTED_ACK_WAIT = 0.1
+#: s an interrupted node waits for its ``failed ...: interrupted`` on /run_status to be
+#: acknowledged by its peers (one killed beside it never does)
+INTERRUPTED_STATUS_WAIT = 0.5
 #: s between two looks at the ROS graph for publishers of the loop topics that are not
 #: the run's own (matched or not; see :meth:`RunNode.scan_publishers`)
 GRAPH_SCAN_PERIOD = 1.0
@@ -105,6 +108,7 @@ class RunNode(Node):
         #: QoS of the loop topics: every sample in lockstep, the newest in real time
         self.qos = qos_profile(QOS[self.sync.qos_key])
         self.started = False           # saw the first tick
+        self.ended_run = False         # interrupted while the run was on: it ended the run
         self.t_created = time.monotonic()
         self.t_last = self.t_created   # last awaited input
         self.waiting_for = 'the first tick from the plant (/clock, /joint_states)'
@@ -430,6 +434,8 @@ class RunNode(Node):
         if text == STATUS_DONE:
             self.finish()
         elif text.startswith(STATUS_FAILED):
+            if STOP.signal is not None:   # this process is ending on a signal of its own,
+                return                    # which is what it reports (not a peer's end)
             self.exit_code = EXIT_ABORTED
             self.reason = f'run aborted: {text}'
             self.get_logger().error(self.reason)
@@ -498,10 +504,24 @@ class RunNode(Node):
         """What this node adds to its end record (the plant: the run's figures)."""
         return {}
 
-    def interrupted(self) -> None:
-        """Called once when the process is interrupted (SIGINT) before the run ended."""
-        if self.exit_code is None:
-            self.get_logger().info('interrupted')
+    def interrupted(self) -> bool:
+        """Called once when the process is interrupted (SIGINT, SIGTERM, SIGHUP). A node
+        whose run is on (it has taken part in a tick) ends the run for every node, as a
+        failure would: ``failed <node>: interrupted by SIGINT`` on /run_status, so that no
+        peer waits out its lockstep timeout for it (nor, in real time, runs on without
+        it). True when it said so."""
+        if self.exit_code is not None:
+            return False
+        self.get_logger().info('interrupted')
+        if not self.started:
+            return False
+        self.reason = f'interrupted by {STOP.signal or "a signal"} while the run was on'
+        self.ended_run = True
+        try:
+            self.status_pub.publish(String(data=f'{STATUS_FAILED} {self.get_name()}: {self.reason}'))
+        except Exception:  # noqa: BLE001 - the context may be going down already
+            return False
+        return True
 
     def flush_publishers(self, timeout: float = 2.0, interrupted: bool = False) -> bool:
         """Wait until every subscriber acknowledged this node's stack publications (so the

@@ -12,7 +12,7 @@ from uam_control.ros.interface import (END_RECORD_PARAMETER, END_RECORD_VERSION,
                                        write_end_record)
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError
-from uam_control.ros.node import INTERRUPTED_ACK_WAIT, STOP, RunNode
+from uam_control.ros.node import INTERRUPTED_ACK_WAIT, INTERRUPTED_STATUS_WAIT, STOP, RunNode
 
 
 def make_executor(context=None):
@@ -249,6 +249,7 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
                     'published': dict(n.publish_counts), 'rejected': dict(n.rejected),
                     'acknowledged': getattr(n, 'acknowledged', None),
                     'conflicts': dict(n.conflicts),
+                    'ended_run': n.ended_run,
                     'parameters_refused': dict(getattr(n, 'refused', {})),
                     'foreign_publishers': {t: sorted(v.values()) for t, v in n.foreign.items() if v},
                     **n.end_info()})
@@ -351,9 +352,10 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             signal.signal(sig, signal.SIG_IGN)
         code = EXIT_OK
         interrupted = True
-        for n in nodes:
-            n.interrupted()
+        told = [n for n in nodes if n.interrupted()]
         _end_publications(nodes, INTERRUPTED_ACK_WAIT, interrupted=True)
+        for n in told:     # (a peer killed beside it never acknowledges: bounded)
+            n.flush_status(INTERRUPTED_STATUS_WAIT)
     except (ConfigError, MessageError, UnreachableTargetError) as exc:
         print(f'{prog}: {exc}', file=sys.stderr)
         code = EXIT_ERROR

@@ -574,9 +574,11 @@ class PlantNode(RunNode):
         wall and sim time, the real-time counts, within_1ms, latency p50/p99 ...)."""
         return {'run': getattr(self, 'summary', None)}
 
-    def interrupted(self) -> None:
-        if self.exit_code is None and self.phase != 'ended':
-            self.get_logger().warning(f'interrupted at tick {self.k} of {self.N}; no log written')
+    def interrupted(self) -> bool:
+        if self.exit_code is not None or self.phase == 'ended':
+            return False
+        self.get_logger().warning(f'interrupted at tick {self.k} of {self.N}; no log written')
+        return super().interrupted()
 
 
 def main(argv=None) -> int:

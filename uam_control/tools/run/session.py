@@ -111,6 +111,16 @@ def scheduling_lines(report: Mapping[str, dict | None]) -> list[str]:
     return lines
 
 
+def interrupted_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
+    """(node, reason) of a node that a signal interrupted while its run was on, and which
+    so ended the run for every node (``ended_run`` in a process's end record: the process
+    exits 0, as on any signal); (None, '') when there is none."""
+    for n in (record or {}).get('nodes', ()):
+        if n.get('ended_run'):
+            return n.get('node'), n.get('reason') or 'interrupted'
+    return None, ''
+
+
 def failed_node(record: Mapping[str, Any] | None) -> tuple[str | None, str]:
     """(node, reason) of the node that failed first in a process's end record: one that
     ended with an exit code other than 0 and 4 (4 only relays another's failure), else

@@ -25,7 +25,8 @@ from uam_control.ros.interface import EXIT_ABORTED, read_end_record
 from uam_control.tools.run import RunError
 from uam_control.tools.run.options import RunPlan
 from uam_control.tools.run.progress import ProgressLine
-from uam_control.tools.run.session import blame, describe_exit, end_record_path, last_error
+from uam_control.tools.run.session import (blame, describe_exit, end_record_path, interrupted_node,
+                                           last_error)
 
 
 def die_with_launcher():
@@ -141,22 +142,43 @@ def _collect(procs: Mapping[str, subprocess.Popen], exits: list[tuple[str, int]]
             exits.append((n, p.returncode))
 
 
-def _culprit(procs: Mapping[str, subprocess.Popen], exits: list[tuple[str, int]]) -> str:
-    """The process that failed first, once one has (``exits`` holds a code != 0)."""
+def _cut(exits: list[tuple[str, int]], log_dir: Path, cut: dict[str, tuple[str, str]],
+         seen: int) -> int:
+    """Into ``cut`` (process -> (node, what happened), from its end record), each process of ``exits[seen:]``
+    that exited 0 because a signal interrupted one of its nodes while the run was on (it
+    told the others on /run_status: :meth:`uam_control.ros.node.RunNode.interrupted`);
+    returns how many of ``exits`` have been looked at."""
+    for n, rc in exits[seen:]:
+        if rc == 0 and n != 'recorder':
+            node, why = interrupted_node(read_end_record(end_record_path(log_dir, n)))
+            if node:
+                cut[n] = (node, ('the composed process' if n == 'composed' else f"node '{node}'")
+                          + f' was {why}')
+    return len(exits)
+
+
+def _culprit(procs: Mapping[str, subprocess.Popen], exits: list[tuple[str, int]],
+             log_dir: Path, cut: dict[str, tuple[str, str]]) -> str:
+    """The process that failed first, once one has (``exits`` holds a code != 0, or a
+    process of ``cut`` ended the run; ``cut`` is updated while the others end)."""
     failed = [(n, rc) for n, rc in exits if rc != 0]
     # the first to fail is the culprit, except a node that only reports another's
     # failure (and the recorder gone makes no node fail: it is the culprit then)
     # (a node that relays another's failure (4) often exits first: the culprit
-    # lingers 2 s for the others to hear it, so wait for it a little longer)
+    # lingers 2 s for the others to hear it, or, interrupted, exits 0 a moment later,
+    # so wait for it a little longer)
     wait_until = time.monotonic() + (3.0 if all(rc == EXIT_ABORTED for _, rc in failed)
                                      else 0.3)
+    seen = 0
     while True:
         time.sleep(0.05)
         _collect(procs, exits)
-        if time.monotonic() > wait_until or len(exits) == len(procs) or \
+        seen = _cut(exits, log_dir, cut, seen)
+        if time.monotonic() > wait_until or len(exits) == len(procs) or cut or \
                 any(rc not in (0, EXIT_ABORTED) for _, rc in exits):
             break
     primary = [(n, rc) for n, rc in exits if n == 'recorder'] or \
+        [(n, rc) for n, rc in exits if n in cut] or \
         [(n, rc) for n, rc in exits if rc not in (0, 4)] or failed
     return primary[0][0]
 
@@ -187,6 +209,8 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
     procs: dict[str, subprocess.Popen] = {}
     rec: subprocess.Popen | None = None
     exits: list[tuple[str, int]] = []          # in the order seen
+    cut: dict[str, tuple[str, str]] = {}       # processes interrupted while the run was on
+    seen = 0
     monitor = None
     t_start = time.monotonic()
     completed = False
@@ -228,8 +252,9 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
             else:
                 time.sleep(0.05)
             _collect(procs, exits)
+            seen = _cut(exits, log_dir, cut, seen)
             codes = dict(exits)
-            if any(rc != 0 for _, rc in exits):
+            if cut or any(rc != 0 for _, rc in exits):
                 break
             if codes.get(opts.main_process) == 0:
                 done_at = done_at or time.monotonic()
@@ -246,10 +271,10 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
             monitor.wait(0.05)
             bar.update(monitor.status, force=True)
         bar.end()
-        if any(rc != 0 for _, rc in exits):
-            name = _culprit(procs, exits)
+        if cut or any(rc != 0 for _, rc in exits):
+            name = _culprit(procs, exits, log_dir, cut)
             rc = rec.returncode if name == 'recorder' else dict(exits)[name]
-            node, text = blame(name, rc, log_dir)
+            node, text = cut[name] if name in cut else blame(name, rc, log_dir)
             raise RunError(f'{label}: {text}\n  logs: {log_dir}\n  recording: {recording}', node)
         completed = True
     finally:
@@ -257,8 +282,11 @@ def supervise(plan: RunPlan, *, env: Mapping[str, str], nodes: Mapping[str, Sequ
             if procs:
                 # the recorder is ended once every node has written its end record (its
                 # last samples are acknowledged or given up on by then): the nodes' own
-                # teardown (DDS and the interpreter, 0.3-0.7 s) runs beside the recorder's
-                stop(procs, settled=lambda n: end_record_path(log_dir, n).is_file())
+                # teardown (DDS and the interpreter, 0.3-0.7 s) runs beside the recorder's.
+                # The main process first: interrupted mid-run, it is the one that says so
+                # (the others may hear it before their own signal and end as aborted)
+                stop(dict(sorted(procs.items(), key=lambda np_: np_[0] != opts.main_process)),
+                     settled=lambda n: end_record_path(log_dir, n).is_file())
             if rec is not None:
                 stop_recorder(rec)
             if procs:
