@@ -6,6 +6,12 @@
     would send, for S s, as ``ros2 topic pub`` from another shell would. Node name
     ``intruder``. Prints ``published N, matched M`` (the most subscriptions it matched).
 
+``python intruder.py echo TOPIC --seconds S``
+    Listen to TOPIC (sensor_msgs/JointState), best effort, for S s or until SIGINT, as
+    ``ros2 topic echo`` from another shell would (node name ``watcher``). Prints
+    ``listening`` once subscribed, then ``received N, ticks A..B, in order B, matched M`` (M
+    the most publishers it matched; A..B the ticks of the stamps, -1 for none).
+
 ``python intruder.py param NODE NAME VALUE [NAME VALUE ...]``
     Call NODE's set_parameters service once per parameter (as ``ros2 param set`` does)
     and print one line per parameter: ``NAME: successful`` or ``NAME: refused: REASON``.
@@ -68,6 +74,33 @@ def publish(args) -> int:
     return 0
 
 
+def echo(args) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.node import Node
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import JointState
+    rclpy.init()
+    node = Node('watcher')
+    ticks = []
+    sub = node.create_subscription(JointState, args.topic, lambda m: ticks.append(
+        m.header.stamp.sec * 1000 + m.header.stamp.nanosec // 1_000_000), qos_profile_sensor_data)
+    print('listening', flush=True)
+    matched = 0
+    t_end = time.monotonic() + args.seconds
+    try:
+        while time.monotonic() < t_end:
+            rclpy.spin_once(node, timeout_sec=0.02)
+            matched = max(matched, sub.get_publisher_count())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass     # SIGINT: the end of the watch, as Ctrl-C on ros2 topic echo
+    print(f'received {len(ticks)}, ticks {min(ticks, default=-1)}..{max(ticks, default=-1)}, '
+          f'in order {ticks == sorted(ticks)}, matched {matched}', flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
 def set_params(args) -> int:
     import rclpy
     from rcl_interfaces.srv import SetParameters
@@ -107,11 +140,14 @@ def main(argv=None) -> int:
     a.add_argument('--tick', type=int, required=True)
     a.add_argument('--seconds', type=float, required=True)
     a.add_argument('--rate', type=float, default=50.0)
+    e = sub.add_parser('echo')
+    e.add_argument('topic')
+    e.add_argument('--seconds', type=float, required=True)
     b = sub.add_parser('param')
     b.add_argument('node')
     b.add_argument('pairs', nargs='+')
     args = p.parse_args(argv)
-    return publish(args) if args.cmd == 'pub' else set_params(args)
+    return {'pub': publish, 'echo': echo, 'param': set_params}[args.cmd](args)
 
 
 if __name__ == '__main__':

@@ -18,6 +18,8 @@ ROS_DOMAIN_ID without its Fast DDS profile (test/intruder.py: ``ros2 topic pub``
 from __future__ import annotations
 
 import json
+import re
+import signal
 import sys
 import time
 from pathlib import Path
@@ -162,6 +164,45 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
           f'parameters: {said.strip()!r}; foreign publishers named: {json.dumps(foreign)}; '
           f'ticks {session.ticks}, equal to simulate()')
     assert '(matched)' not in json.dumps(foreign)
+
+
+def test_a_watcher_reads_the_recorders_copy_and_never_matches_the_loop(procs, tmp_path):
+    """A user watches a uam-case run from another shell on its domain, with no profile, as
+    the run's first line says: ``/watch/joint_states`` (the recorder's copy) brings the
+    run's ticks, in order, from one publisher; ``/joint_states`` itself brings nothing (the
+    loop's writers are in the run's partition, so no outside reader ever costs them a
+    delivery); the recorder counts what it relayed; the run equals the in-process result
+    and its recording holds none of the copies."""
+    from uam_control.ros.interface import read_end_record
+    from uam_control.tools.analyze import load_session
+    watchers = {'watch_copy': '/watch/joint_states', 'watch_loop': '/joint_states'}
+    for name, topic in watchers.items():     # listening before the run, as a user would be
+        procs.start(name, INTRUDER + ['echo', topic, '--seconds', str(RUN_TIMEOUT)])
+        procs.wait_for_output(name, 'listening', RUN_TIMEOUT, stream='stdout')
+    out, duration = tmp_path / 'out', 3.0
+    run_dir = out / 'case2_fontsm_dob'
+    procs.start('uam-case', _case(out, duration=duration))
+    assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
+    said = {}
+    for name in watchers:
+        procs.procs[name].send_signal(signal.SIGINT)
+        assert procs.wait(name, 30) == 0, procs.describe([name])
+        line = procs.stdout(name).strip().splitlines()[-1]
+        n, first, last, order, matched = re.fullmatch(
+            r'received (\d+), ticks (-?\d+)\.\.(-?\d+), in order (\w+), matched (\d+)', line).groups()
+        said[name] = (int(n), int(first), int(last), order == 'True', int(matched))
+    assert 'ros2 topic echo /watch/joint_states' in procs.stderr('uam-case')
+    n, first, last, in_order, matched = said['watch_copy']
+    ticks = int(round(duration * 1000)) + 1
+    assert matched == 1 and in_order and 0 < n <= ticks and 0 <= first < last <= ticks - 1, said
+    assert said['watch_loop'][0] == 0 and said['watch_loop'][4] == 0, said
+    rec = read_end_record(run_dir / 'logs' / 'recorder.end.json')
+    assert n <= rec['relayed']['/joint_states'] <= ticks, rec['relayed']
+    session = load_session(run_dir / 'session.mcap')
+    assert not session.cut_short and session.ticks == ticks
+    assert not any(t.startswith('/watch/') for t in session.counts), session.counts
+    _equal_to_simulate(session.result, session.ticks, duration)
+    print(f'\nwatchers of a uam-case run: {said}; relayed {rec["relayed"]}')
 
 
 @pytest.mark.parametrize('topic, detectors', [('/effort_command', ('plant', 'observer')),

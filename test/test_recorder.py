@@ -628,6 +628,19 @@ def test_bad_parameters_fail_fast(procs, tmp_path):
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize('value, want', [('', ''), ('/watch', '/watch'), ('/watch/', '/watch'),
+                                         ('/a/b_2', '/a/b_2'), ('watch', None), ('/2x', None),
+                                         ('/a//b', None), ('/a b', None), ('/a__b', None)])
+def test_the_relay_namespace_is_an_absolute_ros_namespace_or_off(value, want):
+    from uam_control.ros.recorder import relay_namespace
+    if want is None:
+        with pytest.raises(ValueError, match='not an absolute ROS namespace'):
+            relay_namespace(value)
+    else:
+        assert relay_namespace(value) == want
+
+
+@pytest.mark.unit
 def test_recorder_arguments_quote_for_rcl():
     from uam_control.ros.recorder import clock_ns, recorder_arguments
     args = recorder_arguments('/tmp/x y.mcap', session={'note': "it's {json}: [1]"},

@@ -71,6 +71,16 @@ the recorder adds ``package_version`` and ``git_commit`` when absent and its own
 queue_depth (int, 5000), discovery_period (s, 0.5), flush_period (s, 0.5),
 chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
 expect_done (bool, false): a session without ``done`` on /run_status is cut short.
+relay (string, '' = off): a namespace such as ``/watch``: every recorded topic is also
+published, as received, on ``<relay><topic>`` (``/watch/joint_states``) whenever a reader
+has matched that copy (looked at every ``discovery_period`` s; latched topics always, so a
+late watcher still gets them). Watchers (``ros2 topic echo``, ``ros2 topic hz``, Foxglove, a
+second recorder) read the copy: they never match the loop's own writers, whose cost per
+matched reader falls on the loop's tick, and the copy costs the loop nothing (the
+recorder's process pays it, below the loop in priority). Under ``uam-case`` the copies are
+outside the run's partition (its profile names only the stack's topics), so a plain
+``ros2 topic echo /watch/joint_states`` on the run's domain reads them. The copies are best
+effort, keep_last 10 (latched: reliable, transient_local, 1), and never recorded.
 end_record (string, default none): a JSON file (uam_control.ros.interface.write_end_record)
 with ``state: recording`` once it records, then ``state: ended``, the end reason and counts;
 both with ``scheduling``, what is in force (uam_control.realtime.in_force).
@@ -218,6 +228,9 @@ class _Topic:
     channel_id: int | None = None
     received: int = 0
     publishers: int = -1         # publisher count at the last QoS check
+    relay: Any = None            # rclpy Publisher of <relay><name> (the watchers' copy)
+    relay_live: bool = False     # it has a matched reader (checked every discovery_period)
+    relayed: int = 0
 
 
 class Recorder:
@@ -253,6 +266,7 @@ class Recorder:
         compression = p('compression', 'zstd')
         self.expect_done = bool(p('expect_done', False))
         self.end_record = str(p('end_record', '') or '')
+        self.relay = relay_namespace(p('relay', '') or '')
         # real-time scheduling (uam_control.realtime): the run's rt_priority, less the
         # recorder's place below every loop process; applied by apply_scheduling()
         rt = {name: self._declare(name, default, dynamic=True)
@@ -382,8 +396,14 @@ class Recorder:
         return types, reliable, latched
 
     def discover(self) -> None:
-        """Subscribe to new topics; adapt typed ones to the publishers that appeared."""
+        """Subscribe to new topics; adapt typed ones to the publishers that appeared; relay
+        to those of the watchers' copies that have a reader now."""
+        for t in self.topics.values():
+            if t.relay is not None:
+                t.relay_live = t.relay.get_subscription_count() > 0
         for name, types in self.node.get_topic_names_and_types():
+            if self.relay and name.startswith(self.relay + '/'):
+                continue   # the recorder's own copies
             t = self.topics.get(name)
             if t is not None:
                 count = self.node.count_publishers(name)
@@ -503,11 +523,39 @@ class Recorder:
                 if t.channel_id is None:
                     self.unrecordable += 1
                     continue
+                if self.relay:
+                    self._relay_publisher(t)
             self.writer.write(t.channel_id, log_time, data,
                               info.get('source_timestamp') or log_time,
                               info.get('publication_sequence_number') or 0)
             t.received += 1
+            if t.relay_live:
+                try:
+                    t.relay.publish(data)
+                    t.relayed += 1
+                except Exception as exc:  # noqa: BLE001 - a watcher never costs the recording
+                    t.relay_live = False
+                    t.relay = None
+                    self.log.warning(f'{self.relay}{t.name}: relay stopped: {exc}')
         self._dirty_since_flush = True
+
+    def _relay_publisher(self, t: _Topic) -> None:
+        """The watchers' copy of ``t``: a publisher of ``<relay><name>`` in the default
+        partition (the run's profile names only the stack's topics), best effort (a slow
+        watcher holds nothing back), keep_last 10; latched topics (/plan) transient_local and
+        reliable, depth 1, so a watcher that comes late still gets them."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1 if t.transient_local else 10,
+                         reliability=(ReliabilityPolicy.RELIABLE if t.transient_local
+                                      else ReliabilityPolicy.BEST_EFFORT),
+                         durability=(DurabilityPolicy.TRANSIENT_LOCAL if t.transient_local
+                                     else DurabilityPolicy.VOLATILE))
+        try:
+            t.relay = self.node.create_publisher(t.sub.msg_type, self.relay + t.name, qos)
+        except Exception as exc:  # noqa: BLE001
+            self.log.warning(f'{self.relay}{t.name}: no relay ({exc})')
+            return
+        t.relay_live = t.transient_local or t.relay.get_subscription_count() > 0
 
     def _register(self, t: _Topic) -> int | None:
         infos = self.node.get_publishers_info_by_topic(t.name)
@@ -573,6 +621,7 @@ class Recorder:
                     self._write(batch)
         finally:
             counts = {t.name: t.received for t in self.topics.values() if t.received}
+            relayed = {t.name: t.relayed for t in self.topics.values() if t.relayed}
             not_done = self.expect_done and self.run_status != 'done'
             self.writer.close(cut_short=failed or not_done, end_info={
                 'end_reason': reason, 'wall_duration_s': round(time.monotonic() - self.started, 3),
@@ -585,7 +634,7 @@ class Recorder:
             print(f'recorder: {self.writer.message_count} messages on {len(counts)} topics '
                   f'-> {self.output} ({reason})', file=sys.stderr)
             self.write_record('ended', reason=reason, failed=failed, cut_short=failed or not_done,
-                              counts=counts)
+                              counts=counts, relayed=relayed)
 
     def write_record(self, state: str, **info) -> None:
         """The recorder's run record (``end_record``): ``state`` ``recording`` once it
@@ -601,6 +650,17 @@ class Recorder:
                                                **info})
         except OSError as exc:
             self.log.warning(f'cannot write the end record {self.end_record!r}: {exc}')
+
+
+def relay_namespace(value: str) -> str:
+    """The ``relay`` parameter checked: '' (off) or an absolute namespace (``/watch``),
+    without its trailing slash."""
+    text = str(value).rstrip('/')
+    if not text:
+        return ''
+    if not re.fullmatch(r'(/[A-Za-z][A-Za-z0-9_]*)+', text) or '__' in text:
+        raise ValueError(f'relay {value!r}: not an absolute ROS namespace such as /watch')
+    return text
 
 
 def qos_dict(q) -> dict[str, Any]:

@@ -50,7 +50,8 @@ from uam_control import realtime
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError
 from uam_control.ros.interface import INTERFACES, MODES
 from uam_control.tools.run import RunError
-from uam_control.tools.run.commands import (NODE_MODULES, RECORDER_MODULE, interface_arguments,
+from uam_control.tools.run.commands import (NODE_MODULES, RECORDER_MODULE, WATCH_NAMESPACE,
+                                            interface_arguments,
                                             interface_topics, node_argv, node_commands,
                                             recorder_command, ros_arguments, run_environment,
                                             session_description, write_commands)
@@ -176,7 +177,7 @@ def run(options: RunOptions) -> dict[str, Any]:
     commands = node_commands(plan, interface_args)
     write_commands(run_dir / 'commands.txt', env, partition, commands, rec_cmd)
     if options.progress:
-        announce(options.label, plan.duration, env, partition)
+        announce(options.label, plan.duration, env, partition, WATCH_NAMESPACE)
 
     t_start = time.monotonic()
     exit_codes = supervise(plan, env=env, nodes=commands, recorder=rec_cmd)

@@ -23,6 +23,9 @@ from uam_control.tools.run.options import RunPlan
 from uam_control.tools.run.session import end_record_path
 
 RECORDER_MODULE = 'uam_control.ros.recorder'
+#: Where the recorder relays every topic it records for watchers (``/watch/joint_states``):
+#: outside the run's partition, read with a plain ``ros2 topic echo`` on the run's domain
+WATCH_NAMESPACE = '/watch'
 NODE_MODULES = {
     'plant': 'uam_sim.ros.plant_node',
     'planner': 'uam_control.ros.planner_node',
@@ -180,7 +183,7 @@ def recorder_command(plan: RunPlan, session: Mapping[str, Any]) -> list[str]:
     return node_argv(RECORDER_MODULE, [], opts.python)[:-1] + recorder_arguments(
         opts.recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
         exclude=['/parameter_events'], end_record=str(end_record_path(opts.log_dir, 'recorder')),
-        **rt)
+        relay=WATCH_NAMESPACE, **rt)
 
 
 def write_commands(path: Path, env: Mapping[str, str], partition: str | None,

@@ -13,13 +13,20 @@ from typing import Mapping
 from uam_control.tools.run.dds_profile import FASTDDS_PROFILES_VARIABLE
 
 
-def announce(label: str, duration: float, env: Mapping[str, str], partition: str | None) -> None:
-    """The run's first line: what it is, its domain, discovery range and partition, with the
-    line to export to hear it from another shell (``ros2 topic hz``)."""
-    print(f'uam-case: {label}, {duration:g} s, ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]}, '
+def announce(label: str, duration: float, env: Mapping[str, str], partition: str | None,
+             watch: str | None = None) -> None:
+    """The run's first line: what it is, its domain, discovery range and partition, and how
+    to watch it from another shell: the recorder's copies under ``watch`` (``ros2 topic hz
+    /watch/joint_states``: they cost the loop nothing), or, joining the partition with the
+    run's profile, the loop's own topics (each reader joined costs the loop's tick)."""
+    domain = env['ROS_DOMAIN_ID']
+    print(f'uam-case: {label}, {duration:g} s, ROS_DOMAIN_ID={domain}, '
           f'discovery {env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}'
-          + (f', partition {partition} (to watch it: export ROS_DOMAIN_ID='
-             f'{env["ROS_DOMAIN_ID"]} {FASTDDS_PROFILES_VARIABLE}={env[FASTDDS_PROFILES_VARIABLE]})'
+          + (f', partition {partition}' if partition else '')
+          + (f'; to watch it: ROS_DOMAIN_ID={domain} ros2 topic echo {watch}/joint_states '
+             f'(every topic under {watch}, a copy from the recorder)' if watch else '')
+          + (f'; to join the loop itself (each reader costs its tick): export ROS_DOMAIN_ID='
+             f'{domain} {FASTDDS_PROFILES_VARIABLE}={env[FASTDDS_PROFILES_VARIABLE]}'
              if partition else ''), file=sys.stderr)
 
 
