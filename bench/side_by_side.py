@@ -121,6 +121,50 @@ def participant_join_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def shutdown_section(name: str, d: dict) -> list[str]:
+    a = d['args']
+    out = [f'### `{name}`: shutdown_trials.py ({a["trials"]} trial(s) per kind of process and '
+           f'signal, {a["hogs"]} CPU hogs beside it)', '', f'Measured {_measured(d)}.', '',
+           'Seconds from the signal to the end of the last process of the run (real time, '
+           'case 2, FONTSM-DOB, recorded; the signal at a random moment of the first seconds).',
+           '', '| process signalled | signal | trials | last process gone, s | uam-case exit '
+           '| recordings finished and valid |', '|---|---|---|---|---|---|']
+    keys = []
+    for r in d['runs']:
+        if (r['kind'], r['signal']) not in keys:
+            keys.append((r['kind'], r['signal']))
+    for kind, sig in keys:
+        rs = [r for r in d['runs'] if r['kind'] == kind and r['signal'] == sig]
+        exits = sorted({str(r.get('exit')) for r in rs})
+        out.append(f'| {kind} | {sig} | {len(rs)} | {_rng([r.get("last_s") for r in rs])} | '
+                   f'{", ".join(exits)} | {sum(1 for r in rs if r.get("recording_valid"))} of '
+                   f'{len(rs)} |')
+    s = d['summary']
+    out += ['', f'Worst: {s["worst_last_s"]} s; trials over 5 s: {s["over_5_s"]}; '
+                f'recordings not valid: {s["recordings_invalid"]}.']
+    return out + ['']
+
+
+def watch_section(name: str, d: dict) -> list[str]:
+    a = d['args']
+    out = [f'### `{name}`: watch_cost.py ({a["runs"]} runs per way, real time, {a["processes"]}, '
+           f'{a["duration"]} s, {a["hogs"]} CPU hogs beside it)', '', f'Measured {_measured(d)}.',
+           '', 'The plant\'s commands on time and within 1 ms, per run (range over runs; median). '
+           '`copy`: a listener on /watch/joint_states from 1/3 of the run; `loop`: the same '
+           'listener joined to the run\'s partition, on /joint_states itself.', '',
+           '| watched | runs | failed | on time | median | within 1 ms | median | x real time |',
+           '|---|---|---|---|---|---|---|---|']
+    for way, s in d['summary'].items():
+        rs = [r for r in d['runs'] if r['way'] == way]
+        out.append(f'| {way} | {s["runs"]} | {s["runs_failed"]} | '
+                   f'{_rng([r.get("on_time") for r in rs], pct=True)} | '
+                   f'{_rng([s["on_time_median"]], pct=True)} | '
+                   f'{_rng([r.get("within_1ms") for r in rs], pct=True)} | '
+                   f'{_rng([s["within_1ms_median"]], pct=True)} | '
+                   f'{_rng([r.get("speed") for r in rs])} |')
+    return out + ['']
+
+
 def render(folder: Path) -> str:
     title = folder.name
     lines = [f'# Side by side: {title}', '',
@@ -130,7 +174,11 @@ def render(folder: Path) -> str:
     for path in sorted(folder.glob('*.json')):
         d = json.loads(path.read_text())
         bench = d.get('bench')
-        if 'summary' in d and 'runs' in d:
+        if 'summary' in d and 'runs' in d and 'kinds' in d.get('args', {}):
+            lines += shutdown_section(path.name, d)
+        elif 'summary' in d and 'runs' in d and 'ways' in d.get('args', {}):
+            lines += watch_section(path.name, d)
+        elif 'summary' in d and 'runs' in d:
             lines += participant_join_section(path.name, d)
         elif bench == 'simulate':
             lines += simulate_section(path.name, d)
