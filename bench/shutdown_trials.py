@@ -126,6 +126,10 @@ def main(argv=None) -> int:
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--json', type=Path, default=RESULTS / 'shutdown_trials.json')
     args = ap.parse_args(argv)
+    # a handler of our own, so that the runs start with SIGINT's default action even when
+    # this script was started with SIGINT ignored (a background job of a non-interactive
+    # shell): an ignored signal is inherited across exec, and uam-case would then ignore it
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     kinds = [k for k in args.kinds.split(',') if k]
     bad = [k for k in kinds if k not in KINDS]
     if bad:
