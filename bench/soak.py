@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Soak: a long realtime run of the whole stack, memory and CPU of every process sampled.
 
-    python bench/soak.py [--minutes 10] [--every 5] [--processes separate] [--json results/bench/soak.json]
+    python bench/soak.py [--minutes 10] [--every 5] [--processes separate] [--rt] [--hogs N]
+        [--json results/bench/soak.json]
 
 Runs ``uam-case --mode realtime`` (case 2, FONTSM-DOB, every session recorded) for
 ``--minutes`` of simulated = wall time and samples, every ``--every`` s, each process the
@@ -14,8 +15,13 @@ part runs the streaming fractional operators (the controller's sum-of-exponentia
 integral) for as many steps as the soak has ticks and reports the memory they hold at the
 start and at the end (it must not grow: the history is never stored).
 
-Not a test: a run takes the minutes it says. Figures go to the JSON file and are quoted
-in docs/benchmarks.md.
+``--rt`` runs it with ``uam-case --rt`` (SCHED_FIFO at the default priority, memory locked);
+``--hogs N`` with N CPU-bound processes beside it (a loaded machine). The matrix of issue 21
+(separate and composed, with and without ``--rt``, quiet and under 2 hogs, 30 min each) is
+eight calls of this script.
+
+Not a test: a run takes the minutes it says. Figures go to the JSON file (with the
+machine, commit and load it ran on) and are quoted in docs/benchmarks.md.
 """
 from __future__ import annotations
 
@@ -32,6 +38,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'bench'))
+from benchlib import CpuHogs, local_ros_env, machine  # noqa: E402
+
 CLK_TCK = os.sysconf('SC_CLK_TCK')
 PAGE = os.sysconf('SC_PAGE_SIZE')
 
@@ -87,27 +96,32 @@ def main(argv=None) -> int:
     ap.add_argument('--processes', choices=('separate', 'composed'), default='separate')
     ap.add_argument('--out', type=Path, default=ROOT / 'results' / 'soak')
     ap.add_argument('--json', type=Path, default=ROOT / 'results' / 'bench' / 'soak.json')
+    ap.add_argument('--rt', action='store_true', help='uam-case --rt (SCHED_FIFO, mlockall)')
+    ap.add_argument('--hogs', type=int, default=0, help='CPU-bound processes beside the run')
     ap.add_argument('--skip-fractional', action='store_true')
     args = ap.parse_args(argv)
-    if args.minutes <= 0 or args.every <= 0:
-        ap.error('--minutes and --every must be > 0')
+    if args.minutes <= 0 or args.every <= 0 or args.hogs < 0:
+        ap.error('--minutes and --every must be > 0, --hogs >= 0')
+    # the run starts with SIGINT's default action even from a background job (an ignored
+    # SIGINT is inherited across exec)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    info = machine()
 
     duration = 60.0 * args.minutes
-    env = dict(os.environ)
-    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    env.setdefault('ROS_DOMAIN_ID', str(200 + os.getpid() % 30))
+    env = local_ros_env()
     launcher = [sys.executable, '-m', 'uam_control.tools.launcher', '--case', 'case2',
                 '--controller', 'fontsm_dob', '--mode', 'realtime', '--processes',
                 args.processes, '--duration', f'{duration:g}', '--no-plots',
-                '--out', str(args.out)]
-    print(f'soak: {args.minutes:g} min realtime, {args.processes} processes, sampling every '
+                '--out', str(args.out)] + (['--rt'] if args.rt else [])
+    print(f'soak: {args.minutes:g} min realtime, {args.processes} processes'
+          f'{", --rt" if args.rt else ""}, {args.hogs} CPU hogs beside it, sampling every '
           f'{args.every:g} s (ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]})', flush=True)
     err_path = args.out / 'launcher.err'
     args.out.mkdir(parents=True, exist_ok=True)
     samples: dict[str, list] = {}
     pids: dict[str, int] = {}
     t_start = time.monotonic()
-    with open(err_path, 'wb') as ferr:
+    with open(err_path, 'wb') as ferr, CpuHogs(args.hogs):
         proc = subprocess.Popen(launcher, env=env, stdout=subprocess.DEVNULL, stderr=ferr,
                                 start_new_session=True)
         try:
@@ -192,7 +206,10 @@ def main(argv=None) -> int:
               f'{frac["net_allocated_bytes"]} B; {frac["us_per_step"]:.2f} us/step')
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
-        'bench': 'soak', 'minutes': args.minutes, 'processes': args.processes,
+        'bench': 'soak', 'machine': info, 'minutes': args.minutes, 'processes': args.processes,
+        'rt': args.rt, 'hogs': args.hogs, 'scheduling': (json.loads(metrics_file.read_text())
+                                                         .get('scheduling') if metrics_file.is_file()
+                                                         else None),
         'launcher_exit': rc, 'wall_s': wall, 'per_process': rows, 'run': run,
         'fractional': frac, 'sample_every_s': args.every,
         'raw': {n: v for n, v in samples.items()}}, indent=1))
