@@ -91,6 +91,39 @@
     model_error:
       inertial: 0.0                              # uniform +-a on masses, inertias, COMs, motor inertias
       compliance: 0.0                            # uniform +-a on cable K, D_c and the tether stiffness
+    # The coupled aircraft (engine uam, docs/decisions.md §29): PX4's x500 model
+    # (PX4-gazebo-models models/x500_base, models/x500), its 4 rotors lumped into the airframe.
+    vehicle:
+      mass: 2.0643                               # base_link 2.0 + 4 rotors x 0.01608 (kg)
+      inertia: [0.02384, 0.02394, 0.04400]       # base_link + rotors about the CoM (kg m^2)
+      arm_length: 0.24607                        # rotors at (+-0.174, +-0.174) m
+      thrust_max: 8.54858                        # motorConstant 8.54858e-6 x maxRotVelocity 1000^2 (N)
+      thrust_min: 0.0                            # N
+      motor_time_constant: 0.025                 # timeConstantDown (Up: 0.0125) (s)
+      moment_coefficient: 0.016                  # momentConstant (m)
+      drag_area: [0.04, 0.04, 0.15]              # C_d A estimate from the x500 collision box (m^2)
+      air_density: 1.225                         # ISA sea level (kg/m^3)
+      arm_mount: [-0.20, 0.05]                   # arm frame B in the body frame [x, z] (m)
+    flight_controller:
+      mode: position
+      position_rate: 50.0                        # Hz (attitude and rate: every tick)
+      position_p: [0.95, 1.0]                    # PX4 MPC_XY_P, MPC_Z_P
+      velocity_p: [1.8, 4.0]                     # PX4 MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+      velocity_i: [0.4, 2.0]                     # PX4 MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+      velocity_d: [0.2, 0.0]                     # PX4 MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
+      velocity_max: [12.0, 3.0]                  # PX4 MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP
+      tilt_max: 0.7854                           # PX4 MPC_TILTMAX_AIR 45 deg
+      attitude_p: [6.5, 6.5, 2.8]                # PX4 MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+      rate_max: [3.84, 3.84, 3.49]               # PX4 MC_ROLLRATE_MAX 220, MC_YAWRATE_MAX 200 deg/s
+      rate_p: [20.0, 20.0, 5.0]                  # 1/s (see docs/decisions.md §29)
+      rate_i: [25.0, 25.0, 2.5]
+      rate_d: [0.4, 0.4, 0.0]
+      rate_integral_limit: [40.0, 40.0, 5.0]     # rad/s^2
+    wind:
+      mean: [0.0, 0.0, 0.0]                      # world [x, y, z] (m/s)
+      speed_20ft: 0.0                            # W_20 (m/s): 0 = no turbulence
+      altitude: 10.0                             # m
+      airspeed_min: 1.0                          # m/s
     case1:
       kind: step
       duration: 5.0

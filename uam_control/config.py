@@ -27,7 +27,7 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from uam_control import registry
-from uam_control.params import ConfigError, check_text, param, resolve_check
+from uam_control.params import ConfigError, Range, check_text, param, resolve_check
 
 CASES = ("case1", "case2")
 PROFILES = ("tuned", "paper", "fair")
@@ -233,6 +233,74 @@ class ModelErrorParams:
 
 
 @dataclass(frozen=True)
+class VehicleParams:
+    """The quadrotor of the coupled engine (``engine='uam'``, docs/decisions.md §29): a rigid
+    body on a free joint, quad X, four rotors with first-order thrust dynamics and limits.
+    Frames: world NED-like (x forward, y right, z down, gravity ``arm.gravity`` along +z),
+    body FRD with its origin at the vehicle's centre of mass; the arm's frame B (the paper's
+    body frame) is fixed to the body at ``arm_mount``, axes parallel to the body's. Defaults:
+    PX4's x500 model (PX4-gazebo-models, models/x500_base and x500/model.sdf)."""
+
+    mass: float = _f("kg", "airframe mass without the arm (the arm's link, gripper and motor masses are its own)",
+                     check="pos")
+    inertia: tuple = _f("kg m^2", "airframe principal inertia about the centre of mass [x, y, z] (body FRD)",
+                        check="pos", length=3)
+    arm_length: float = _f("m", "rotor distance from the centre of mass (quad X, rotors at +-45 deg)",
+                           check="pos")
+    thrust_max: float = _f("N", "largest thrust of one rotor", check="pos")
+    thrust_min: float = _f("N", "smallest thrust of one rotor (an idling motor)", check="nonneg")
+    motor_time_constant: float = _f("s", "first-order lag of a rotor's thrust on its command", check="pos")
+    moment_coefficient: float = _f("m", "rotor drag torque per newton of thrust (yaw)", check="nonneg")
+    drag_area: tuple = _f("m^2", "C_d A of the airframe along the body axes [x, y, z]: "
+                          "F = -rho/2 C_dA |v_r| v_r, v_r = velocity relative to the air", check="nonneg", length=3)
+    air_density: float = _f("kg/m^3", "rho of the drag model", check="nonneg")
+    arm_mount: tuple = _f("m", "origin of the arm's frame B in the body frame [x, z] (from the centre of mass)",
+                          check="any", length=2)
+
+
+@dataclass(frozen=True)
+class FlightControllerParams:
+    """The vehicle's autopilot (uam_sim/flight.py): a PX4-style cascade, position P ->
+    velocity PID -> thrust vector and attitude setpoint -> attitude P (quaternion error) ->
+    body-rate PID -> mixer. Position and velocity run at ``position_rate``, attitude and rate
+    at every control period. Gains in acceleration units (m/s^2 per m/s, rad/s^2 per rad/s),
+    scaled by the vehicle's mass and inertia, as PX4's are by its hover thrust and torque."""
+
+    mode: str = _f("", "position: hold the initial position and yaw; off: the rotors keep their initial "
+                   "thrusts (the free vehicle)", choices=("position", "off"))
+    position_rate: float = _f("Hz", "rate of the position and velocity loops (a divisor of 1/dt)", check="pos")
+    position_p: tuple = _f("1/s", "position P [horizontal, vertical]", check="nonneg", length=2)
+    velocity_p: tuple = _f("1/s", "velocity P [horizontal, vertical]", check="nonneg", length=2)
+    velocity_i: tuple = _f("1/s^2", "velocity I [horizontal, vertical]", check="nonneg", length=2)
+    velocity_d: tuple = _f("1", "velocity D on the measured velocity [horizontal, vertical]", check="nonneg",
+                           length=2)
+    velocity_max: tuple = _f("m/s", "velocity setpoint limit [horizontal, vertical]", check="pos", length=2)
+    tilt_max: float = _f("rad", "largest tilt of the thrust vector", check=Range(0, 1.5, lo_open=True))
+    attitude_p: tuple = _f("1/s", "attitude P [roll, pitch, yaw]", check="nonneg", length=3)
+    rate_max: tuple = _f("rad/s", "body-rate setpoint limit [roll, pitch, yaw]", check="pos", length=3)
+    rate_p: tuple = _f("1/s", "body-rate P [roll, pitch, yaw]", check="nonneg", length=3)
+    rate_i: tuple = _f("1/s^2", "body-rate I [roll, pitch, yaw]", check="nonneg", length=3)
+    rate_d: tuple = _f("1", "body-rate D on the measured rate [roll, pitch, yaw]", check="nonneg", length=3)
+    rate_integral_limit: tuple = _f("rad/s^2", "bound of each rate integrator's angular acceleration",
+                                    check="nonneg", length=3)
+
+
+@dataclass(frozen=True)
+class WindParams:
+    """Wind on the airframe of the coupled engine (uam_sim/wind.py): a mean wind plus Dryden
+    turbulence, low-altitude forms of MIL-F-8785C / MIL-HDBK-1797, from its own seeded stream;
+    applied through the drag model of ``vehicle.drag_area``."""
+
+    mean: tuple = _f("m/s", "mean wind in the world frame [x, y, z] (z down)", check="any", length=3)
+    speed_20ft: float = _f("m/s", "W_20, wind speed at 20 ft (6.1 m) that sets the turbulence intensity "
+                           "sigma_w = 0.1 W_20; 0 = no turbulence", check="nonneg")
+    altitude: float = _f("m", "height above ground for the scale lengths (low-altitude forms: up to 1000 ft)",
+                         check=Range(0, 304.8, lo_open=True))
+    airspeed_min: float = _f("m/s", "least speed V of the frozen-turbulence (Taylor) time scale L/V, "
+                             "used when the mean wind is slower", check="pos")
+
+
+@dataclass(frozen=True)
 class Config:
     arm: ArmParams = _f("", "arm")
     transmission: TransmissionParams = _f("", "transmission")
@@ -244,6 +312,9 @@ class Config:
     sensing: SensingParams = _f("", "sensors (what the robot side measures)")
     actuation: ActuationParams = _f("", "command delay and torque-constant error")
     model_error: ModelErrorParams = _f("", "the plant's true parameters against the nominal ones")
+    vehicle: VehicleParams = _f("", "the quadrotor of the coupled engine (engine uam)")
+    flight_controller: FlightControllerParams = _f("", "the vehicle's autopilot (engine uam)")
+    wind: WindParams = _f("", "wind and turbulence on the airframe (engine uam)")
     case1: CaseParams = _f("", "Case 1, step")
     case2: CaseParams = _f("", "Case 2, harmonic (quintic) trajectory")
     case: str = _f("", "the case a node runs", choices=CASES)

@@ -72,11 +72,10 @@ def make_mjcf(cfg: Config, q0=None, anchor=None, name: str = 'uam_world') -> str
     import numpy as np
 
     from uam_control.arm import ArmModel
-    arm, tr, tg, sim = cfg.arm, cfg.transmission, cfg.target, cfg.simulation
+    arm, tg, sim = cfg.arm, cfg.target, cfg.simulation
     q0 = np.zeros(3) if q0 is None else np.asarray(q0, dtype=float)
     if anchor is None:
         anchor = ArmModel(arm).fk(q0) + np.asarray(tg.anchor_offset, dtype=float)
-    a = arm.link_lengths
     bx, bz = arm.base_position
     gx, gz = arm.gravity
     h = sim.dt / sim.substeps
@@ -93,8 +92,35 @@ def make_mjcf(cfg: Config, q0=None, anchor=None, name: str = 'uam_world') -> str
         '  </default>',
         '  <worldbody>',
     ]
-    origins = ((bx, 0.0, bz), (a[0], 0.0, 0.0), (a[1], 0.0, 0.0))
-    indent = '    '
+    out += arm_bodies(cfg, (bx, 0.0, bz), '    ')
+    out += rotor_bodies(cfg, lambda i: (bx, 0.1 * (i + 1), bz), '    ')
+    out += [
+        '    <body name="target" pos="0 0 0" gravcomp="1">',
+        f'      <inertial pos="0 0 0" mass="{_f(tg.mass)}" diaginertia="{_v(*[TARGET_INERTIA] * 3)}"/>',
+        f'      <joint name="{TARGET_JOINTS[0]}" type="slide" axis="1 0 0" limited="false" '
+        f'stiffness="{_f(tg.stiffness)}" damping="{_f(tg.damping)}" springref="{_f(anchor[0])}"/>',
+        f'      <joint name="{TARGET_JOINTS[1]}" type="slide" axis="0 0 1" limited="false" '
+        f'stiffness="{_f(tg.stiffness)}" damping="{_f(tg.damping)}" springref="{_f(anchor[1])}"/>',
+        '      <site name="target" pos="0 0 0" size="0.02" rgba="0.3 0.7 0.3 1"/>',
+        '    </body>',
+        '  </worldbody>',
+        '  <tendon>',
+    ]
+    out += cable_tendons(cfg)
+    out += ['  </tendon>', '  <actuator>']
+    for i in range(3):
+        out.append(f'    <motor name="{MOTORS[i]}" joint="{MOTORS[i]}" gear="1" ctrllimited="false"/>')
+    out += ['  </actuator>', '</mujoco>']
+    return '\n'.join(out) + '\n'
+
+
+def arm_bodies(cfg: Config, origin, indent: str) -> list[str]:
+    """The MJCF lines of the link chain link_1 .. link_3 and the gripper, joint 1 at ``origin``
+    (x, y, z) in the parent body (the world here, the vehicle in :mod:`uam_sim.uam_mjcf`)."""
+    arm = cfg.arm
+    a = arm.link_lengths
+    out = []
+    origins = (tuple(origin), (a[0], 0.0, 0.0), (a[1], 0.0, 0.0))
     for i in range(3):
         m, c, inertia = arm.link_masses[i], arm.link_com[i] * a[i], arm.link_inertias[i]
         out += [
@@ -118,27 +144,32 @@ def make_mjcf(cfg: Config, q0=None, anchor=None, name: str = 'uam_world') -> str
     for i in range(3):
         indent = indent[:-2]
         out.append(f'{indent}</body>')
+    return out
+
+
+def rotor_bodies(cfg: Config, position, indent: str, inertia=None) -> list[str]:
+    """The MJCF lines of the motors' rotor bodies rotor_1..3, rotor i at ``position(i)`` in the
+    parent body, hinge motor_i about -y with damping D_m; ``inertia(jm)`` their diaginertia
+    (default: J_m about every axis)."""
+    tr = cfg.transmission
+    out = []
     for i in range(3):
         jm = tr.motor_inertia[i]
+        di = (jm, jm, jm) if inertia is None else inertia(jm)
         out += [
-            f'    <body name="{ROTORS[i]}" pos="{_v(bx, 0.1 * (i + 1), bz)}">',
-            f'      <inertial pos="0 0 0" mass="{_f(ROTOR_MASS)}" diaginertia="{_v(jm, jm, jm)}"/>',
-            f'      <joint name="{MOTORS[i]}" type="hinge" axis="0 -1 0" limited="false" '
+            f'{indent}<body name="{ROTORS[i]}" pos="{_v(*position(i))}">',
+            f'{indent}  <inertial pos="0 0 0" mass="{_f(ROTOR_MASS)}" diaginertia="{_v(*di)}"/>',
+            f'{indent}  <joint name="{MOTORS[i]}" type="hinge" axis="0 -1 0" limited="false" '
             f'damping="{_f(tr.motor_damping[i])}"/>',
-            '    </body>',
+            f'{indent}</body>',
         ]
-    out += [
-        '    <body name="target" pos="0 0 0" gravcomp="1">',
-        f'      <inertial pos="0 0 0" mass="{_f(tg.mass)}" diaginertia="{_v(*[TARGET_INERTIA] * 3)}"/>',
-        f'      <joint name="{TARGET_JOINTS[0]}" type="slide" axis="1 0 0" limited="false" '
-        f'stiffness="{_f(tg.stiffness)}" damping="{_f(tg.damping)}" springref="{_f(anchor[0])}"/>',
-        f'      <joint name="{TARGET_JOINTS[1]}" type="slide" axis="0 0 1" limited="false" '
-        f'stiffness="{_f(tg.stiffness)}" damping="{_f(tg.damping)}" springref="{_f(anchor[1])}"/>',
-        '      <site name="target" pos="0 0 0" size="0.02" rgba="0.3 0.7 0.3 1"/>',
-        '    </body>',
-        '  </worldbody>',
-        '  <tendon>',
-    ]
+    return out
+
+
+def cable_tendons(cfg: Config) -> list[str]:
+    """The MJCF lines of the fixed tendons cable_1..3 (inside ``<tendon>``)."""
+    tr = cfg.transmission
+    out = []
     for i in range(3):
         out += [
             f'    <fixed name="{CABLES[i]}" stiffness="{_f(tr.cable_stiffness[i])}" '
@@ -147,11 +178,7 @@ def make_mjcf(cfg: Config, q0=None, anchor=None, name: str = 'uam_world') -> str
             f'      <joint joint="{JOINTS[i]}" coef="-1"/>',
             '    </fixed>',
         ]
-    out += ['  </tendon>', '  <actuator>']
-    for i in range(3):
-        out.append(f'    <motor name="{MOTORS[i]}" joint="{MOTORS[i]}" gear="1" ctrllimited="false"/>')
-    out += ['  </actuator>', '</mujoco>']
-    return '\n'.join(out) + '\n'
+    return out
 
 
 def main(argv=None) -> int:

@@ -56,14 +56,16 @@ def measurement(t: float, k: int, mv, xa, ms, disturbance) -> dict:
     }
 
 
-#: The plant's engines: the built-in equations (:class:`uam_sim.engine.BuiltinEngine`) or
-#: MuJoCo's dynamics (:class:`uam_sim.mujoco_engine.MujocoEngine`, docs/decisions.md §25).
-ENGINES = ('builtin', 'mujoco')
+#: The plant's engines: the built-in equations (:class:`uam_sim.engine.BuiltinEngine`),
+#: MuJoCo's dynamics (:class:`uam_sim.mujoco_engine.MujocoEngine`, docs/decisions.md §25), both
+#: with the base hovering, or the whole aircraft in MuJoCo: the arm under a quadrotor flown
+#: by its flight controller, in the wind (:class:`uam_sim.uam_engine.UamEngine`, §29).
+ENGINES = ('builtin', 'mujoco', 'uam')
 
 
 def make_engine(name: str, world: World, **options) -> Engine:
     """The engine ``name`` (one of :data:`ENGINES`) of ``world``; ``options`` go to its
-    constructor (MuJoCo: ``callback``)."""
+    constructor (MuJoCo: ``callback``; uam: ``callback``, ``start``)."""
     if name == 'builtin':
         return BuiltinEngine(world, **options)
     if name == 'mujoco':
@@ -72,6 +74,9 @@ def make_engine(name: str, world: World, **options) -> Engine:
         # uam_sim.mujoco_engine imports nothing of this module.
         from uam_sim.mujoco_engine import MujocoEngine
         return MujocoEngine(world, **options)
+    if name == 'uam':
+        from uam_sim.uam_engine import UamEngine
+        return UamEngine(world, **options)
     raise ValueError(f"engine = {name!r}: must be one of {', '.join(ENGINES)}")
 
 
