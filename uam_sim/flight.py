@@ -100,7 +100,8 @@ class FlightController:
         self.p_sp = [float(x) for x in p_sp]
         self.hold = [float(x) for x in thrusts]
         self.iv = [0.0, 0.0, 0.0]
-        self.ir = [float(x) for x in alpha_trim]
+        # the integrators hold int(e); their contribution is K_ri int(e) (or the trim itself where K_ri = 0)
+        self.ir = [float(a) / k if k > 0.0 else float(a) for a, k in zip(alpha_trim, self.kri)]
         self.v_prev = None
         self.w_prev = None
         self.F = [-self.m * x for x in self.g]     # the hover thrust vector until the first position step

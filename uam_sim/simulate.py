@@ -122,8 +122,10 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
         Overrides the case duration.
     progress : callable(k, n), optional
         Called at the start and at the end (the run is one compiled call).
-    engine : 'builtin' or 'mujoco'
-        The plant's dynamics; 'mujoco' runs :func:`simulate_ticks` (a Python loop).
+    engine : 'builtin', 'mujoco' or 'uam'
+        The plant's dynamics; 'mujoco' (the hovering arm in MuJoCo) and 'uam' (the whole
+        aircraft: uam_sim.uam_engine; the vehicle's state at every tick in
+        ``meta['vehicle']``) run :func:`simulate_ticks` (a Python loop).
 
     Returns
     -------
@@ -211,6 +213,9 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
         wall = time.perf_counter() - t_wall
     meta["wall_time"] = wall
     n = N if status == 0 else k
+    if hasattr(plant.dynamics, "vehicle_record"):
+        # the coupled engine's vehicle at every tick ({column: (n, w)}, uam_sim.uam_engine)
+        meta["vehicle"] = plant.dynamics.vehicle_record(n)
     result = result_from_record(rec[:n], run.case, run.algorithm, run.dt, meta)
     if status != 0:
         raise RunDiverged(FAILURES[status], k, result)

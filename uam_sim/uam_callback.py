@@ -17,6 +17,12 @@ with x_g, J_g the gripper site's position and Jacobian (``mj_jacSite``), R the v
 orientation (``xmat``), v its velocity (the free joint's linear qvel, world frame). The hover
 acceleration of the hovering model is not applied: the vehicle's own motion is the base's.
 
+The grasp is the hovering engines' spring-damper between the gripper point and a point-mass
+target: its damping b_g (v_g - v_o) is not along x_g - p_o, so the pair (-F_e at x_g, +F_e at
+p_o) has a couple -(x_g - p_o) x F_e and the angular momentum of arm + target is not conserved
+by it (a few 1e-4 N m s over 2 s of fast arm motion: test_coupled.py lets go of the target for
+its conservation check).
+
 Its kernel is compiled without numba's on-disk cache (``cache=False``): a cached kernel of
 this package is keyed on every kernel source (:data:`uam_control.jit.KERNEL_SOURCES`) and
 adding one more file there would recompile them all on every change of it; compiled once a

@@ -59,12 +59,14 @@ class UamEngine:
     """MuJoCo's dynamics of the whole aircraft of the :class:`uam_sim.engine.World` (module doc).
 
     ``start``: 'trim' or 'level' (module doc); ``callback``: 'compiled' (default; the Python
-    one where it cannot be had) or 'python'.
+    one where it cannot be had) or 'python'; ``grasp=False`` lets go of the target (no grasp
+    force: the checks of momentum, test_coupled.py, which a world-tethered or grasped point-mass
+    target would not conserve: module doc of uam_sim.uam_callback).
     """
 
     name = 'uam'
 
-    def __init__(self, world: World, callback: str = 'compiled', start: str = 'trim'):
+    def __init__(self, world: World, callback: str = 'compiled', start: str = 'trim', grasp: bool = True):
         if callback not in ('compiled', 'python'):
             raise ValueError(f"callback = {callback!r}: must be 'compiled' or 'python'")
         if start not in ('trim', 'level'):
@@ -102,7 +104,8 @@ class UamEngine:
         self._wind = np.zeros(3)
         self._tables = tuple(np.ascontiguousarray(a, dtype=float)
                              for a in (world.dist.weight, world.dist.omega, world.dist.phase))
-        self._par = dict(kg=tg.grasp_stiffness, bg=tg.grasp_damping, rho=veh.air_density,
+        self.grasp = bool(grasp)
+        self._par = dict(kg=tg.grasp_stiffness if grasp else 0.0, bg=tg.grasp_damping if grasp else 0.0, rho=veh.air_density,
                          cda=tuple(veh.drag_area), target_dofs=tuple(int(i) for i in self._vt),
                          target_qpos=tuple(int(i) for i in self._qt),
                          site=self._site, body=self._body)

@@ -119,3 +119,17 @@ class DrydenWind:
         if k < self._start:
             raise ValueError(f"wind asked for tick {k} after tick {self._start}: ticks go in order")
         return self._block[k - self._start]
+
+    def series(self, n: int) -> np.ndarray:
+        """The wind of ticks 0 .. n-1 (n, 3), drawn afresh from tick 0 (then ``reset()``)."""
+        self.reset()
+        if not self.turbulent:
+            return np.tile(self.mean, (n, 1))
+        out = np.empty((n, 3))
+        for start in range(0, n, NOISE_BLOCK):
+            self._fill(start)
+            self._filled = start
+            m = min(NOISE_BLOCK, n - start)
+            out[start:start + m] = self._block[:m]
+        self.reset()
+        return out
