@@ -277,3 +277,28 @@ def test_dryden_gusts_have_the_stated_intensity_and_their_own_stream():
     assert np.array_equal(np.array([again.at(k) for k in range(100)]), g[:100])
     other = DrydenWind(cfg.with_overrides({'disturbance.seed': 7}))
     assert not np.array_equal(np.array([other.at(k) for k in range(100)]), g[:100])
+
+
+@pytest.mark.parametrize('key, value, words', [
+    ('vehicle.thrust_min', 9.0, 'vehicle.thrust_max = 8.54858: must be > vehicle.thrust_min = 9.0'),
+    ('flight_controller.tilt_max', 1.6, 'flight_controller.tilt_max = 1.6: must be in (0, 1.5]'),
+    ('flight_controller.mode', 'manual', 'flight_controller.mode = \'manual\': must be one of position, off'),
+    ('wind.altitude', 400.0, 'wind.altitude = 400.0: must be in (0, 304.8]'),
+    ('vehicle.inertia', [0.02, 0.0, 0.04], 'vehicle.inertia = 0.0: must be > 0'),
+])
+def test_bad_vehicle_values_fail_with_one_line(key, value, words):
+    from uam_control.params import ConfigError
+    with pytest.raises(ConfigError) as err:
+        load_config(overrides={key: value})
+    msg = str(err.value)
+    assert words in msg and '\n' not in msg, msg
+
+
+def test_a_position_rate_that_does_not_divide_the_control_rate_fails_with_one_line():
+    """Checked where the autopilot is built (a hovering run does not care about its rate)."""
+    from uam_control.params import ConfigError
+    from uam_sim.flight import FlightController
+    cfg = load_config(overrides={'flight_controller.position_rate': 300.0})
+    with pytest.raises(ConfigError, match=r'^flight_controller.position_rate = 300.0: must divide the control '
+                                          r'rate 1/simulation.dt = 1000 Hz into whole periods$'):
+        FlightController(cfg, 1.0, [1.0, 1.0, 1.0], [0.0, 0.0, 9.81])

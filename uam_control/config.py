@@ -420,6 +420,8 @@ def _cross_checks(obj, prefix: str) -> None:
     if isinstance(obj, DisturbanceParams) and obj.frequency_max < obj.frequency_min:
         raise ConfigError(f"{prefix}.frequency_max = {obj.frequency_max}: must be >= "
                           f"{prefix}.frequency_min = {obj.frequency_min}")
+    if isinstance(obj, VehicleParams) and not obj.thrust_min < obj.thrust_max:
+        raise ConfigError(f"{prefix}.thrust_max = {obj.thrust_max}: must be > {prefix}.thrust_min = {obj.thrust_min}")
     if isinstance(obj, ArmParams):
         for i, (lo, hi) in enumerate(zip(obj.joint_lower, obj.joint_upper)):
             if not lo < hi:

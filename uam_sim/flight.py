@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from uam_control.config import Config
+from uam_control.params import ConfigError
 
 #: Rotor positions (unit arm, x forward, y right) and spin signs, PX4 quad X order.
 ROTOR_XY = ((1.0, 1.0), (-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0))
@@ -70,8 +71,8 @@ class FlightController:
         n = 1.0 / (self.dt * fc.position_rate)
         self.every = int(round(n))
         if self.every < 1 or abs(n - self.every) > 1e-9 * n:
-            raise ValueError(f"flight_controller.position_rate = {fc.position_rate}: 1/(dt rate) must be a whole "
-                             f"number of control periods (dt = {self.dt})")
+            raise ConfigError(f"flight_controller.position_rate = {fc.position_rate}: must divide the control "
+                              f"rate 1/simulation.dt = {1.0 / self.dt:g} Hz into whole periods")
         self.dt_pos = self.every * self.dt
         self.m = float(mass)
         self.I = [float(x) for x in inertia]
