@@ -302,3 +302,37 @@ def test_a_position_rate_that_does_not_divide_the_control_rate_fails_with_one_li
     with pytest.raises(ConfigError, match=r'^flight_controller.position_rate = 300.0: must divide the control '
                                           r'rate 1/simulation.dt = 1000 Hz into whole periods$'):
         FlightController(cfg, 1.0, [1.0, 1.0, 1.0], [0.0, 0.0, 9.81])
+
+
+def test_mixer_gives_yaw_the_lowest_priority():
+    """A yaw error too large for the rotors' limits: thrust, roll and pitch torque are kept
+    exactly and the yaw torque is reduced, not the other way round (without this, the arm's
+    weight moment on a rolled vehicle, which has a yaw part, tipped it over in turbulence)."""
+    from uam_sim.flight import FlightController, allocation
+    cfg = load_config()
+    g = [0.0, 0.0, 9.81]
+    fc = FlightController(cfg, 2.6, [0.03, 0.05, 0.06], g)
+    fc.reset(np.zeros(3), np.full(4, 2.6 * 9.81 / 4), [0.0, 0.2 / 0.05, 0.0])
+    out = np.zeros(4)
+    half = np.array([np.cos(0.5), 0.0, 0.0, np.sin(0.5)])       # yawed by 1 rad
+    fc.step(1, np.zeros(3), half, np.zeros(3), np.zeros(3), out)
+    wrench = allocation(cfg) @ out
+    assert out.max() <= cfg.vehicle.thrust_max and out.min() >= cfg.vehicle.thrust_min
+    assert wrench[0] == pytest.approx(fc.T, rel=1e-12)
+    assert wrench[1] == pytest.approx(fc.tau[0], abs=1e-12) and wrench[2] == pytest.approx(fc.tau[1], abs=1e-12)
+    assert 0.0 < -wrench[3] < -fc.tau[2] or 0.0 < wrench[3] < fc.tau[2]
+
+
+def test_the_aircraft_rides_strong_turbulence():
+    """W_20 = 15 m/s at 10 m (sigma_u = 2.8, sigma_w = 1.5 m/s), mean wind 5 m/s, Case 2
+    FONTSM-DOB for 3 s: the vehicle stays upright (tilt < 0.35 rad; measured 0.19 over 5 s; with
+    the yaw-blind mixer of before it passed 0.3 rad at 2.5 s and turned over) and
+    the arm keeps its task; the gusts reach the airframe (it moves sideways, y)."""
+    cfg = load_config(overrides={'wind.mean': [5.0, 0.0, 0.0], 'wind.speed_20ft': 15.0})
+    r = simulate(cfg, case='case2', controller='fontsm_dob', engine='uam', duration=3.0)
+    veh = r.meta['vehicle']
+    tilt = 2.0 * np.arccos(np.clip(np.abs(veh['quaternion'][:, 0]), 0.0, 1.0))
+    assert tilt.max() < 0.35
+    assert np.abs(veh['position'][:, 1]).max() > 1e-3
+    assert np.std(veh['wind'], axis=0).min() > 0.1
+    assert np.sqrt(np.mean((r.Xr - r.X) ** 2)) < 1e-4

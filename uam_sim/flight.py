@@ -13,7 +13,9 @@ reaches it. Structure of PX4's ``mc_pos_control`` / ``mc_att_control`` / ``mc_ra
     attitude P        w_sp  = 2 K_att sign(q_e0) q_e[1:4], q_e = q^-1 q_sp, limited to rate_max
     rate PID          alpha = K_r (w_sp - w) + K_ri int(w_sp - w) - K_rd dw/dt
                       tau   = I alpha + w x I w                                  [every tick]
-    mixer             thrusts = A^-1 [T, tau], clipped to [thrust_min, thrust_max]
+    mixer             thrusts = A^-1 [T, tau]: thrust, roll and pitch first, then as much of the
+                      yaw torque as the rotors' limits leave (PX4's priority), clipped to
+                      [thrust_min, thrust_max]
 
 Frames: world x forward, y right, z down (gravity +z); body FRD; the quaternion maps body to
 world. m and I are the vehicle's with the arm at its start pose (the free joint's block of
@@ -191,10 +193,20 @@ class FlightController:
                I[1] * alpha[1] + w[2] * Iw[0] - w[0] * Iw[2],
                I[2] * alpha[2] + w[0] * Iw[1] - w[1] * Iw[0])
         self.T, self.tau = T, tau
+        # mixer, yaw last (PX4's priority): thrust, roll and pitch first, then as much of the yaw
+        # torque as keeps every rotor within its limits, then the limits
         A = self.Ainv
+        lo, hi = self.tmin, self.tmax
+        u = [A[j][0] * T + A[j][1] * tau[0] + A[j][2] * tau[1] for j in range(4)]
+        lam = 1.0
         for j in range(4):
-            t = A[j][0] * T + A[j][1] * tau[0] + A[j][2] * tau[1] + A[j][3] * tau[2]
-            out[j] = _clamp(t, self.tmin, self.tmax)
+            y = A[j][3] * tau[2]
+            if y > 0.0 and u[j] + y > hi:
+                lam = min(lam, max(hi - u[j], 0.0) / y)
+            elif y < 0.0 and u[j] + y < lo:
+                lam = min(lam, max(u[j] - lo, 0.0) / -y)
+        for j in range(4):
+            out[j] = _clamp(u[j] + lam * A[j][3] * tau[2], lo, hi)
 
 
 def _quat_of(b1, b2, b3):
