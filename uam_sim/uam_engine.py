@@ -39,7 +39,6 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from uam_sim import kernels as kn
 from uam_sim.engine import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, World, finite
 from uam_sim.flight import FlightController, allocation
 from uam_sim.mjcf import JOINTS, MOTORS
@@ -138,7 +137,6 @@ class UamEngine:
         self.fc = FlightController(truth, self.fc_mass, self.fc_inertia, self._g)
         self._cmd = np.zeros(4)
         self._rows: list = []
-        self._ms_scratch = np.zeros(kn.MS_SIZE)
         self.reset()
         self._prime()
 
