@@ -258,15 +258,138 @@ def test_paired_reduction_recovers_a_known_reduction():
     base = rng.lognormal(-10, 0.5, 60)
     dob = base * 0.6 * rng.lognormal(0, 0.1, 60)     # 40 % lower, per seed
     r = study_report.paired_reduction(dob, base)
-    assert r["n"] == 60 and r["win_rate"] == 1.0 and r["p_wilcoxon"] < 1e-6
+    assert r["n"] == 60 and r["win_rate"] == 1.0 and r["n_lower"] == 60
+    # every seed lower: the sign-flip test's exact p, 2 of the 2**60 sign vectors
+    assert r["p_perm"] == 2.0 ** -59 and study_report.same_sign(r) == "60 of 60 lower"
     assert r["ci_low"] < 0.4 < r["ci_high"] and r["ci_high"] - r["ci_low"] < 0.1
+    assert r["ci_method"] == "BCa"
+    assert r["diff_mean"] == pytest.approx(np.mean(base - dob))
     # no effect: the interval covers 0 and the test does not reject
     same = base * rng.lognormal(0, 0.1, 60)
     r0 = study_report.paired_reduction(same, base)
-    assert r0["ci_low"] < 0 < r0["ci_high"] and r0["p_wilcoxon"] > 0.01
+    assert r0["ci_low"] < 0 < r0["ci_high"] and r0["p_perm"] > 0.01
+    assert study_report.same_sign(r0) is None
     # pairing matters: shuffling the pairs widens the interval
     rs = study_report.paired_reduction(rng.permutation(dob), base)
     assert rs["ci_high"] - rs["ci_low"] > 2 * (r["ci_high"] - r["ci_low"])
+
+
+def test_sign_flip_test_is_scipys_permutation_test():
+    from scipy import stats
+    rng = np.random.default_rng(3)
+    # exact: 2**12 sign vectors fewer than the resamples, both enumerate them all
+    x = rng.normal(0.3, 1.0, 12)
+    ref = stats.permutation_test((x,), np.mean, permutation_type="samples", vectorized=True,
+                                 n_resamples=9999).pvalue
+    assert study_report.sign_flip_pvalue(x, n_resamples=9999) == pytest.approx(ref, rel=1e-12)
+    # every element of one sign: the exact p of scipy's enumeration is 2 / 2**n
+    y = np.abs(x[:10])
+    ref = stats.permutation_test((y,), np.mean, permutation_type="samples", vectorized=True,
+                                 n_resamples=9999).pvalue
+    assert ref == pytest.approx(2.0 ** -9) and study_report.sign_flip_pvalue(y) == 2.0 ** -9
+    # Monte Carlo (n = 50): the same p within the draws' error (two independent streams of
+    # 9999 draws, p near 0.05: standard error about 0.002 each)
+    z = rng.normal(0.28, 1.0, 50)
+    ref = stats.permutation_test((z,), np.mean, permutation_type="samples", vectorized=True,
+                                 n_resamples=9999, rng=np.random.default_rng(7)).pvalue
+    mine = study_report.sign_flip_pvalue(z, n_resamples=9999)
+    assert 0.001 < ref < 0.5 and abs(mine - ref) < 0.015, (mine, ref)
+    # its floor with Monte Carlo: 2 / (draws + 1), reached by a strong effect with one seed
+    # of the other sign
+    w = np.r_[np.full(49, 1.0), -0.01]
+    assert study_report.sign_flip_pvalue(w, n_resamples=999) == 2 / 1000
+    assert math.isnan(study_report.sign_flip_pvalue(np.zeros(5)))
+
+
+def test_holm_adjustment():
+    # p sorted 0.005, 0.01, 0.03, 0.04 (m = 4) times 4, 3, 2, 1 = 0.02, 0.03, 0.06, 0.04;
+    # made non-decreasing: 0.02, 0.03, 0.06, 0.06. The NaN is not a test (m stays 4).
+    adj = study_report.holm([0.01, 0.04, math.nan, 0.03, 0.005])
+    assert adj[[0, 1, 3, 4]] == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert math.isnan(adj[2])
+    assert study_report.holm([0.5, 0.9]).tolist() == [1.0, 1.0]     # clipped to 1
+
+
+def test_wilson_interval():
+    # (k + z^2/2) / (n + z^2) +- z sqrt(n p (1 - p) + z^2/4) / (n + z^2), z = 1.96
+    z = 1.959963984540054
+    for k, n in ((95, 100), (0, 20), (20, 20), (7, 17)):
+        ph = k / n
+        mid = (k + z * z / 2) / (n + z * z)
+        half = z * math.sqrt(n * ph * (1 - ph) + z * z / 4) / (n + z * z)
+        lo, hi = study_report.wilson(k, n)
+        assert (lo, hi) == pytest.approx((max(0.0, mid - half), min(1.0, mid + half)), abs=1e-12)
+
+
+def _row(scenario, ctrl, seed, rmse, status="ok"):
+    r = {"scenario": scenario, "group": scenario, "case": "case2", "controller": ctrl,
+         "seed": seed, "status": status, "reason": "" if status == "ok" else "diverged"}
+    if rmse is not None:
+        r.update({"rmse_x": rmse, "rmse_z": rmse, "std_x": rmse, "std_z": rmse})
+    return r
+
+
+def test_a_failed_run_counts_as_a_loss_never_a_dropped_pair():
+    # FONTSM-DOB 20 % lower than PD-LESO on seeds 0-9, but it fails on seeds 8 and 9 (one
+    # without metrics, one with): those two count with the cell's worst value, 2e-5.
+    rows = []
+    for s in range(10):
+        rows.append(_row("n", "pd_leso", s, 1e-5 * (1 + 0.1 * s)))
+        if s == 8:
+            rows.append(_row("n", "fontsm_dob", s, None, status="failed"))
+        elif s == 9:
+            rows.append(_row("n", "fontsm_dob", s, 1.5e-5, status="failed"))
+        else:
+            rows.append(_row("n", "fontsm_dob", s, 0.8e-5 * (1 + 0.1 * s)))
+    rows.append(_row("n", "fontsm", 0, 2e-5))      # the cell's worst finished value
+    comp = [c for c in study_report.comparisons(rows) if c["baseline"] == "pd_leso"
+            and c["metric"] == "rmse" and c["axis"] == "x"]
+    assert len(comp) == 1
+    c = comp[0]
+    assert c["n"] == 10 and c["failed_dob"] == 2 and c["failed_base"] == 0
+    assert c["failed_value"] == 2e-5
+    assert c["n_lower"] == 8 and c["n_higher"] == 2
+    ratios = [0.8] * 8 + [2e-5 / 1.8e-5, 2e-5 / 1.9e-5]
+    assert c["estimate"] == pytest.approx(1 - math.exp(np.mean(np.log(ratios))))
+    # every comparison of the report is in Holm's family
+    assert all(math.isfinite(x["p_holm"]) and x["p_holm"] >= x["p_perm"]
+               for x in study_report.comparisons(rows))
+    # the winner counts: a failed run ranks last, a seed where all failed is won by none
+    rows += [_row("n", "fontsm", s, None, status="failed") for s in range(1, 10)]
+    w = study_report.winners(rows, ["fontsm_dob", "fontsm", "pd_leso"])[0]
+    assert w["n"] == 10 and w["none"] == 0
+    assert w["wins"] == {"fontsm_dob": 8, "fontsm": 0, "pd_leso": 2}
+    assert w["failed"] == {"fontsm_dob": 2, "fontsm": 9, "pd_leso": 0}
+    assert w["share_ci"]["fontsm_dob"] == study_report.wilson(8, 10)
+
+
+def test_the_bca_fallback_is_marked(monkeypatch):
+    from scipy import stats
+    real = stats.bootstrap
+
+    def degenerate_bca(*a, **kw):     # BCa's interval as scipy gives it when it degenerates
+        res = real(*a, **kw)
+        if kw.get("method") == "BCa":
+            res.confidence_interval = type(res.confidence_interval)(math.nan, math.nan)
+        return res
+
+    monkeypatch.setattr(study_report.stats, "bootstrap", degenerate_bca)
+    rng = np.random.default_rng(2)
+    base = rng.lognormal(-10, 0.5, 20)
+    r = study_report.paired_reduction(base * 0.7 * rng.lognormal(0, 0.1, 20), base)
+    assert r["ci_method"] == "percentile" and r["ci_low"] < 0.3 < r["ci_high"]
+    assert study_report._ci(r).endswith("†")
+
+
+def test_sensor_resolution_is_one_count_over_the_reach():
+    st = study.load_study(SMOKE.parent / "study_paper.yaml")
+    res = study_report.sensor_resolution(st)
+    cfg = load_config()
+    reach = sum(cfg.arm.link_lengths) + cfg.arm.tool_length
+    assert res["bits"] == 14 and res["reach_m"] == pytest.approx(reach)
+    # 0.46 m x 2 pi / 16384 = 0.176 mm
+    assert res["count_m"] == pytest.approx(reach * 2 * math.pi / 16384) and \
+        1.7e-4 < res["count_m"] < 1.8e-4
 
 
 def test_a_failed_run_is_recorded_and_does_not_stop_the_study(tmp_path):

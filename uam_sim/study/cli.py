@@ -29,8 +29,11 @@ Progress with ETA goes to stderr. A run that diverges or is refused by its confi
 recorded as failed with its reason and the study goes on; so is a run that saturates for more
 than ``saturation_failure`` of its ticks (sustained saturation).
 
-Outputs (:mod:`uam_sim.study.report`): ``DIR/runs.csv``, ``DIR/summary.json``,
-``DIR/report.md`` and ``DIR/figures/*.png``.
+Outputs (:mod:`uam_sim.study.report`): ``DIR/runs.csv``, the kept data ``DIR/runs.csv.gz``
+and ``DIR/summary.json``, ``DIR/report.md`` and ``DIR/figures/*.png``; with ``--doc
+docs/study.md`` also that page, its figures and its kept data in ``docs/study/``.
+``uam-study SPEC --from-data docs/study`` recomputes a report from kept data alone, running
+nothing (in seconds): to stdout, or to ``--doc``/``--out`` files.
 
 Modules (imports go one way, each only from those before it): :mod:`~uam_sim.study.spec`
 (the spec), :mod:`~uam_sim.study.engine` (runs, cache, execution, rows),
@@ -49,7 +52,7 @@ from pathlib import Path
 from uam_sim.batch import STATUS_OK
 from uam_sim.study.engine import (Cache, Executor, Run, code_version, execute, make_runs, rows_of,
                                   study_runs)
-from uam_sim.study.report import write_csv, write_outputs
+from uam_sim.study.report import read_kept, render, write_csv, write_outputs
 from uam_sim.study.spec import Scenario, Study, StudyError, load_study
 from uam_sim.study.tune import tune
 
@@ -72,14 +75,10 @@ def run_study(st: Study, out: Path, *, scheduler: str | None = None, workers: in
                 tuned = tune(st, cache, ex, out, quiet=quiet)
                 info["tune"] = tuned
                 profile = tuned["profile_file"]
-                # what changed: the plain scenarios again with the base profile's gains
-                base = [dataclasses.replace(sc, name=f"{sc.name} (base gains)",
-                                            group=f"{sc.group} (base gains)")
-                        for sc in st.scenarios if sc.group not in st.sweeps]
+                base = add_base_scenarios(st)
                 for sc in base:
                     extra += make_runs(st.profile, [sc], sc.cases or st.cases, st.controllers,
                                        sc.seeds or st.seeds, st.duration)
-                st.scenarios = st.scenarios + base
             runs = [r for sc in st.scenarios if sc not in base
                     for r in make_runs(profile, [sc], sc.cases or st.cases, st.controllers,
                                        sc.seeds or st.seeds, st.duration)] + extra
@@ -95,10 +94,46 @@ def run_study(st: Study, out: Path, *, scheduler: str | None = None, workers: in
     return {"rows": rows, "info": info}
 
 
+def add_base_scenarios(st: Study) -> list[Scenario]:
+    """A tuned study's plain scenarios again with the base profile's gains ("(base gains)"),
+    appended to ``st.scenarios``: what the tuning changed."""
+    base = [dataclasses.replace(sc, name=f"{sc.name} (base gains)",
+                                group=f"{sc.group} (base gains)")
+            for sc in st.scenarios if sc.group not in st.sweeps]
+    st.scenarios = st.scenarios + base
+    return base
+
+
+def report_from_data(st: Study, data: Path, *, out: Path | None = None,
+                     doc: Path | None = None) -> str:
+    """The report of ``st`` recomputed from its kept data (``data``: a folder with
+    runs.csv.gz and summary.json, as ``--doc`` writes them), running nothing. Writes
+    ``out``/``doc`` as a study run would; returns the markdown of ``doc`` (or of
+    ``data``.md)."""
+    try:
+        rows, kept = read_kept(data)
+    except FileNotFoundError as exc:
+        raise StudyError(f"--from-data {data}: {exc.strerror}: {exc.filename}") from None
+    if kept.get("study") != st.name:
+        raise StudyError(f"--from-data {data}: the data of study {kept.get('study')!r}, "
+                         f"not of {st.name!r}")
+    info = kept["info"]
+    if st.tune is not None and "tune" in info:
+        add_base_scenarios(st)
+    if out is not None or doc is not None:
+        write_outputs(st, rows, out, info, doc=doc)
+    md, _ = render(st, rows, info, doc or Path(f"{data}.md"))
+    return md
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uam-study", description=__doc__.split("\n\n")[0])
     p.add_argument("spec", help="study spec (YAML), e.g. config/study_smoke.yaml")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (and its cache)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (and its cache); required unless --from-data")
+    p.add_argument("--from-data", type=Path, default=None, metavar="DIR",
+                   help="recompute the report from kept data (DIR/runs.csv.gz, DIR/summary.json, "
+                        "e.g. docs/study), running nothing: to stdout, or to --doc/--out")
     p.add_argument("--scheduler", metavar="ADDR", default=None,
                    help="tcp://HOST:PORT of a running Dask scheduler; 'serial' runs in this "
                         "process without Dask (default: a LocalCluster on 127.0.0.1)")
@@ -127,11 +162,18 @@ def main(argv=None) -> int:
         return 2
     try:
         st = load_study(args.spec)
+        if args.from_data is not None:
+            md = report_from_data(st, args.from_data, out=args.out, doc=args.doc)
+            if args.out is None and args.doc is None:
+                sys.stdout.write(md)
+            return 0
         if args.check:
             n = len(study_runs(st))
             print(f"{args.spec}: OK, {len(st.scenarios)} scenario(s), {n} runs"
                   + (", plus tuning" if st.tune else ""))
             return 0
+        if args.out is None:
+            raise StudyError("--out DIR is required (unless --from-data)")
         res = run_study(st, Path(args.out), scheduler=args.scheduler, workers=args.workers,
                         quiet=args.quiet, cache_path=args.cache, report=not args.no_report,
                         doc=args.doc)
