@@ -263,7 +263,9 @@ def test_paired_reduction_recovers_a_known_reduction():
     assert r["p_perm"] == 2.0 ** -59 and study_report.same_sign(r) == "60 of 60 lower"
     assert r["ci_low"] < 0.4 < r["ci_high"] and r["ci_high"] - r["ci_low"] < 0.1
     assert r["ci_method"] == "BCa"
-    assert r["diff_mean"] == pytest.approx(np.mean(base - dob))
+    gm = lambda v: math.exp(np.mean(np.log(v)))      # noqa: E731
+    assert r["diff"] == pytest.approx(gm(base) - gm(dob)) and \
+        r["diff"] == pytest.approx(r["estimate"] * gm(base))
     # no effect: the interval covers 0 and the test does not reject
     same = base * rng.lognormal(0, 0.1, 60)
     r0 = study_report.paired_reduction(same, base)

@@ -20,8 +20,8 @@ every seed on which both controllers ran:
 * the two-sided sign-flip permutation test of the per-seed log ratios (:func:`sign_flip_pvalue`:
   the test of the estimate's own quantity, their mean), and Holm's adjustment over all the
   report's tests (:func:`holm`);
-* the mean paired difference of the errors in m, and in joint-encoder counts at the gripper
-  (:func:`sensor_resolution`);
+* the same effect in length: the difference of the geometric means, in m and in joint-encoder
+  counts at the gripper (:func:`sensor_resolution`);
 * the share of seeds on which FONTSM-DOB's error is the lower one, with its Wilson interval.
 """
 from __future__ import annotations
@@ -176,7 +176,8 @@ def paired_reduction(dob: np.ndarray, base: np.ndarray) -> dict:
     """Reduction of ``dob`` relative to ``base`` (same seeds, positive errors): estimate,
     95 % paired bootstrap interval (and whether BCa or its percentile fallback gave it), the
     sign-flip permutation p of the log ratios, the seeds lower and higher, the win share with
-    its Wilson interval, the mean paired difference ``base - dob``, n."""
+    its Wilson interval, the difference of the geometric means ``gm(base) - gm(dob)`` (the
+    reduction times the baseline's geometric mean: the estimate in the errors' unit), n."""
     dob, base = np.asarray(dob, float), np.asarray(base, float)
     keep = (dob > 0) & (base > 0) & np.isfinite(dob) & np.isfinite(base)
     dob, base = dob[keep], base[keep]
@@ -184,12 +185,14 @@ def paired_reduction(dob: np.ndarray, base: np.ndarray) -> dict:
     out = {"n": n, "estimate": math.nan, "ci_low": math.nan, "ci_high": math.nan,
            "ci_method": None, "p_perm": math.nan, "n_lower": int(np.sum(dob < base)),
            "n_higher": int(np.sum(dob > base)), "win_rate": math.nan, "win_low": math.nan,
-           "win_high": math.nan, "diff_mean": float(np.mean(base - dob)) if n else math.nan,
+           "win_high": math.nan, "diff": math.nan,
            "mean_dob": float(np.mean(dob)) if n else math.nan,
            "mean_base": float(np.mean(base)) if n else math.nan}
     if n == 0:
         return out
     out["estimate"] = float(_reduction(dob, base))
+    # the estimate in length: gm(base) - gm(dob) = gm(base) * reduction (same sign)
+    out["diff"] = float(np.exp(np.mean(np.log(base))) - np.exp(np.mean(np.log(dob))))
     out["win_rate"] = out["n_lower"] / n
     out["win_low"], out["win_high"] = wilson(out["n_lower"], n)
     logr = np.log(dob) - np.log(base)
@@ -744,8 +747,8 @@ def _statistics_paragraph(st, summary) -> list[str]:
     res = summary["resolution"]
     comp = summary["comparisons"]
     m, k = summary["tests"], summary["findings"]
-    below = sum(1 for c in comp if math.isfinite(c["diff_mean"])
-                and abs(c["diff_mean"]) < res["count_m"])
+    below = sum(1 for c in comp if math.isfinite(c["diff"])
+                and abs(c["diff"]) < res["count_m"])
     nfail = sum(1 for c in comp if c["failed_dob"] or c["failed_base"])
     return [
         "Statistics. Each row pairs FONTSM-DOB and the baseline by seed (the controllers of a "
@@ -763,8 +766,9 @@ def _statistics_paragraph(st, summary) -> list[str]:
         "(\"100 of 100 lower\": the exact p is then 2^(1-n)). *Holm p* is adjusted by Holm's "
         f"step-down method over the report's {m} tests; {k} of {m} rows have a Holm p of at "
         f"most {ALPHA:g}, the level at which the text reads a difference. "
-        "*difference* is the mean over seeds of baseline - FONTSM-DOB (positive: FONTSM-DOB "
-        "lower), in the metric's unit and in encoder counts: one count of the "
+        "*difference* is the geometric mean over seeds of the baseline's error minus "
+        "FONTSM-DOB's (the reduction times the baseline's geometric mean: positive where "
+        "FONTSM-DOB is lower), in the metric's unit and in encoder counts: one count of the "
         f"{res['bits']}-bit joint encoder ({res['source']}) at the gripper is 2 pi / "
         f"2^{res['bits']} rad over the arm's reach of {res['reach_m']:g} m "
         f"(links and tool), {_length(res['count_m'])}; {below} of {m} differences are "
@@ -823,8 +827,8 @@ def _markdown(st, rows, summary, figs, figrel: str, data: str) -> str:
         L += [hdr, "|" + "---|" * 13]
         for c in sorted(sel, key=lambda c: sc_names.index(c["scenario"])):
             paper = "" if c["paper_percent"] is None else f"{c['paper_percent']:.2f} %"
-            diff = (f"{_length(c['diff_mean'])} ({c['diff_mean'] / count:.2g} counts)"
-                    if math.isfinite(c["diff_mean"]) else "n/a")
+            diff = (f"{_length(c['diff'])} ({c['diff'] / count:.2g} counts)"
+                    if math.isfinite(c["diff"]) else "n/a")
             L.append(f"| {c['scenario']} | {c['axis']} | {c['metric'].upper()} | {_label(c['baseline'])} | "
                      f"{paper} | {_pct(c['estimate'])} | {_ci(c)} | {diff} | {_pcell(c)} | "
                      f"{_p(c['p_holm'])} | "
