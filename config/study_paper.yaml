@@ -1,13 +1,13 @@
 # The published study: `make study` (uam-study config/study_paper.yaml --out results/study
-# --doc docs/study.md). Format: uam_sim/study.py. Its report is docs/study.md.
+# --doc docs/study.md). Format: uam_sim/study/cli.py. Its report is docs/study.md.
 #
 # The impairments are those of config/realistic.yaml (docs/decisions.md §18), one part at a
 # time and all together.
 name: paper
 description: >
   The paper's comparison (FONTSM-DOB against FONTSM and PD-LESO) over 100 disturbance seeds
-  per cell, with the measurement, model and actuation impairments of issue 11 one at a time and
-  all together, both cases, the tuned profile; and a map of which controller wins over
+  per cell, with the measurement, model and actuation impairments of config/realistic.yaml one
+  at a time and all together, both cases, the tuned profile (config/profile_tuned.yaml); and a map of which controller wins over
   disturbance level x band (Case 2, 20 seeds per cell).
 profile: tuned
 cases: [case1, case2]
