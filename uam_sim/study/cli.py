@@ -33,7 +33,7 @@ Outputs (:mod:`uam_sim.study.report`): ``DIR/runs.csv``, the kept data ``DIR/run
 and ``DIR/summary.json``, ``DIR/report.md`` and ``DIR/figures/*.png``; with ``--doc
 docs/study.md`` also that page, its figures and its kept data in ``docs/study/``.
 ``uam-study SPEC --from-data docs/study`` recomputes a report from kept data alone, running
-nothing (in seconds): to stdout, or to ``--doc``/``--out`` files.
+nothing (about 20 s of CPU here): to stdout, or to ``--doc``/``--out`` files.
 
 Modules (imports go one way, each only from those before it): :mod:`~uam_sim.study.spec`
 (the spec), :mod:`~uam_sim.study.engine` (runs, cache, execution, rows),
