@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import sysconfig
+import tempfile
 import textwrap
 import time
 from pathlib import Path
@@ -59,8 +60,10 @@ def _example_copy(base: Path) -> Path:
 
 
 def _run(vpy, argv, env, timeout=RUN_TIMEOUT, cwd=None):
+    # (never from the repository: ``python -c`` puts the working directory first on sys.path,
+    # and the tree's uam_control would shadow the installed one)
     return subprocess.run([str(vpy), *map(str, argv)], env=env, capture_output=True, text=True,
-                          timeout=timeout, cwd=cwd)
+                          timeout=timeout, cwd=cwd or tempfile.gettempdir())
 
 
 @pytest.fixture(scope='module')
@@ -111,6 +114,40 @@ def test_plugin_is_registered_and_tracks_case2(plugin_py, ros_env):
     # gripper travels in case 2 (start -> goal); fixed before the run, not fitted to it.
     bound = 0.01 * float(np.hypot(*np.subtract(got['goal'], got['start'])))
     assert max(got['rmse']) < bound, (got['rmse'], bound)
+
+
+def test_a_second_process_loads_the_plugins_closed_loop_from_its_own_cache(plugin_py, ros_env):
+    """The plugin's closed-loop variant goes into a numba cache index of the plugin's own (not
+    the package's index of closed_loop, which every process loads): after one process ran
+    the plugin, a second loads the variant from disk (numba's cache hits, no miss), and a
+    process of the project's own venv, which cannot import the plugin, still loads the
+    built-ins' closed loop from the package's index."""
+    code = '''
+        import json
+        from uam_sim import kernels as kn
+        from uam_sim import simulate as sm
+        from uam_control.controllers import make_controller
+        from uam_control.config import load_config
+        sm.simulate(case="case2", controller="admittance", duration=0.05)
+        ctrl = make_controller(load_config(), "admittance")
+        d = sm.plugin_variant(kn.closed_loop, f"admittance__{type(ctrl).__module__}")
+        print(json.dumps({"hits": sum(d._cache_hits.values()), "misses": sum(d._cache_misses.values()),
+                          "index": str(d._cache._cache_file._index_path)}))
+    '''
+    _script(plugin_py, code, ros_env)               # compiles it, or loads it already cached
+    got = _script(plugin_py, code, ros_env)
+    assert got['hits'] >= 1 and got['misses'] == 0, got
+    assert 'closed_loop__plugin_admittance__' in Path(got['index']).name, got
+    builtin = subprocess.run([sys.executable, '-c', textwrap.dedent('''
+        import json
+        from uam_sim import kernels as kn
+        from uam_sim.simulate import simulate
+        simulate(case="case2", controller="pd_leso", duration=0.05)
+        print(json.dumps({"misses": sum(kn.closed_loop._cache_misses.values())}))
+    ''')], env=ros_env, capture_output=True, text=True, timeout=RUN_TIMEOUT,
+        cwd=tempfile.gettempdir())
+    assert builtin.returncode == 0, builtin.stderr
+    assert json.loads(builtin.stdout.strip().splitlines()[-1])['misses'] == 0, builtin.stdout
 
 
 def test_uam_case_lockstep_equals_simulate_and_realtime_runs(plugin_py, ros_env, tmp_path, procs):

@@ -17,8 +17,11 @@ a first-class function (docs/decisions.md §26).
 """
 from __future__ import annotations
 
+import pickle
+import re
 import sys
 import time
+import warnings
 from collections import namedtuple
 from types import FunctionType as pyfunctype
 from dataclasses import dataclass
@@ -239,32 +242,56 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
     key = (dispatcher, sig)
     e = _ENTRIES.get(key)
     if e is None:
-        if not registry.is_builtin(ctrl.name):
-            # A plugin's variant is not written into this package's cache index: numba pickles
-            # the argument types into it, and every later process that cannot import the
-            # plugin (uninstalled, another venv on the same install) would fail to load the
-            # index of closed_loop at all. Compiled once per process instead.
-            dispatcher = _uncached(dispatcher)
-        e = _ENTRIES[key] = dispatcher.compile(sig)
+        if registry.is_builtin(ctrl.name):
+            e = dispatcher.compile(sig)
+        else:
+            tag = f"{ctrl.name}__{type(ctrl).__module__}"
+            try:
+                e = plugin_variant(dispatcher, tag).compile(sig)
+            except (ImportError, AttributeError, EOFError, pickle.UnpicklingError) as exc:
+                # its cache index holds types this process cannot load (the plugin's
+                # module changed under the same names): compiled afresh, not cached
+                warnings.warn(f"{ctrl.name}: the cached closed loop of this plugin cannot be "
+                              f"loaded ({type(exc).__name__}: {exc}); compiling it without "
+                              "the cache", RuntimeWarning, stacklevel=2)
+                e = plugin_variant(dispatcher, tag, cache=False).compile(sig)
+        _ENTRIES[key] = e
     return e
 
 
-_UNCACHED: dict = {}
+_VARIANTS: dict = {}
 
 
-def _uncached(dispatcher):
-    """A copy of closed_loop or robot_tick that compiles without the on-disk cache, down to the
-    kernels that take the controller's records (closed_loop calls robot_tick: a cached callee
-    would save the plugin's variant in its own index)."""
-    d = _UNCACHED.get(dispatcher)
+def plugin_variant(dispatcher, plugin: str, cache: bool = True):
+    """closed_loop or robot_tick for the plugin controller ``plugin`` (its name and module):
+    a copy of the kernel under a name of the plugin's own (``closed_loop__plugin_<...>``;
+    ``cache`` False: one never written to disk), down to the kernels
+    that take the controller's records (closed_loop calls robot_tick), compiled into a cache
+    index of its own beside the kernel's.
+
+    Not into the kernel's own index: numba pickles the argument types into a cache index, and
+    a plugin's record types are classes of the plugin's module, so every later process that
+    cannot import the plugin (uninstalled, another venv on the same install) would fail to
+    load the index of closed_loop at all. An index of the plugin's own is opened only by a
+    process that compiles for that plugin, which has it. What the variant compiles is the
+    loop around the step (called through its function pointer, not inlined) for the record
+    types in its signature, so the package's kernel sources key it (uam_control.jit) and the
+    plugin's step source needs not: a plugin whose records change gets another signature."""
+    tag = re.sub(r'\W', '_', plugin)
+    key = (dispatcher, tag, cache)
+    d = _VARIANTS.get(key)
     if d is None:
         f = dispatcher.py_func
         glb = dict(f.__globals__)
         if dispatcher is kn.closed_loop:
-            glb["robot_tick"] = _uncached(kn.robot_tick)
-        clone = pyfunctype(f.__code__, glb, f.__name__, f.__defaults__, f.__closure__)
-        opts = {k: v for k, v in dispatcher.targetoptions.items() if k not in ("cache", "nopython")}
-        d = _UNCACHED[dispatcher] = numba.njit(**opts)(clone)
+            glb["robot_tick"] = plugin_variant(kn.robot_tick, plugin, cache)
+        clone = pyfunctype(f.__code__, glb, f"{f.__name__}__plugin_{tag}", f.__defaults__,
+                           f.__closure__)
+        clone.__qualname__ = f"{f.__qualname__}__plugin_{tag}"
+        clone.__module__ = f.__module__
+        opts = {k: v for k, v in dispatcher.targetoptions.items() if k != "nopython"}
+        opts["cache"] = cache
+        d = _VARIANTS[key] = numba.njit(**opts)(clone)
     return d
 
 
