@@ -2,7 +2,7 @@
 """What watching a real-time run costs its loop (issue 21, item 2).
 
     python bench/watch_cost.py [--runs 6] [--duration 6] [--hogs 0] [--processes separate]
-        [--json OUT]
+        [--rt] [--json OUT]
 
 Each run is one recorded ``uam-case`` run (case 2, FONTSM-DOB, real time). The runs cycle
 through three ways of being watched, so that the three meet the same machine in turn:
@@ -64,7 +64,8 @@ def one_run(way: str, out: Path, args, env: dict) -> dict:
     python = str(ROOT / '.venv' / 'bin' / 'python')
     cmd = [python, '-m', 'uam_control.tools.launcher', '--case', 'case2', '--controller',
            'fontsm_dob', '--duration', str(args.duration), '--mode', 'realtime',
-           '--processes', args.processes, '--no-plots', '--out', str(out)]
+           '--processes', args.processes, '--no-plots', '--out', str(out)] + (
+               ['--rt'] if args.rt else [])
     run_dir = out / 'case2_fontsm_dob'
     plant_log = run_dir / 'logs' / ('composed.err' if args.processes == 'composed' else 'plant.err')
     launcher = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -124,6 +125,8 @@ def main(argv=None) -> int:
     ap.add_argument('--hogs', type=int, default=0, help='CPU-bound processes beside it')
     ap.add_argument('--processes', choices=('separate', 'composed'), default='separate')
     ap.add_argument('--ways', default=','.join(WAYS))
+    ap.add_argument('--rt', action='store_true', help='uam-case --rt (the listener is not: '
+                    'it runs as a user\'s shell would start it)')
     ap.add_argument('--json', type=Path, default=RESULTS / 'watch_cost.json')
     args = ap.parse_args(argv)
     ways = [w for w in args.ways.split(',') if w]

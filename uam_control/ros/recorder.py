@@ -76,7 +76,7 @@ published, as received, on ``<relay><topic>`` (``/watch/joint_states``) whenever
 has matched that copy (looked at every ``discovery_period`` s; latched topics always, so a
 late watcher still gets them). Watchers (``ros2 topic echo``, ``ros2 topic hz``, Foxglove, a
 second recorder) read the copy: they never match the loop's own writers, whose cost per
-matched reader falls on the loop's tick, and the copy costs the loop nothing (the
+matched reader falls on the loop's tick, and the copy adds no delivery to the loop (the
 recorder's process pays it, below the loop in priority). Under ``uam-case`` the copies are
 outside the run's partition (its profile names only the stack's topics), so a plain
 ``ros2 topic echo /watch/joint_states`` on the run's domain reads them. The copies are best

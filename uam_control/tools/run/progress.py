@@ -17,7 +17,7 @@ def announce(label: str, duration: float, env: Mapping[str, str], partition: str
              watch: str | None = None) -> None:
     """The run's first line: what it is, its domain, discovery range and partition, and how
     to watch it from another shell: the recorder's copies under ``watch`` (``ros2 topic hz
-    /watch/joint_states``: they cost the loop nothing), or, joining the partition with the
+    /watch/joint_states``: they add no delivery to the loop), or, joining the partition with the
     run's profile, the loop's own topics (each reader joined costs the loop's tick)."""
     domain = env['ROS_DOMAIN_ID']
     print(f'uam-case: {label}, {duration:g} s, ROS_DOMAIN_ID={domain}, '
