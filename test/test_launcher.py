@@ -224,7 +224,7 @@ def test_a_node_interrupted_mid_run_ends_the_run_for_every_process_naming_it(pro
     assert f"node 'observer' was interrupted by {name} while the run was on" in err, err
     for n in ('planner', 'controller', 'plant'):
         log = (run / 'logs' / f'{n}.err').read_text()
-        assert f'run aborted: failed observer: interrupted by {name}' in log, (n, log)
+        assert f'run interrupted: failed observer: interrupted by {name}' in log, (n, log)
         assert 'Traceback' not in log, (n, log)
     info = mcap_io.scan(run / 'session.mcap')
     assert info.complete and info.cut_short

@@ -209,6 +209,9 @@ STATUS_DONE = 'done'
 STATUS_FAILED = 'failed'
 STATUS_READY = 'ready'
 STATUS_CONFLICT = 'conflict'
+#: what follows ``failed <node>: `` when that node was interrupted by a signal while the run
+#: was on (uam_control.ros.node.RunNode.interrupted): its peers end as interrupted, exit 0
+INTERRUPTED_MID_RUN = 'interrupted by '
 
 #: how a node ended, in its end record
 ENDED = {EXIT_OK: 'completed', EXIT_ERROR: 'error', EXIT_TIMEOUT: 'timeout',

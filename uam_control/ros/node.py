@@ -10,6 +10,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from uam_control.ros.interface import (EXIT_ABORTED, EXIT_CONFLICT, EXIT_OK, EXIT_TIMEOUT,
+                                       INTERRUPTED_MID_RUN,
                                        PUBLISHER_DEPTH, QOS, STACK_TOPIC_NAMES,
                                        STATUS_CONFLICT, STATUS_DONE, STATUS_FAILED,
                                        STATUS_READY, TOPIC_PUBLISHER, TOPICS, QosSpec)
@@ -109,6 +110,7 @@ class RunNode(Node):
         self.qos = qos_profile(QOS[self.sync.qos_key])
         self.started = False           # saw the first tick
         self.ended_run = False         # interrupted while the run was on: it ended the run
+        self.peer_interrupted = False  # ended because a peer was interrupted mid-run
         self.t_created = time.monotonic()
         self.t_last = self.t_created   # last awaited input
         self.waiting_for = 'the first tick from the plant (/clock, /joint_states)'
@@ -436,6 +438,16 @@ class RunNode(Node):
         elif text.startswith(STATUS_FAILED):
             if STOP.signal is not None:   # this process is ending on a signal of its own,
                 return                    # which is what it reports (not a peer's end)
+            if text.partition(': ')[2].startswith(INTERRUPTED_MID_RUN):
+                # a peer was interrupted: the run ends as interrupted for this node too,
+                # exit 0 as on its own signal (a user's Ctrl-C is no node's failure),
+                # whichever of the two came first
+                self.exit_code = EXIT_OK
+                self.peer_interrupted = True
+                self.reason = f'run interrupted: {text}'
+                self.get_logger().warning(self.reason)
+                self.on_run_interrupted()
+                return
             self.exit_code = EXIT_ABORTED
             self.reason = f'run aborted: {text}'
             self.get_logger().error(self.reason)
@@ -504,18 +516,23 @@ class RunNode(Node):
         """What this node adds to its end record (the plant: the run's figures)."""
         return {}
 
+    def on_run_interrupted(self) -> None:
+        """Called once when the run ends for this node because a peer was interrupted mid-run
+        (as :meth:`interrupted` is on this process's own signal)."""
+
     def interrupted(self) -> bool:
         """Called once when the process is interrupted (SIGINT, SIGTERM, SIGHUP). A node
         whose run is on (it has taken part in a tick) ends the run for every node, as a
-        failure would: ``failed <node>: interrupted by SIGINT`` on /run_status, so that no
-        peer waits out its lockstep timeout for it (nor, in real time, runs on without
-        it). True when it said so."""
+        failure would: ``failed <node>: interrupted by SIGINT ...`` on /run_status, so that
+        no peer waits out its lockstep timeout for it (nor, in real time, runs on without
+        it); the peers end as interrupted, exit 0 (:meth:`_on_status`). True when it said
+        so."""
         if self.exit_code is not None:
             return False
         self.get_logger().info('interrupted')
         if not self.started:
             return False
-        self.reason = f'interrupted by {STOP.signal or "a signal"} while the run was on'
+        self.reason = f'{INTERRUPTED_MID_RUN}{STOP.signal or "a signal"} while the run was on'
         self.ended_run = True
         try:
             self.status_pub.publish(String(data=f'{STATUS_FAILED} {self.get_name()}: {self.reason}'))

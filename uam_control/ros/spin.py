@@ -242,6 +242,8 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
         c = n.exit_code
         if c is None:
             ended = 'interrupted' if interrupted else 'unfinished'
+        elif n.peer_interrupted:
+            ended = 'interrupted'      # with its run: a peer was interrupted mid-run
         else:
             ended = ENDED.get(c, 'error')
         out.append({'node': n.get_name(), 'exit_code': c, 'ended': ended,
@@ -255,7 +257,7 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
                     **n.end_info()})
     if error:
         ended = 'error'
-    elif interrupted:
+    elif interrupted or (nodes and all(n.peer_interrupted for n in nodes)):
         ended = 'interrupted'
     else:
         ended = ENDED.get(code, 'error')

@@ -580,6 +580,10 @@ class PlantNode(RunNode):
         self.get_logger().warning(f'interrupted at tick {self.k} of {self.N}; no log written')
         return super().interrupted()
 
+    def on_run_interrupted(self) -> None:
+        self.get_logger().warning(f'interrupted at tick {self.k} of {self.N} (with the run); '
+                                  'no log written')
+
 
 def main(argv=None) -> int:
     return run_main('plant', __doc__.splitlines()[0], lambda: [PlantNode()], argv)
