@@ -98,6 +98,13 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
     for topic in ('/effort_command', '/joint_states', '/reference'):
         procs.start(f'intruder{topic.replace("/", "_")}',
                     INTRUDER + ['pub', topic, '--tick', '2500', '--seconds', '2.5'])
+    # the parameter sets before the second controller starts: it is a /controller too, with
+    # a /controller/set_parameters of its own (services are in no partition), and a client
+    # that has matched only one of the two servers sends its requests to that one alone
+    procs.start('param', INTRUDER + ['param', '/controller', 'controller.fontsm_dob.k', '1.0',
+                                     'use_sim_time', 'false'])
+    assert procs.wait('param', 30) == 0, procs.describe(['param'])
+    assert procs.procs['uam-case'].poll() is None, procs.describe()
     procs.start('controller2', [sys.executable, '-m', 'uam_control.ros.controller_node',
                                 '--ros-args', '-p', 'use_sim_time:=true',
                                 '-p', 'startup_timeout:=4.0'])
@@ -114,10 +121,7 @@ def test_strays_cannot_reach_a_uam_case_run_which_names_them(procs, tmp_path, ro
         # (at a tenth of the speed: 3 s, long enough for the nodes' graph look once a second)
         procs.start(name, [sys.executable, '-m', 'uam_control.ros.replay', str(recording),
                            '--quiet', '--rate', '0.1', *extra])
-    procs.start('param', INTRUDER + ['param', '/controller', 'controller.fontsm_dob.k', '1.0',
-                                     'use_sim_time', 'false'])
     assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
-    assert procs.wait('param', 30) == 0, procs.describe(['param'])
     # nothing of the run matched them (the second controller, a stray too, may have taken
     # the /joint_states intruder's messages: that is its business)
     for name, most in (('intruder_effort_command', 0), ('intruder_joint_states', 1),
