@@ -26,7 +26,8 @@ import warnings
 from pathlib import Path
 
 import numba
-from numba.core import caching
+import numba.extending
+from numba.core import caching, cgutils, types
 
 _HERE = Path(__file__).resolve().parent
 #: Files whose kernels call one another; the cache of each is keyed on all of them.
@@ -112,3 +113,47 @@ def kernel(fn=None, **options):
     if fn is None:
         return lambda f: numba.njit(**opts)(f)
     return numba.njit(**opts)(fn)
+
+
+# ----------------------------------------------------------------------------- borrowed views
+# Every array that numba code stores in a variable is reference-counted: a call of NRT_incref
+# when it is stored and of NRT_decref when it dies, and numba keeps these calls out of line
+# (its pruning pass must recognise them), so each one also costs the caller its floating-point
+# registers. A kernel that takes records (tuples of arrays) makes one pair per array of every
+# record at each call it receives: measured, 13-14 % of the closed loop's time. A loop that
+# owns its arguments for the whole run needs none of them: :func:`borrowed` gives it views
+# that own nothing (their reference count is never touched), for everything it calls.
+
+
+def _without_owner(context, builder, ty, val):
+    """``val`` (numba type ``ty``) with the owner (meminfo) of every array in it set to none."""
+    if isinstance(ty, types.Array):
+        ary = context.make_array(ty)(context, builder, value=val)
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        return ary._getvalue()
+    if isinstance(ty, types.BaseTuple):
+        for i, t in enumerate(ty.types):
+            val = builder.insert_value(val, _without_owner(context, builder, t,
+                                                           builder.extract_value(val, i)), i)
+    return val
+
+
+@numba.extending.intrinsic
+def borrowed(typingctx, x):
+    """``x`` (an array, or a tuple of arrays and scalars, nested) as views of the same memory
+    that own nothing: no reference count is kept for them, here or in any kernel they are
+    passed to. The memory must outlive every use of the views: borrow a kernel's arguments
+    (the caller holds them for the whole call), or arrays of its own that :func:`alive` keeps
+    past the last use of their views."""
+    def codegen(context, builder, sig, args):
+        return _without_owner(context, builder, sig.args[0], args[0])
+    return x(x), codegen
+
+
+@numba.extending.intrinsic
+def alive(typingctx, x):
+    """A use of ``x`` that does nothing: the owners of views made by :func:`borrowed` live
+    (numba frees an array after its last use) up to this point."""
+    def codegen(context, builder, sig, args):
+        return context.get_dummy_value()
+    return types.none(x), codegen

@@ -417,7 +417,9 @@ def switching(s, phi):
     return 0.0
 
 
-@kernel
+# inlined where it is called (numba IR): a call that takes records costs a pair of reference
+# counts per array in them (see uam_control.jit, borrowed)
+@kernel(inline="always")
 def frame_begin(F, FS, inp, ev, work):
     """The part every impedance controller shares before its inner loop.
 
@@ -439,7 +441,7 @@ def frame_begin(F, FS, inp, ev, work):
     return True, Xr, Xdr, Xddr
 
 
-@kernel
+@kernel(inline="always")
 def frame_end(F, FS, inp, ev, a_cmd, s, w_hat, Xr, Xdr, out):
     """The part every impedance controller shares after its inner loop: the torque of the task
     acceleration command ``a_cmd`` (2,), the tick count and ``out.info``.

@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from uam_control.jit import kernel
+from uam_control.jit import alive, borrowed, kernel
 from uam_control.kernels import (IN_PHIHAT, IN_S, IN_U, IN_XR, arm_terms, observer_command,
                                  observer_step, saturate, solve_spd3)
 from uam_sim.world import disturbance_at, disturbance_stages, gripper_forces
@@ -224,7 +224,9 @@ R_TH, R_QREF, R_DIST, R_BASE = REC_AT["theta"], REC_AT["q_ref"], REC_AT["disturb
 R_PHI, R_S, R_QM, R_QDM, R_FEM = REC_AT["phi_hat"], REC_AT["s"], REC_AT["q_meas"], REC_AT["qdot_meas"], REC_AT["F_e_meas"]
 
 
-@kernel
+# inlined where it is called (numba IR): a call that takes records costs a pair of reference
+# counts per array in them (see uam_control.jit, borrowed)
+@kernel(inline="always")
 def robot_tick(k, step, P, S, uses_observer, ob, meas, grid, inp, out, ob_out):
     """The robot side of tick k, in the order of the node stack: the observer updates with the
     measurements (and the torque of tick k-1) and gives Phi_hat_k; the controller's ``step``
@@ -262,7 +264,7 @@ def robot_tick(k, step, P, S, uses_observer, ob, meas, grid, inp, out, ob_out):
     return 0
 
 
-@kernel
+@kernel(inline="always")
 def record_tick(r, k, grid, ms, d, x, meas, inp, out, ua, uses_observer):
     """Row k of the record (REC_COLUMNS): the plant's true outputs ``ms`` and state ``x``, the
     disturbance ``d``, the reference, the controller's internals (``out.info``), the command and
@@ -310,6 +312,10 @@ def closed_loop(step, P, S, uses_observer, plant, pstate, sens, ob, grid, inp, o
     controller, 2 at the observer, 3 a non-finite command, 4 a non-finite plant state, at ``tick``.
     """
     N = rec.shape[0]
+    # views that own nothing, of the caller's arrays and of this loop's scratch (alive below):
+    # no reference counting in the ticks (uam_control.jit.borrowed)
+    P, S, plant, pstate, sens = borrowed(P), borrowed(S), borrowed(plant), borrowed(pstate), borrowed(sens)
+    ob, grid, inp, out, rec = borrowed(ob), borrowed(grid), borrowed(inp), borrowed(out), borrowed(rec)
     pp = plant.pp
     dt = pp[PP_DT]
     x, ua = pstate.x, pstate.ua
@@ -319,6 +325,8 @@ def closed_loop(step, P, S, uses_observer, plant, pstate, sens, ob, grid, inp, o
     meas = np.empty(SN_SIZE)
     wk = np.empty((6, 16))
     D = np.empty((2 * int(pp[PP_SUB]) + 1, 4))
+    owners = (d, ms, ob_out, meas, wk, D)
+    d, ms, ob_out, meas, wk, D = borrowed(owners)
     for k in range(N):
         t = k * dt
         plant_measure(pp, plant.arm, plant.weight, plant.omega, plant.phase, x, ua, t, d, ms)
@@ -332,4 +340,5 @@ def closed_loop(step, P, S, uses_observer, plant, pstate, sens, ob, grid, inp, o
             if not plant_step(pp, plant.arm, plant.weight, plant.omega, plant.phase, plant.rot_c, plant.rot_s,
                               x, ua, t, wk, D):
                 return 4, k
+    alive(owners)
     return 0, N
