@@ -204,8 +204,10 @@ def test_controller_node_console_script_takes_the_plugin(plugin_py, ros_env, tmp
         for k, v in {'use_sim_time': 'true', 'case': 'case2', 'mode': 'lockstep', **params}.items():
             a += ['-p', f'{k}:={v}']
         return a
+    # no observer: the plugin declares it needs none, and a run of it has none (uam-case asks
+    # the registry). One started beside it is in no tick of the run: the plant does not wait
+    # for it, and it can miss a 0.2 s run whole (seen: 2 of 7 runs, exit 3, no tick 0 in 5 s)
     procs.start('planner', argv(['-m', 'uam_control.ros.planner_node']))
-    procs.start('observer', argv(['-m', 'uam_control.ros.observer_node']))
     procs.start('controller', argv([str(BIN / 'uam-controller')], **{'controller.algorithm': 'admittance'}))
     procs.start('plant', argv(['-m', 'uam_sim.ros.plant_node'], duration=dur, log_npz=npz))
     deadline = time.monotonic() + RUN_TIMEOUT
@@ -213,7 +215,7 @@ def test_controller_node_console_script_takes_the_plugin(plugin_py, ros_env, tmp
     # in one of about 40 separate-process runs here it did not see it and stayed up, an open
     # finding of the node protocol, not of the plugin: this test is about the controller node)
     codes = {n: procs.wait(n, max(0.1, deadline - time.monotonic()))
-             for n in ('plant', 'observer', 'controller')}
+             for n in ('plant', 'controller')}
     assert codes == dict.fromkeys(codes, 0), procs.describe()
     assert 'run complete' in procs.stderr('controller')
     got = _script(plugin_py, f'''
