@@ -23,10 +23,10 @@ PROG = textwrap.dedent("""
     import numpy as np
     from uam_control.config import load_config
     from uam_sim import kernels
-    from uam_sim.simulate import simulate
+    from uam_sim.simulate import closed_loop_of, simulate
     r = simulate(load_config(), case='case2', controller='fontsm_dob', duration=0.05)
     h = hashlib.sha256(b''.join(np.ascontiguousarray(getattr(r, f)).tobytes() for f in r.ARRAY_FIELDS))
-    st = kernels.closed_loop.stats
+    st = closed_loop_of('fontsm_dob').stats
     print(json.dumps({'hash': h.hexdigest(), 'hits': sum(st.cache_hits.values()),
                       'misses': sum(st.cache_misses.values()), 'file': kernels.__file__}))
 """)

@@ -118,19 +118,15 @@ def test_plugin_is_registered_and_tracks_case2(plugin_py, ros_env):
 
 def test_a_second_process_loads_the_plugins_closed_loop_from_its_own_cache(plugin_py, ros_env):
     """The plugin's closed-loop variant goes into a numba cache index of the plugin's own (not
-    the package's index of closed_loop, which every process loads): after one process ran
-    the plugin, a second loads the variant from disk (numba's cache hits, no miss), and a
-    process of the project's own venv, which cannot import the plugin, still loads the
-    built-ins' closed loop from the package's index."""
+    an index that processes without the plugin load): after one process ran the plugin, a
+    second loads the variant from disk (numba's cache hits, no miss), and a process of the
+    project's own venv, which cannot import the plugin, still loads a built-in's closed loop
+    from its index."""
     code = '''
         import json
-        from uam_sim import kernels as kn
         from uam_sim import simulate as sm
-        from uam_control.controllers import make_controller
-        from uam_control.config import load_config
         sm.simulate(case="case2", controller="admittance", duration=0.05)
-        ctrl = make_controller(load_config(), "admittance")
-        d = sm.plugin_variant(kn.closed_loop, f"admittance__{type(ctrl).__module__}")
+        d = sm.closed_loop_of("admittance")
         print(json.dumps({"hits": sum(d._cache_hits.values()), "misses": sum(d._cache_misses.values()),
                           "index": str(d._cache._cache_file._index_path)}))
     '''
@@ -140,14 +136,15 @@ def test_a_second_process_loads_the_plugins_closed_loop_from_its_own_cache(plugi
     assert 'closed_loop__plugin_admittance__' in Path(got['index']).name, got
     builtin = subprocess.run([sys.executable, '-c', textwrap.dedent('''
         import json
-        from uam_sim import kernels as kn
-        from uam_sim.simulate import simulate
+        from uam_sim.simulate import closed_loop_of, simulate
         simulate(case="case2", controller="pd_leso", duration=0.05)
-        print(json.dumps({"misses": sum(kn.closed_loop._cache_misses.values())}))
+        d = closed_loop_of("pd_leso")
+        print(json.dumps({"hits": sum(d._cache_hits.values()), "misses": sum(d._cache_misses.values())}))
     ''')], env=ros_env, capture_output=True, text=True, timeout=RUN_TIMEOUT,
         cwd=tempfile.gettempdir())
     assert builtin.returncode == 0, builtin.stderr
-    assert json.loads(builtin.stdout.strip().splitlines()[-1])['misses'] == 0, builtin.stdout
+    got = json.loads(builtin.stdout.strip().splitlines()[-1])
+    assert got['hits'] >= 1 and got['misses'] == 0, builtin.stdout
 
 
 def test_uam_case_lockstep_equals_simulate_and_realtime_runs(plugin_py, ros_env, tmp_path, procs):

@@ -224,6 +224,20 @@ R_TH, R_QREF, R_DIST, R_BASE = REC_AT["theta"], REC_AT["q_ref"], REC_AT["disturb
 R_PHI, R_S, R_QM, R_QDM, R_FEM = REC_AT["phi_hat"], REC_AT["s"], REC_AT["q_meas"], REC_AT["qdot_meas"], REC_AT["F_e_meas"]
 
 
+@kernel(inline="always")
+def call_step(step, P, S, inp, out):
+    """The controller's step as the loops call it: through its first-class function, compiled
+    apart (a plugin's). The loops of a built-in call :func:`call_builtin_step` in its place."""
+    return step(P, S, inp, out)
+
+
+def call_builtin_step(step, P, S, inp, out):
+    """The step of a built-in, called as a known function (``BUILTIN_STEP``, a global of the
+    copy of this function that :func:`uam_sim.simulate.loop_variant` makes per built-in), so
+    that it is compiled into the loop with everything else; ``step`` is not used."""
+    return BUILTIN_STEP(P, S, inp, out)  # noqa: F821 - set in each copy's globals
+
+
 # inlined where it is called (numba IR): a call that takes records costs a pair of reference
 # counts per array in them (see uam_control.jit, borrowed)
 @kernel(inline="always")
@@ -253,7 +267,7 @@ def robot_tick(k, step, P, S, uses_observer, ob, meas, grid, inp, out, ob_out):
                              out.ev, ob_out):
             return 2
         phi[0], phi[1] = ob_out[2], ob_out[3]
-    if step(P, S, inp, out) != 0:
+    if call_step(step, P, S, inp, out) != 0:
         return 1
     tau = out.tau
     for j in range(3):

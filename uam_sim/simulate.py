@@ -240,26 +240,27 @@ _ENTRIES: dict = {}
 
 def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
     """The compiled variant of ``dispatcher`` (closed_loop or robot_tick) for this controller's
-    step and these arguments, the step typed as a first-class function of its signature (so
-    that the variant is cached on disk: a Dispatcher-typed argument would not be)."""
+    step and these arguments (:func:`loop_variant`), the step typed as a first-class function
+    of its signature (so that the variant is cached on disk: a Dispatcher-typed argument would
+    not be)."""
     sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.step_fn else cached_typeof(a)
                 for a in args)
     key = (dispatcher, sig)
     e = _ENTRIES.get(key)
     if e is None:
         if registry.is_builtin(ctrl.name):
-            e = dispatcher.compile(sig)
+            e = loop_variant(dispatcher, f"builtin_{ctrl.name}", builtin=ctrl.kernel).compile(sig)
         else:
-            tag = f"{ctrl.name}__{type(ctrl).__module__}"
+            tag = f"plugin_{ctrl.name}__{type(ctrl).__module__}"
             try:
-                e = plugin_variant(dispatcher, tag).compile(sig)
+                e = loop_variant(dispatcher, tag).compile(sig)
             except (ImportError, AttributeError, EOFError, pickle.UnpicklingError) as exc:
                 # its cache index holds types this process cannot load (the plugin's
                 # module changed under the same names): compiled afresh, not cached
                 warnings.warn(f"{ctrl.name}: the cached closed loop of this plugin cannot be "
                               f"loaded ({type(exc).__name__}: {exc}); compiling it without "
                               "the cache", RuntimeWarning, stacklevel=2)
-                e = plugin_variant(dispatcher, tag, cache=False).compile(sig)
+                e = loop_variant(dispatcher, tag, cache=False).compile(sig)
         _ENTRIES[key] = e
     return e
 
@@ -267,37 +268,64 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
 _VARIANTS: dict = {}
 
 
-def plugin_variant(dispatcher, plugin: str, cache: bool = True):
-    """closed_loop or robot_tick for the plugin controller ``plugin`` (its name and module):
-    a copy of the kernel under a name of the plugin's own (``closed_loop__plugin_<...>``;
-    ``cache`` False: one never written to disk), down to the kernels
-    that take the controller's records (closed_loop calls robot_tick), compiled into a cache
-    index of its own beside the kernel's.
+def loop_variant(dispatcher, tag: str, cache: bool = True, builtin=None):
+    """closed_loop or robot_tick for one controller: a copy of the kernel under a name of its
+    own (``closed_loop__<tag>``; ``cache`` False: one never written to disk), down to the
+    kernels that take the controller's records (closed_loop calls robot_tick), compiled into a
+    cache index of its own beside the kernel's.
+
+    ``builtin``: the compiled step of a built-in (tag ``builtin_<name>``): the copy calls it as
+    a known function (:func:`uam_sim.kernels.call_builtin_step`), compiled into the loop, and
+    ignores the first-class function it is passed. Otherwise (a plugin: tag
+    ``plugin_<name>__<module>``) the loop calls the step through its function pointer, and
+    what the variant compiles is the loop around it for the record types in its signature:
+    the package's kernel sources key it (uam_control.jit), the plugin's step source needs not
+    (a plugin whose records change gets another signature).
 
     Not into the kernel's own index: numba pickles the argument types into a cache index, and
     a plugin's record types are classes of the plugin's module, so every later process that
     cannot import the plugin (uninstalled, another venv on the same install) would fail to
     load the index of closed_loop at all. An index of the plugin's own is opened only by a
-    process that compiles for that plugin, which has it. What the variant compiles is the
-    loop around the step (called through its function pointer, not inlined) for the record
-    types in its signature, so the package's kernel sources key it (uam_control.jit) and the
-    plugin's step source needs not: a plugin whose records change gets another signature."""
-    tag = re.sub(r'\W', '_', plugin)
+    process that compiles for that plugin, which has it."""
+    tag = re.sub(r'\W', '_', tag)
     key = (dispatcher, tag, cache)
     d = _VARIANTS.get(key)
     if d is None:
         f = dispatcher.py_func
         glb = dict(f.__globals__)
         if dispatcher is kn.closed_loop:
-            glb["robot_tick"] = plugin_variant(kn.robot_tick, plugin, cache)
-        clone = pyfunctype(f.__code__, glb, f"{f.__name__}__plugin_{tag}", f.__defaults__,
-                           f.__closure__)
-        clone.__qualname__ = f"{f.__qualname__}__plugin_{tag}"
-        clone.__module__ = f.__module__
-        opts = {k: v for k, v in dispatcher.targetoptions.items() if k != "nopython"}
-        opts["cache"] = cache
-        d = _VARIANTS[key] = numba.njit(**opts)(clone)
+            glb["robot_tick"] = loop_variant(kn.robot_tick, tag, cache, builtin)
+        elif builtin is not None:
+            glb["call_step"] = _builtin_call(builtin)
+        d = _VARIANTS[key] = _copy(dispatcher, glb, tag, cache=cache)
     return d
+
+
+def _copy(dispatcher, glb: dict, tag: str, **options):
+    """``dispatcher``'s function under the name ``<name>__<tag>`` with globals ``glb``, compiled
+    with its options (and ``options``)."""
+    f = dispatcher.py_func
+    clone = pyfunctype(f.__code__, glb, f"{f.__name__}__{tag}", f.__defaults__, f.__closure__)
+    clone.__qualname__ = f"{f.__qualname__}__{tag}"
+    clone.__module__ = f.__module__
+    opts = {k: v for k, v in dispatcher.targetoptions.items() if k != "nopython"}
+    opts.update(options)
+    return numba.njit(**opts)(clone)
+
+
+def _builtin_call(step):
+    f = kn.call_builtin_step
+    clone = pyfunctype(f.__code__, dict(f.__globals__, BUILTIN_STEP=step), f.__name__)
+    return numba.njit(inline="always", error_model="numpy")(clone)
+
+
+def closed_loop_of(controller: str, cfg: Config | None = None):
+    """The compiled closed loop (a variant of :func:`uam_sim.kernels.closed_loop`) that
+    :func:`simulate` runs for the registered ``controller`` (its cache statistics, for tests)."""
+    ctrl = make_controller(cfg or load_config(), controller)
+    if registry.is_builtin(controller):
+        return loop_variant(kn.closed_loop, f"builtin_{controller}", builtin=ctrl.kernel)
+    return loop_variant(kn.closed_loop, f"plugin_{controller}__{type(ctrl).__module__}")
 
 
 def _tick_entry(ctrl, obs, grid):
