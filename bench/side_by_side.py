@@ -4,8 +4,9 @@
     python bench/side_by_side.py docs/data/issue18 [--out docs/benchmarks_issue18.md] [--check]
 
 Reads what the bench scripts wrote into that folder, run against the code before the change
-(``bench_simulate.py --baseline``, ``bench_core_stack.py --baseline``, ``bench_stack.py
---only targets --against``; any number of files of each, in name order) and writes one
+(``bench_simulate.py --baseline``, ``simulate_pairs.py``, ``bench_core_stack.py --baseline``,
+``bench_stack.py --only targets --against``; ``plugin_cost.py``; any number of files of each,
+in name order) and writes one
 markdown page: per file the machine, commit, load and date it was measured at, and the
 figures of both codes side by side. Nothing is typed in by hand; ``--check`` exits 1 when
 the page differs from what the data gives (test_docs runs it).
@@ -165,6 +166,36 @@ def watch_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def pairs_section(name: str, d: dict) -> list[str]:
+    out = [f'### `{name}`: simulate_pairs.py, {d["pairs"]} pairs per run', '',
+           f'Measured {_measured(d)}.', '',
+           f'A = {d["baseline"]}, B = {d["against"]}, each in a process of its own, taking turns '
+           'one 5 s run at a time. Ratio B/A per pair (below 1: B is faster): median [quartiles].',
+           '', '| run | simulate(), set-up included | the closed loop alone | A fastest, ms | '
+           'B fastest, ms |', '|---|---|---|---|---|']
+    for r in d['rows']:
+        t, lo = r['total'], r['loop']
+        out.append(f'| {r["run"]} | {t["median"]:.3f} [{t["q1"]:.3f}, {t["q3"]:.3f}] | '
+                   f'{lo["median"]:.3f} [{lo["q1"]:.3f}, {lo["q3"]:.3f}] | {r["a_min_ms"]:.1f} | '
+                   f'{r["b_min_ms"]:.1f} |')
+    return out + ['']
+
+
+def plugin_cost_section(name: str, d: dict) -> list[str]:
+    out = [f'### `{name}`: plugin_cost.py, {d["pairs"]} pairs per controller', '',
+           f'Measured {_measured(d)}.', '',
+           'The compiled closed loop of case 2 (5 s) of each built-in two ways, in turn in one '
+           'process: as a built-in\'s loop (the step called as a known function, compiled into '
+           'the loop) and as a plugin\'s (the same step called through its function pointer). '
+           'Microseconds per tick, median over the pairs; the same bits both ways.', '',
+           '| controller | built-in\'s loop | plugin\'s loop | difference | ratio |',
+           '|---|---|---|---|---|']
+    for r in d['rows']:
+        out.append(f'| {r["controller"]} | {r["builtin_us"]:.2f} | {r["pointer_us"]:.2f} | '
+                   f'{r["diff_us"]:+.2f} | {r["ratio"]:.3f} |')
+    return out + ['']
+
+
 def render(folder: Path) -> str:
     title = folder.name
     lines = [f'# Side by side: {title}', '',
@@ -182,6 +213,10 @@ def render(folder: Path) -> str:
             lines += participant_join_section(path.name, d)
         elif bench == 'simulate':
             lines += simulate_section(path.name, d)
+        elif bench == 'simulate_pairs':
+            lines += pairs_section(path.name, d)
+        elif bench == 'plugin_cost':
+            lines += plugin_cost_section(path.name, d)
         elif 'side_by_side' in d:
             lines += stack_section(path.name, d)
         elif 'results' in d and 'baseline' in d:

@@ -238,17 +238,20 @@ def _observer_record(obs: DisturbanceObserver) -> ObsRec:
 _ENTRIES: dict = {}
 
 
-def _entry(dispatcher, ctrl: ImpedanceController, args: tuple):
+def _entry(dispatcher, ctrl: ImpedanceController, args: tuple, through_pointer: bool = False):
     """The compiled variant of ``dispatcher`` (closed_loop or robot_tick) for this controller's
     step and these arguments (:func:`loop_variant`), the step typed as a first-class function
     of its signature (so that the variant is cached on disk: a Dispatcher-typed argument would
-    not be)."""
+    not be). ``through_pointer``: a built-in's loop as a plugin's is, calling the step through
+    its function pointer (bench/plugin_cost.py)."""
     sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.step_fn else cached_typeof(a)
                 for a in args)
-    key = (dispatcher, sig)
+    key = (dispatcher, sig, through_pointer)
     e = _ENTRIES.get(key)
     if e is None:
-        if registry.is_builtin(ctrl.name):
+        if registry.is_builtin(ctrl.name) and through_pointer:
+            e = loop_variant(dispatcher, f"pointer_{ctrl.name}").compile(sig)
+        elif registry.is_builtin(ctrl.name):
             e = loop_variant(dispatcher, f"builtin_{ctrl.name}", builtin=ctrl.kernel).compile(sig)
         else:
             tag = f"plugin_{ctrl.name}__{type(ctrl).__module__}"
@@ -334,9 +337,10 @@ def _tick_entry(ctrl, obs, grid):
     return _entry(kn.robot_tick, ctrl, args)
 
 
-def run_kernel(ctrl, obs, plant, grid, rec):
+def run_kernel(ctrl, obs, plant, grid, rec, through_pointer: bool = False):
     """One compiled closed loop over len(rec) ticks from the objects' current states; returns
-    (status, tick) of :func:`uam_sim.kernels.closed_loop` (the objects' states advance)."""
+    (status, tick) of :func:`uam_sim.kernels.closed_loop` (the objects' states advance).
+    ``through_pointer``: the step called as a plugin's is, for a built-in too (see _entry)."""
     d = plant.dist
     sens = plant.sensors
     args = (ctrl.step_fn, ctrl.P, ctrl.S, ctrl.uses_observer,
@@ -346,7 +350,7 @@ def run_kernel(ctrl, obs, plant, grid, rec):
             grid if isinstance(grid, Grid) else Grid(*(np.ascontiguousarray(a) for a in
                                                        (grid.X_d, grid.Xd_d, grid.Xdd_d, grid.q_d))),
             _blank_inputs(), new_outputs(), rec)
-    return _entry(kn.closed_loop, ctrl, args)(*args)
+    return _entry(kn.closed_loop, ctrl, args, through_pointer)(*args)
 
 
 def result_from_record(rec: np.ndarray, case: str, controller: str, dt: float, meta: dict) -> SimResult:
