@@ -2,6 +2,8 @@
 docs/study_fair.md, and their summary.json, recomputed from docs/study*/runs.csv.gz and the
 kept summary's run information alone (no run), equal the committed files; a value changed
 in the data changes the page (the check can fail); ``uam-study --from-data`` gives the same.
+And the kept data is what this code gives: a sample of its runs, run again, has the kept
+status and every kept metric to the kept digits.
 """
 from __future__ import annotations
 
@@ -55,6 +57,37 @@ def test_published_page_is_what_its_kept_data_gives(spec, doc, monkeypatch):
     changed[i]["rmse_x"] *= 100
     md2, _ = study_report.render(st, changed, kept["info"], Path(doc))
     assert md2 != page
+
+
+@pytest.mark.unit
+@pytest.mark.slow
+@pytest.mark.parametrize("spec, doc", PUBLISHED)
+def test_a_sample_of_the_kept_runs_is_what_this_code_gives(spec, doc, monkeypatch):
+    """One seed per scenario (the sweep's cells included), case and controller, and every
+    kept failed run of the nominal and realistic scenarios, run again: the same status, and
+    each metric equal to the kept value at its kept digits."""
+    from uam_sim.batch import run_many
+    st = _load(spec, monkeypatch)
+    kept, _ = study_report.read_kept(REPO / doc[:-3])
+    by = {(r["scenario"], r["case"], r["controller"], int(r["seed"])): r for r in kept}
+    runs = {(r.scenario.name, r.spec.case, r.spec.controller, r.spec.seed): r for r in study.study_runs(st)}
+    assert set(by) == set(runs)
+    cells = sorted({k[:3] for k in by})
+    # a seed of each cell, spread over the seeds (not always the first), and the failures
+    pick = [(*c, sorted(s for (*cc, s) in by if tuple(cc) == c)[i % 7]) for i, c in enumerate(cells)]
+    pick += [k for k, r in by.items() if r["status"] != "ok" and k[0] in ("nominal", "realistic")][:6]
+    results = {runs[k].key: res for k, res in zip(pick, run_many([runs[k].spec for k in pick]))}
+    # the rows as the study makes them (its rule of sustained saturation included)
+    again = study.engine.rows_of([runs[k] for k in pick], results, st.saturation_failure)
+    for k, res in zip(pick, study_report.kept_rows(again)):
+        row = by[k]
+        assert res["status"] == row["status"], (k, res["reason"], row["reason"])
+        metrics = {m: v for m, v in res.items() if isinstance(v, float)}
+        assert metrics, k
+        for m, v in metrics.items():
+            assert v == row[m] or (v != v and row[m] != row[m]), (k, m, v, row[m])
+    print(f"\n{doc}: {len(pick)} kept runs run again, equal "
+          f"({sum(by[k]['status'] != 'ok' for k in pick)} of them failed runs)")
 
 
 @pytest.mark.cli
