@@ -166,13 +166,19 @@ def watch_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def _opening(title: str, d: dict, intro: str, cols: list[str]) -> list[str]:
+    """A section's title, where it was measured, what it shows and its table's header."""
+    return [f'### {title}', '', f'Measured {_measured(d)}.', '', intro, '',
+            '| ' + ' | '.join(cols) + ' |', '|' + '---|' * len(cols)]
+
+
 def pairs_section(name: str, d: dict) -> list[str]:
-    out = [f'### `{name}`: simulate_pairs.py, {d["pairs"]} pairs per run', '',
-           f'Measured {_measured(d)}.', '',
-           f'A = {d["baseline"]}, B = {d["against"]}, each in a process of its own, taking turns '
-           'one 5 s run at a time. Ratio B/A per pair (below 1: B is faster): median [quartiles].',
-           '', '| run | simulate(), set-up included | the closed loop alone | A fastest, ms | '
-           'B fastest, ms |', '|---|---|---|---|---|']
+    out = _opening(f'`{name}`: simulate_pairs.py, {d["pairs"]} pairs per run', d,
+                   f'A = {d["baseline"]}, B = {d["against"]}, each in a process of its own, taking '
+                   'turns one 5 s run at a time. Ratio B/A per pair (below 1: B is faster): median '
+                   '[quartiles].',
+                   ['run', 'simulate(), set-up included', 'the closed loop alone', 'A fastest, ms',
+                    'B fastest, ms'])
     for r in d['rows']:
         t, lo = r['total'], r['loop']
         out.append(f'| {r["run"]} | {t["median"]:.3f} [{t["q1"]:.3f}, {t["q3"]:.3f}] | '
@@ -182,14 +188,13 @@ def pairs_section(name: str, d: dict) -> list[str]:
 
 
 def plugin_cost_section(name: str, d: dict) -> list[str]:
-    out = [f'### `{name}`: plugin_cost.py, {d["pairs"]} pairs per controller', '',
-           f'Measured {_measured(d)}.', '',
-           'The compiled closed loop of case 2 (5 s) of each built-in two ways, in turn in one '
-           'process: as a built-in\'s loop (the step called as a known function, compiled into '
-           'the loop) and as a plugin\'s (the same step called through its function pointer). '
-           'Microseconds per tick, median over the pairs; the same bits both ways.', '',
-           '| controller | built-in\'s loop | plugin\'s loop | difference | ratio |',
-           '|---|---|---|---|---|']
+    out = _opening(f'`{name}`: plugin_cost.py, {d["pairs"]} pairs per controller', d,
+                   'The compiled closed loop of case 2 (5 s) of each built-in two ways, in turn in '
+                   'one process: as a built-in\'s loop (the step called as a known function, '
+                   'compiled into the loop) and as a plugin\'s (the same step called through its '
+                   'function pointer). Microseconds per tick, median over the pairs; the same bits '
+                   'both ways.',
+                   ['controller', 'built-in\'s loop', 'plugin\'s loop', 'difference', 'ratio'])
     for r in d['rows']:
         out.append(f'| {r["controller"]} | {r["builtin_us"]:.2f} | {r["pointer_us"]:.2f} | '
                    f'{r["diff_us"]:+.2f} | {r["ratio"]:.3f} |')
