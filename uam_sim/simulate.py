@@ -249,12 +249,10 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple, through_pointer: 
     key = (dispatcher, sig, through_pointer)
     e = _ENTRIES.get(key)
     if e is None:
-        if registry.is_builtin(ctrl.name) and through_pointer:
-            e = loop_variant(dispatcher, f"pointer_{ctrl.name}").compile(sig)
-        elif registry.is_builtin(ctrl.name):
-            e = loop_variant(dispatcher, f"builtin_{ctrl.name}", builtin=ctrl.kernel).compile(sig)
+        tag, builtin = _variant_of(ctrl, through_pointer)
+        if registry.is_builtin(ctrl.name):
+            e = loop_variant(dispatcher, tag, builtin=builtin).compile(sig)
         else:
-            tag = f"plugin_{ctrl.name}__{type(ctrl).__module__}"
             try:
                 e = loop_variant(dispatcher, tag).compile(sig)
             except (ImportError, AttributeError, EOFError, pickle.UnpicklingError) as exc:
@@ -266,6 +264,17 @@ def _entry(dispatcher, ctrl: ImpedanceController, args: tuple, through_pointer: 
                 e = loop_variant(dispatcher, tag, cache=False).compile(sig)
         _ENTRIES[key] = e
     return e
+
+
+def _variant_of(ctrl: ImpedanceController, through_pointer: bool = False) -> tuple:
+    """(tag, builtin) of :func:`loop_variant` for this controller: a built-in's step compiled
+    into its loop, a plugin's (or, ``through_pointer``, a built-in's) called through its
+    function pointer."""
+    if not registry.is_builtin(ctrl.name):
+        return f"plugin_{ctrl.name}__{type(ctrl).__module__}", None
+    if through_pointer:
+        return f"pointer_{ctrl.name}", None
+    return f"builtin_{ctrl.name}", ctrl.kernel
 
 
 _VARIANTS: dict = {}
@@ -304,31 +313,33 @@ def loop_variant(dispatcher, tag: str, cache: bool = True, builtin=None):
     return d
 
 
-def _copy(dispatcher, glb: dict, tag: str, **options):
-    """``dispatcher``'s function under the name ``<name>__<tag>`` with globals ``glb``, compiled
-    with its options (and ``options``)."""
-    f = dispatcher.py_func
+def _clone(f, glb: dict, tag: str):
+    """The Python function ``f`` under the name ``<name>__<tag>`` with globals ``glb``."""
     clone = pyfunctype(f.__code__, glb, f"{f.__name__}__{tag}", f.__defaults__, f.__closure__)
     clone.__qualname__ = f"{f.__qualname__}__{tag}"
     clone.__module__ = f.__module__
+    return clone
+
+
+def _copy(dispatcher, glb: dict, tag: str, **options):
+    """``dispatcher``'s function cloned (:func:`_clone`), compiled with its options (and
+    ``options``)."""
     opts = {k: v for k, v in dispatcher.targetoptions.items() if k != "nopython"}
     opts.update(options)
-    return numba.njit(**opts)(clone)
+    return numba.njit(**opts)(_clone(dispatcher.py_func, glb, tag))
 
 
 def _builtin_call(step):
     f = kn.call_builtin_step
-    clone = pyfunctype(f.__code__, dict(f.__globals__, BUILTIN_STEP=step), f.__name__)
-    return numba.njit(inline="always", error_model="numpy")(clone)
+    return numba.njit(inline="always", error_model="numpy")(
+        _clone(f, dict(f.__globals__, BUILTIN_STEP=step), "builtin"))
 
 
 def closed_loop_of(controller: str, cfg: Config | None = None):
     """The compiled closed loop (a variant of :func:`uam_sim.kernels.closed_loop`) that
     :func:`simulate` runs for the registered ``controller`` (its cache statistics, for tests)."""
-    ctrl = make_controller(cfg or load_config(), controller)
-    if registry.is_builtin(controller):
-        return loop_variant(kn.closed_loop, f"builtin_{controller}", builtin=ctrl.kernel)
-    return loop_variant(kn.closed_loop, f"plugin_{controller}__{type(ctrl).__module__}")
+    tag, builtin = _variant_of(make_controller(cfg or load_config(), controller))
+    return loop_variant(kn.closed_loop, tag, builtin=builtin)
 
 
 def _tick_entry(ctrl, obs, grid):
