@@ -103,9 +103,17 @@ def tagged_pids(tag: str) -> list[int]:
     return sorted(found)
 
 
+def _default_sigint():
+    # An ignored signal stays ignored across exec: a suite started from a background job
+    # (whose shell ignores SIGINT) would hand that on, and the SIGINT a test or the teardown
+    # sends would do nothing. Every child starts with SIGINT at its default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _pdeathsig_preexec(parent_pid: int):
     def preexec():
         # Runs in the child between fork and exec; only async-signal-safe work.
+        _default_sigint()
         _prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         if os.getppid() != parent_pid:  # the parent died before prctl
             os._exit(1)
@@ -172,7 +180,7 @@ class ProcessGroup:
                 cwd=self.log_dir if cwd is None else cwd,
                 stdin=subprocess.DEVNULL, stdout=out, stderr=err,
                 start_new_session=True,
-                preexec_fn=_pdeathsig_preexec(os.getpid()) if self.pdeathsig else None,
+                preexec_fn=_pdeathsig_preexec(os.getpid()) if self.pdeathsig else _default_sigint,
                 **popen_kwargs)
         proc.name = name
         proc.stdout_path = out_path

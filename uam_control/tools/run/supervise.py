@@ -30,24 +30,29 @@ from uam_control.tools.run.session import (blame, describe_exit, end_record_path
 
 
 def die_with_launcher():
-    """A preexec_fn: the child gets SIGTERM when the launcher dies, however it dies (Linux
-    PR_SET_PDEATHSIG). Without it a SIGKILLed uam-case left its recorder running for ever
-    (the nodes end with their run). SIGTERM ends a node cleanly and makes the recorder
-    finish its file. Elsewhere: None (no such guard)."""
-    if not sys.platform.startswith('linux'):
-        return None
-    import ctypes
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl   # looked up here, not in the child
-    except (OSError, AttributeError):
-        return None
+    """A preexec_fn for the run's processes. Each starts with SIGINT at its default: an
+    ignored signal stays ignored across exec, and a launcher started from a background job
+    (whose shell ignores SIGINT) would hand that on, so that its own SIGINT at the end of a
+    run did nothing until the SIGTERM after the grace. And on Linux the child gets SIGTERM
+    when the launcher dies, however it dies (PR_SET_PDEATHSIG): without it a SIGKILLed
+    uam-case left its recorder running for ever (the nodes end with their run). SIGTERM ends
+    a node cleanly and makes the recorder finish its file."""
+    prctl = None
+    if sys.platform.startswith('linux'):
+        import ctypes
+        try:
+            prctl = ctypes.CDLL(None, use_errno=True).prctl   # looked up here, not in the child
+        except (OSError, AttributeError):
+            prctl = None
     parent = os.getpid()
     PR_SET_PDEATHSIG = 1
 
     def setup():
-        prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
-        if os.getppid() != parent:     # the launcher died before the prctl
-            os.kill(os.getpid(), signal.SIGTERM)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        if prctl is not None:
+            prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM))
+            if os.getppid() != parent:     # the launcher died before the prctl
+                os.kill(os.getpid(), signal.SIGTERM)
     return setup
 
 
