@@ -45,10 +45,15 @@ ROOT = Path(__file__).resolve().parent.parent
 CODE = Path(os.environ.get("UAM_CODE_ROOT", ROOT))
 sys.path.insert(0, str(CODE))
 
-from uam_control.config import CASES, CONTROLLERS, load_config  # noqa: E402
+from uam_control.config import CASES, load_config  # noqa: E402
+from uam_control.config import CONTROLLERS as _REGISTERED  # noqa: E402
+from uam_control.metrics import CONTROLLERS as _PAPER  # noqa: E402
 from uam_control.result import SimResult  # noqa: E402
 
 BASELINE = "e3e0e76"
+#: The six runs are the paper's three controllers (the benchmark's baselines and plugins are
+#: not in older trees' saved runs), in the registry's order.
+CONTROLLERS = tuple(c for c in _REGISTERED if c in _PAPER)
 
 
 def six_runs(overrides=None, perturb=None, log=print) -> dict:

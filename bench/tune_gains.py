@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Reproducible gain tuning: the same budget and objective for all three controllers.
+"""Reproducible gain tuning: the same budget and objective for every built-in controller.
 
 Procedure (docs/decisions.md, "Gains"):
 
@@ -36,14 +36,12 @@ from uam_control.config import load_config  # noqa: E402
 from uam_control.metrics import rmse, saturation_fraction  # noqa: E402
 from uam_sim.simulate import simulate  # noqa: E402
 
-# log10 ranges per controller: (dotted parameter, low, high); x and z get the same value
-SPACES = {
-    "fontsm": [("controller.fontsm.k", 3.0, 300.0), ("controller.fontsm.eta", 0.3, 30.0),
-               ("controller.fontsm.h", 10.0, 1000.0)],
-    "fontsm_dob": [("controller.fontsm_dob.k", 3.0, 300.0), ("controller.fontsm_dob.eta", 0.3, 30.0),
-                   ("controller.fontsm_dob.h", 10.0, 1000.0), ("controller.dob.gain", 20.0, 600.0)],
-    "pd_leso": [("controller.pd_leso.omega_c", 10.0, 800.0), ("controller.pd_leso.omega_o", 30.0, 3000.0)],
-}
+from uam_control import registry  # noqa: E402
+
+# log10 ranges per built-in controller, its registry entry's tuning space: (dotted parameter,
+# low, high); x and z get the same value
+SPACES = {name: [(key, float(lo), float(hi)) for key, (lo, hi) in registry.get(name).tuning.items()]
+          for name in registry.names() if registry.is_builtin(name)}
 
 
 def evaluate(cfg, controller: str, case: str = "case2") -> tuple[float, dict]:
@@ -61,8 +59,8 @@ def evaluate(cfg, controller: str, case: str = "case2") -> tuple[float, dict]:
     return float(np.mean(e)), info
 
 
-def tune(controller: str, budget: int, base_cfg, log) -> dict:
-    space = SPACES[controller]
+def tune(controller: str, budget: int, base_cfg, log, skip=()) -> dict:
+    space = [d for d in SPACES[controller] if d[0] not in skip]
     sampler = qmc.Sobol(d=len(space), scramble=True, seed=0)
     pts = sampler.random(budget)
     best = (math.inf, None, None)
@@ -117,9 +115,20 @@ def main(argv=None) -> int:
     seed = base.disturbance.seed + 1000
     base = base.with_overrides({"disturbance.seed": seed})
     results = {}
+    # A parameter two controllers share (controller.dob.gain: the one observer of a run) has one
+    # value in the profile: the first controller that tunes it sets it, and the later ones are
+    # tuned with that value and search only their own gains.
+    fixed: dict[str, float] = {}
     for c in args.controllers:
         print(f"tuning {c} ({args.budget} evaluations)", file=sys.stderr)
-        results[c] = tune(c, args.budget, base, lambda s: print(s, file=sys.stderr, flush=True))
+        held = {k: v for k, v in fixed.items() if any(k == name for name, _, _ in SPACES[c])}
+        if held:
+            print(f"  {c}: " + ", ".join(f"{k} = {v:.6g}" for k, v in held.items())
+                  + " as tuned before (shared)", file=sys.stderr)
+        results[c] = tune(c, args.budget, base.with_overrides({k: [v, v] for k, v in held.items()}),
+                          lambda s: print(s, file=sys.stderr, flush=True), skip=held)
+        for k, v in (results[c]["values"] or {}).items():
+            fixed.setdefault(k, v)
         r = results[c]
         print(f"{c}: best objective {r['objective_m'] * 1e3:.5f} mm with {r['values']} ({r['wall_s']:.0f} s)")
     write_profile(args.out, results, args.budget, seed)

@@ -71,6 +71,17 @@
       pd_leso:
         omega_o: [500.0, 500.0]                  # Table 2
         omega_c: [800.0, 800.0]
+      # The benchmark's baselines (not in the paper): docs/controllers.md
+      computed_torque:
+        omega: [100.0, 100.0]
+        zeta: [1.0, 1.0]
+      computed_torque_dob:
+        omega: [100.0, 100.0]
+        zeta: [1.0, 1.0]
+      super_twisting:
+        lam: [30.0, 30.0]
+        k1: [47.0, 47.0]                         # 1.5 sqrt(L), L = 1000 m/s^3
+        k2: [1100.0, 1100.0]                     # 1.1 L
       nullspace:
         stiffness: [0.5, 0.5, 0.5]
         damping: [0.05, 0.05, 0.05]

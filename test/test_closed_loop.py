@@ -1,9 +1,10 @@
-"""Closed-loop behaviour of the three controllers through the in-process simulator."""
+"""Closed-loop behaviour of the built-in controllers through the in-process simulator."""
 import math
 
 import numpy as np
 import pytest
 
+from uam_control import registry
 from uam_control.config import load_config
 from uam_control.controllers import Reference, make_controller
 from uam_control.controllers.fontsm import FONTSM
@@ -14,7 +15,7 @@ from uam_sim.simulate import simulate
 pytestmark = pytest.mark.closed_loop
 
 CFG = load_config()
-CONTROLLERS = ("fontsm_dob", "fontsm", "pd_leso")
+CONTROLLERS = tuple(n for n in registry.names() if registry.is_builtin(n))
 
 
 @pytest.fixture(scope="module")

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from uam_control import registry
 from uam_control.config import load_config
 from uam_control.controllers import Reference, make_controller
 from uam_sim.simulate import make_observer
@@ -18,7 +19,7 @@ from uam_sim.simulate import make_observer
 pytestmark = pytest.mark.unit
 
 CFG = load_config()
-ALGS = ("fontsm_dob", "fontsm", "pd_leso")
+ALGS = tuple(n for n in registry.names() if registry.is_builtin(n))
 Q0 = np.array([-0.47, 0.56, 0.70])          # near the Case 2 start: well inside the workspace
 
 bad_float = st.sampled_from([np.nan, np.inf, -np.inf])

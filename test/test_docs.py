@@ -47,3 +47,25 @@ def test_side_by_side_pages_are_what_their_data_gives(folder, tmp_path):
         assert sbs.render(copy).replace(copy.name, folder) != page.read_text()
     finally:
         shutil.rmtree(copy)
+
+
+def test_the_tuned_profile_and_the_tuning_table_are_the_kept_search():
+    """config/profile_tuned.yaml holds the best point of each controller in
+    docs/tuning/tune_gains.json (6 digits, as bench/tune_gains.py writes it), and the table
+    of docs/controllers.md gives that search's objectives and points."""
+    import json
+    import re
+
+    import yaml
+    kept = json.loads((REPO / "docs" / "tuning" / "tune_gains.json").read_text())
+    prof = yaml.safe_load((REPO / "config" / "profile_tuned.yaml").read_text())["/**"]["ros__parameters"]
+    for c, r in kept.items():
+        assert r["values"], f"{c}: no feasible point in the kept search"
+        for key, v in r["values"].items():
+            _, sect, name = key.split(".")
+            assert prof["controller"][sect][name] == [float(f"{v:.6g}")] * 2, (c, key)
+    doc = (REPO / "docs" / "controllers.md").read_text()
+    rows = dict(re.findall(r"^\| (\w+) \| ([0-9.]+) \| .* \|$", doc, re.M))
+    assert set(rows) >= set(kept), sorted(set(kept) - set(rows))
+    for c, r in kept.items():
+        assert rows[c] == f"{r['objective_m'] * 1e3:.4f}", c

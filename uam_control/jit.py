@@ -38,6 +38,8 @@ KERNEL_SOURCES = (
     _HERE / "controllers" / "base.py",
     _HERE / "controllers" / "fontsm.py",
     _HERE / "controllers" / "pd_leso.py",
+    _HERE / "controllers" / "computed_torque.py",
+    _HERE / "controllers" / "super_twisting.py",
     _HERE.parent / "uam_sim" / "simulate.py",    # the records closed_loop takes
     _HERE.parent / "uam_sim" / "world.py",
     _HERE.parent / "uam_sim" / "mujoco_callback.py",

@@ -33,7 +33,8 @@ from uam_control.params import Range, resolve_check
 ENTRY_POINT_GROUP = "uam_impedance.controllers"
 #: The built-in controllers' modules, in the order of every table and legend.
 BUILTINS = ("uam_control.controllers.fontsm_dob", "uam_control.controllers.fontsm",
-            "uam_control.controllers.pd_leso")
+            "uam_control.controllers.pd_leso", "uam_control.controllers.computed_torque",
+            "uam_control.controllers.super_twisting")
 #: Config sections that are not a controller's own (a plugin may not take these names).
 RESERVED = ("algorithm", "dob", "nullspace")
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")

@@ -1,4 +1,4 @@
-"""In-process reproduction of the paper: both cases, all three controllers, figures and tables.
+"""In-process reproduction of the paper: both cases, the paper's three controllers, figures and tables.
 
     python -m uam_sim.report --out results/inprocess [--profile tuned|paper] [--case case2]
 
@@ -23,8 +23,11 @@ from uam_control.arm import ArmModel
 from uam_sim.simulate import simulate
 
 
-def run_all(cfg, cases=CASES, controllers=CONTROLLERS, log=print):
-    """{case: {controller: SimResult}}, with progress on ``log``."""
+def run_all(cfg, cases=CASES, controllers=None, log=print):
+    """{case: {controller: SimResult}}, with progress on ``log``; ``controllers`` defaults to
+    the paper's three (``uam-case --controller paper``)."""
+    if controllers is None:
+        controllers = tuple(c for c in CONTROLLERS if c in metrics.CONTROLLERS)
     out: dict = {}
     for case in cases:
         out[case] = {}
@@ -57,7 +60,7 @@ def write_tables(results, out: Path) -> dict:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
-    if "case2" in table and all(c in table["case2"] for c in CONTROLLERS):
+    if "case2" in table and all(c in table["case2"] for c in metrics.CONTROLLERS):
         red = metrics.reduction_table(table["case2"])
         (out / "reduction_case2.md").write_text(
             "# Case 2: FONTSM-DOB reductions, ours next to the paper's\n\n"

@@ -48,6 +48,7 @@ from typing import Any, Mapping, Sequence
 
 from uam_control import realtime
 from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError
+from uam_control.metrics import CONTROLLERS as _PAPER
 from uam_control.ros.interface import INTERFACES, MODES
 from uam_control.tools.run import RunError
 from uam_control.tools.run.commands import (NODE_MODULES, RECORDER_MODULE, WATCH_NAMESPACE,
@@ -63,6 +64,9 @@ from uam_control.tools.run.session import (EXIT_MEANING, end_record_path, failed
                                            integrity_report, published_counts, read_session,
                                            scheduling_lines, scheduling_report)
 from uam_control.tools.run.supervise import supervise
+
+#: ``--controller paper``, the default: the paper's three controllers, in the registry's order.
+PAPER_CONTROLLERS = tuple(c for c in CONTROLLERS if c in _PAPER)
 
 __all__ = [
     # this module's own
@@ -252,10 +256,14 @@ def _cpus(text: str) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='uam-case', description=__doc__.split('\n\n')[0],
-                                epilog='Without arguments: --case all --controller all '
-                                       '--mode lockstep --processes separate.')
+                                epilog='Without arguments: --case all --controller paper '
+                                       '--mode lockstep --processes separate. --controller paper '
+                                       'is the paper\'s three (' + ', '.join(PAPER_CONTROLLERS) + '); '
+                                       'all is every registered controller, plugins included.')
     p.add_argument('--case', choices=CASES + ('all',), default='all')
-    p.add_argument('--controller', choices=CONTROLLERS + ('all',), default='all')
+    p.add_argument('--controller', choices=CONTROLLERS + ('paper', 'all'), default='paper',
+                   help='one controller, the paper\'s three (paper, the default) or every registered one '
+                        '(all: the benchmark\'s baselines and installed plugins too)')
     p.add_argument('--mode', choices=MODES, default='lockstep')
     p.add_argument('--processes', choices=PROCESSES, default='separate')
     p.add_argument('--interface', choices=INTERFACES, default='native',
@@ -303,7 +311,7 @@ def main(argv=None) -> int:
     # SIGTERM like Ctrl-C: the nodes are ended before the launcher goes
     signal.signal(signal.SIGTERM, _terminate)
     cases = CASES if args.case == 'all' else (args.case,)
-    controllers = CONTROLLERS if args.controller == 'all' else (args.controller,)
+    controllers = {'all': CONTROLLERS, 'paper': PAPER_CONTROLLERS}.get(args.controller, (args.controller,))
     for f in args.params_file:
         if not Path(f).is_file():
             print(f'uam-case: --params-file {f}: no such file', file=sys.stderr)
