@@ -380,7 +380,10 @@ def test_bad_declarations_are_refused_in_one_line_and_the_rest_works(bad_py, ros
     for name, line in {**at_load, **fs}.items():
         assert '\n' not in line and line.startswith(f"controller plugin '{name}' ("), line
         assert line == got['refused'][name]
-    assert got['names'] == ['fontsm_dob', 'fontsm', 'pd_leso', 'admittance']
+    from uam_control import registry
+    builtins = [n for n in registry.names() if registry.is_builtin(n)]
+    assert builtins[:3] == ['fontsm_dob', 'fontsm', 'pd_leso']
+    assert got['names'] == builtins + ['admittance']     # the built-ins, then the good plugin only
     assert got['ok'] == {'pd_leso': True, 'fontsm_dob': True, 'admittance': True}
 
 
