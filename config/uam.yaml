@@ -102,6 +102,13 @@
     model_error:
       inertial: 0.0                              # uniform +-a on masses, inertias, COMs, motor inertias
       compliance: 0.0                            # uniform +-a on cable K, D_c and the tether stiffness
+      link_mass_factor: 1.0                      # true / nominal, one parameter at a time
+      link_inertia_factor: 1.0                   # (the benchmark's sweeps, config/bench_robustness.yaml)
+      motor_inertia_factor: 1.0
+      cable_stiffness_factor: 1.0
+      cable_damping_factor: 1.0
+      target_stiffness_factor: 1.0
+      torque_constant_factor: 1.0
     # The coupled aircraft (engine uam, docs/decisions.md §29): PX4's x500 model
     # (PX4-gazebo-models models/x500_base, models/x500), its 4 rotors lumped into the airframe.
     vehicle:

@@ -145,6 +145,38 @@ def test_true_parameters_are_within_the_stated_error_and_drawn_per_run():
     assert not np.allclose(p.tau_applied, Plant(CFG, Q0).tau_applied)
 
 
+def test_one_parameter_factor_scales_that_parameter_only():
+    """model_error.<param>_factor: the true value is nominal x factor, every other parameter
+    stays nominal (the benchmark's one-at-a-time sweeps), and the random errors still apply
+    on top."""
+    groups = {
+        "link_mass": [("arm", "link_masses"), ("arm", "gripper_mass")],
+        "link_inertia": [("arm", "link_inertias")],
+        "motor_inertia": [("transmission", "motor_inertia")],
+        "cable_stiffness": [("transmission", "cable_stiffness")],
+        "cable_damping": [("transmission", "cable_damping")],
+        "target_stiffness": [("target", "stiffness")],
+    }
+    every = [f for fs in groups.values() for f in fs] + [("arm", "link_com")]
+
+    def val(c, sect, name):
+        return np.atleast_1d(np.array(getattr(getattr(c, sect), name), dtype=float))
+    for g, fs in groups.items():
+        t = true_config(_cfg(**{f"model_error.{g}_factor": 1.2}))
+        for sect, name in every:
+            want = 1.2 if (sect, name) in fs else 1.0
+            np.testing.assert_allclose(val(t, sect, name), want * val(CFG, sect, name), rtol=1e-15,
+                                       err_msg=f"{g}: {sect}.{name}")
+    both = true_config(_cfg(**{"model_error.inertial": 0.1, "model_error.link_mass_factor": 0.8}))
+    rand = true_config(_cfg(**{"model_error.inertial": 0.1}))
+    np.testing.assert_allclose(val(both, "arm", "link_masses"), 0.8 * val(rand, "arm", "link_masses"), rtol=1e-15)
+    np.testing.assert_array_equal(val(both, "arm", "link_inertias"), val(rand, "arm", "link_inertias"))
+    # the torque constant: the actuators apply factor x delta(tau)
+    from uam_sim.realism import actuation
+    assert np.all(actuation(_cfg(**{"model_error.torque_constant_factor": 0.9}))[1] == 0.9)
+    assert true_config(_cfg(**{"model_error.torque_constant_factor": 0.9})).arm == CFG.arm
+
+
 def test_realistic_run_is_deterministic_and_the_controller_sees_the_measurements():
     cfg = _cfg(**{
         "sensing.joint_encoder_bits": 14, "sensing.velocity_cutoff": 100.0, "sensing.force_noise": [0.01, 0.01],

@@ -82,8 +82,10 @@ def test_a_sample_of_the_kept_runs_is_what_this_code_gives(spec, doc, monkeypatc
     for k, res in zip(pick, study_report.kept_rows(again)):
         row = by[k]
         assert res["status"] == row["status"], (k, res["reason"], row["reason"])
-        metrics = {m: v for m, v in res.items() if isinstance(v, float)}
+        # the kept metrics (a metric added to the runs since they were kept is not in them)
+        metrics = {m: v for m, v in res.items() if isinstance(v, float) and m in row}
         assert metrics, k
+        assert not {m for m, v in row.items() if isinstance(v, float) and v == v} - set(res), k
         for m, v in metrics.items():
             assert v == row[m] or (v != v and row[m] != row[m]), (k, m, v, row[m])
     print(f"\n{doc}: {len(pick)} kept runs run again, equal "

@@ -230,6 +230,16 @@ class ModelErrorParams:
                          check="unit_interval")
     compliance: float = _f("1", "a for cable stiffness and damping and the target's tether stiffness",
                            check="unit_interval")
+    # One parameter off by a known factor (the benchmark's one-at-a-time sweeps): the true value
+    # is nominal * factor, times the random (1 + e) above. All 1: no such error.
+    link_mass_factor: float = _f("1", "true link and gripper masses / nominal", check="pos")
+    link_inertia_factor: float = _f("1", "true link inertias / nominal", check="pos")
+    motor_inertia_factor: float = _f("1", "true motor inertias / nominal", check="pos")
+    cable_stiffness_factor: float = _f("1", "true cable stiffnesses / nominal", check="pos")
+    cable_damping_factor: float = _f("1", "true cable damping / nominal", check="pos")
+    target_stiffness_factor: float = _f("1", "true tether stiffness of the target / nominal", check="pos")
+    torque_constant_factor: float = _f("1", "true motor torque constants / nominal (applied = factor (1 + e_j) "
+                                       "delta(tau_j))", check="pos")
 
 
 @dataclass(frozen=True)

@@ -87,13 +87,19 @@ def run_metrics(result, cfg) -> dict[str, float]:
     fe_err_peak_x, fe_err_peak_z : N, peak deviation of the contact force from the force the
         desired impedance assigns to the achieved motion, K_x (X_d - X) + B_x (Xd_d - Xd)
         (the static and damping part of eq. 12 evaluated on the achieved state);
-    sat_frac : the largest per-joint share of ticks with |tau| >= 0.95 tau_max.
+    sat_frac : the largest per-joint share of ticks with |tau| >= 0.95 tau_max;
+    err_peak_x, err_peak_z : m, the largest |Xr - X|;
+    tau_tv : N m, total variation of the commanded joint torques over the run, summed over
+        the joints (the benchmark's effort).
     """
     e = result.Xr - result.X
     out = {
         "rmse_x": float(metrics.rmse(e)[0]), "rmse_z": float(metrics.rmse(e)[1]),
         "std_x": float(metrics.std(e)[0]), "std_z": float(metrics.std(e)[1]),
     }
+    peak = metrics.max_abs(e)
+    out["err_peak_x"], out["err_peak_z"] = float(peak[0]), float(peak[1])
+    out["tau_tv"] = float(np.sum(metrics.total_variation(result.tau)))
     tv = metrics.total_variation(result.u)
     out["u_tv_x"], out["u_tv_z"] = float(tv[0]), float(tv[1])
     out["fe_peak"] = float(np.max(np.hypot(result.F_e[:, 0], result.F_e[:, 1])))

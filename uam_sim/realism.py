@@ -41,19 +41,30 @@ def _scaled(values, factors):
 
 
 def true_config(cfg: Config) -> Config:
-    """The configuration of the plant's true parameters (``cfg`` itself when model_error is 0).
+    """The configuration of the plant's true parameters (``cfg`` itself when there is no model
+    error).
 
     Draw order (fixed, whatever is switched on): 13 inertial errors (link masses 3, link
     inertias 3, centres of mass 3, gripper mass 1, motor inertias 3), then 7 compliance errors
     (cable stiffness 3, cable damping 3, tether stiffness 1), each uniform in [-1, 1] and
-    scaled by ``model_error.inertial`` or ``.compliance``.
+    scaled by ``model_error.inertial`` or ``.compliance``. The ``*_factor`` parameters then
+    multiply their parameter's true values (the gripper's mass with the links' masses).
     """
     me = cfg.model_error
-    if me.inertial == 0.0 and me.compliance == 0.0:
+    factors = (me.link_mass_factor, me.link_inertia_factor, me.motor_inertia_factor,
+               me.cable_stiffness_factor, me.cable_damping_factor, me.target_stiffness_factor)
+    if me.inertial == 0.0 and me.compliance == 0.0 and all(f == 1.0 for f in factors):
         return cfg
     u = stream(cfg, STREAM_MODEL).uniform(-1.0, 1.0, size=20)
     fi = 1.0 + me.inertial * u[:13]
     fc = 1.0 + me.compliance * u[13:]
+    fi[0:3] *= me.link_mass_factor
+    fi[9] *= me.link_mass_factor
+    fi[3:6] *= me.link_inertia_factor
+    fi[10:13] *= me.motor_inertia_factor
+    fc[0:3] *= me.cable_stiffness_factor
+    fc[3:6] *= me.cable_damping_factor
+    fc[6] *= me.target_stiffness_factor
     arm, tr, tg = cfg.arm, cfg.transmission, cfg.target
     arm = dataclasses.replace(arm, link_masses=_scaled(arm.link_masses, fi[0:3]),
                               link_inertias=_scaled(arm.link_inertias, fi[3:6]),
@@ -70,7 +81,8 @@ def actuation(cfg: Config) -> tuple[int, np.ndarray]:
     """(delay in ticks, torque-constant factors 1 + e_j (3,)) of the run."""
     a = cfg.actuation
     e = stream(cfg, STREAM_ACTUATION).standard_normal(3) * a.torque_constant_error
-    return int(a.delay), 1.0 + e
+    k = cfg.model_error.torque_constant_factor
+    return int(a.delay), (1.0 + e) if k == 1.0 else k * (1.0 + e)
 
 
 class Sensors:
