@@ -40,6 +40,7 @@ TOOLS = {
     'uam-replay': 'uam_control.ros.replay:main',
     'uam-analyze': 'uam_control.tools.analyze:main',
     'uam-study': 'uam_sim.study.cli:main',
+    'uam-bench': 'uam_sim.study.bench:main',
 }
 
 INSTALL_REQUIRES = [

@@ -548,6 +548,13 @@ def case_metrics(result: Any, *, skip: float = 0.0) -> dict[str, float]:
 
 #: Paper section 4.2 (figures 15-16): how much lower FONTSM-DOB's tracking-error
 #: STD and RMSE are than each baseline's, in percent, per task axis.
+#: What the single-run reduction table is not (said under it).
+ONE_SEED_NOTE = ('One run per controller, one disturbance realisation: these percentages move from seed '
+                 'to seed. The comparison over 100 seeds, with intervals, corrected tests and the '
+                 'realistic impairments, is docs/study.md; every controller on the robustness '
+                 'protocol is docs/leaderboard.md.')
+
+
 PAPER_CASE2_REDUCTIONS: tuple[dict[str, Any], ...] = (
     {"axis": "x", "metric": "std", "baseline": "pd_leso", "paper_percent": 41.97},
     {"axis": "x", "metric": "std", "baseline": "fontsm", "paper_percent": 49.67},

@@ -64,7 +64,7 @@ def write_tables(results, out: Path) -> dict:
         red = metrics.reduction_table(table["case2"])
         (out / "reduction_case2.md").write_text(
             "# Case 2: FONTSM-DOB reductions, ours next to the paper's\n\n"
-            + metrics.format_reduction_markdown(red) + "\n")
+            + metrics.format_reduction_markdown(red) + "\n\n" + metrics.ONE_SEED_NOTE + "\n")
         table["reduction_case2"] = red
     return table
 

@@ -837,13 +837,14 @@ def write_report(analyses: Sequence[SessionAnalysis], out: str | os.PathLike,
                 paths = plot_case(good, out / 'figures', case)
                 parts.append(f'Figures: {len(paths)} files in {out / "figures"}\n')
         plain = {a.controller: a.metrics for n, a in runs if n == a.controller}
-        from uam_control.metrics import CONTROLLERS
+        from uam_control.metrics import CONTROLLERS, ONE_SEED_NOTE
         if case == 'case2' and all(c in plain and 'rmse_x' in plain[c] for c in CONTROLLERS):
             red = reduction_table(plain)
             (out / 'reduction.json').write_text(json.dumps(red, indent=2, default=float) + '\n')
             table = format_reduction_markdown(red)
             (out / 'reduction.md').write_text(table)
-            parts.append('### FONTSM-DOB vs the baselines (case 2, paper section 4.2)\n\n' + table)
+            parts.append('### FONTSM-DOB vs the baselines (case 2, paper section 4.2)\n\n' + table
+                         + '\n' + ONE_SEED_NOTE + '\n')
     text = '\n'.join(parts)
     (out / 'metrics.md').write_text(text)
     return text
