@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """What the plugin's path costs a controller per tick, against a built-in's (one process).
 
-    .venv/bin/python bench/plugin_cost.py [--pairs 20] [--json docs/data/issue18/9_plugin_cost.json]
+    .venv/bin/python bench/plugin_cost.py [--pairs 20] [--json docs/data/registry/9_plugin_cost.json]
 
 A built-in's closed loop calls its step as a known function, compiled into the loop; a
 plugin's calls the step through its function pointer (uam_sim.simulate.loop_variant). Both

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The side-by-side speed figures of a change, rendered from the bench JSON kept in the repo.
 
-    python bench/side_by_side.py docs/data/issue18 [--out docs/benchmarks_issue18.md] [--check]
+    python bench/side_by_side.py docs/data/registry [--out docs/benchmarks_registry.md] [--check]
 
 Reads what the bench scripts wrote into that folder, run against the code before the change
 (``bench_simulate.py --baseline``, ``simulate_pairs.py``, ``bench_core_stack.py --baseline``,

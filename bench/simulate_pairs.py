@@ -2,7 +2,7 @@
 """simulate() of two codes in pairs, run next to each other in time (one run, one machine).
 
     .venv/bin/python bench/simulate_pairs.py [--baseline 955e79d] [--against REV] [--pairs 16] \
-        [--json docs/data/issue18/6_simulate_pairs.json]
+        [--json docs/data/registry/6_simulate_pairs.json]
 
 Why pairs: on these machines a process runs its kernels at one of a few speeds (52 to 80 ms
 for the same 5 s run), kept for seconds and then changed, pinned to one CPU or not, with or

@@ -69,3 +69,13 @@ def test_the_tuned_profile_and_the_tuning_table_are_the_kept_search():
     assert set(rows) >= set(kept), sorted(set(kept) - set(rows))
     for c, r in kept.items():
         assert rows[c] == f"{r['objective_m'] * 1e3:.4f}", c
+
+
+def test_the_docs_name_no_internal_issue_numbers():
+    """A user cannot look up "issue 12": the docs say what changed, not which ticket."""
+    import re
+    pages = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    hits = [f"{p.name}:{i + 1}: {ln.strip()[:80]}" for p in pages
+            for i, ln in enumerate(p.read_text().splitlines())
+            if re.search(r"\b[Ii]ssue \d+|\bissue's\b", ln)]
+    assert not hits, "\n".join(hits)
