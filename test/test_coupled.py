@@ -336,3 +336,63 @@ def test_the_aircraft_rides_strong_turbulence():
     assert np.abs(veh['position'][:, 1]).max() > 1e-3
     assert np.std(veh['wind'], axis=0).min() > 0.1
     assert np.sqrt(np.mean((r.Xr - r.X) ** 2)) < 1e-4
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_uam_case_on_the_whole_aircraft_reports_the_vehicle_and_equals_the_in_process_run(procs, tmp_path):
+    """``uam-case --engine uam``: the node stack on the coupled aircraft, lockstep, recorded.
+    The arm's signals are the in-process run's (simulate_ticks, the same engine) to 1e-9, and
+    /odometry and /imu carry the vehicle at every tick: its pose is the in-process vehicle
+    record, its IMU reads the specific force (about -g along the body's z in hover)."""
+    import json
+    import sys
+
+    from uam_control.tools.analyze import load_session
+    from uam_control.ros.interface import read_end_record
+    from uam_sim.simulate import simulate_ticks
+
+    out = tmp_path / 'out'
+    procs.start('uam-case', [sys.executable, '-m', 'uam_control.tools.launcher', '--case', 'case2',
+                             '--controller', 'pd_leso', '--engine', 'uam', '--duration', '0.3',
+                             '--out', str(out), '--no-plots', '--no-animate'])
+    assert procs.wait('uam-case', 240) == 0, procs.describe()
+    run = out / 'case2_pd_leso'
+    assert json.loads((run / 'metrics.json').read_text())['engine'] == 'uam'
+    assert read_end_record(run / 'logs' / 'plant.end.json')['nodes'][0]['run']['engine'] == 'uam'
+    session = load_session(run / 'session.mcap')
+    assert not session.cut_short and session.ticks == 301
+    assert session.counts['/odometry'] == session.counts['/imu'] == 301
+    got = session.result
+    ref = simulate_ticks(load_config(), case='case2', controller='pd_leso', duration=0.3, engine='uam')
+    for f in ref.ARRAY_FIELDS:
+        assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= 1e-9, f
+    veh = got.meta['vehicle']
+    np.testing.assert_allclose(veh['position'], ref.meta['vehicle']['position'][:301], atol=1e-12)
+    np.testing.assert_allclose(veh['quaternion'], ref.meta['vehicle']['quaternion'][:301], atol=1e-12)
+    # the IMU reads the specific force R^T (a - g): a from the odometry's own velocities (central
+    # differences of R v_body), another path than the engine's accelerations the IMU reports
+    from mcap_ros2.reader import read_ros2_messages
+    msgs = {t: [m.ros_msg for m in read_ros2_messages(str(run / 'session.mcap'), topics=[t])]
+            for t in ('/imu', '/odometry')}
+    f = np.array([[m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z]
+                  for m in msgs['/imu']])
+    assert f.shape == (301, 3)
+
+    def rot(o):
+        w, x, y, z = o.w, o.x, o.y, o.z
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    R = [rot(m.pose.pose.orientation) for m in msgs['/odometry']]
+    v = np.array([Rk @ [m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z]
+                  for Rk, m in zip(R, msgs['/odometry'])])
+    np.testing.assert_allclose(v, ref.meta['vehicle']['velocity'][:301], atol=1e-9)   # the twist is R^T v
+    dt = load_config().simulation.dt
+    gw = np.array([0.0, 0.0, load_config().arm.gravity[1]])
+    a = (v[2:] - v[:-2]) / (2 * dt)
+    f_odo = np.array([Rk.T @ (ak - gw) for Rk, ak in zip(R[1:-1], a)])
+    assert np.max(np.abs(f[1:-1] - f_odo)) < 0.05 * np.max(np.abs(f)), np.max(np.abs(f[1:-1] - f_odo))
+    # from trim: at rest, the accelerometer reads -g along the body's z
+    np.testing.assert_allclose(f[0], [0.0, 0.0, -gw[2]], atol=0.2)

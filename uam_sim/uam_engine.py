@@ -184,6 +184,14 @@ class UamEngine:
         R = d.xmat[self._body].reshape(3, 3)
         return d.qpos[0:3] + R @ self.mount, R.copy()
 
+    def imu(self):
+        """(body rate (3,), specific force (3,)) in the body frame at the state of the last
+        :meth:`outputs` (what an IMU on the airframe reads): f = R^T (a - g), a the centre of
+        mass's acceleration in W, g the model's gravity (hovering: f = [0, 0, -9.81] in FRD)."""
+        d = self.data
+        R = d.xmat[self._body].reshape(3, 3)
+        return d.qvel[3:6].copy(), R.T @ (d.qacc[0:3] - self.model.opt.gravity)
+
     def thrust(self) -> np.ndarray:
         """The rotors' thrusts (4,) N (the actuators' activations)."""
         return self.data.act[self._act].copy()

@@ -17,6 +17,8 @@ topic                     type                                publisher         
 /ee_accel                 geometry_msgs/AccelStamped          plant                      STREAM
 /disturbance              geometry_msgs/WrenchStamped         plant                      STREAM
 /base_accel               geometry_msgs/AccelStamped          plant                      STREAM
+/odometry                 nav_msgs/Odometry                   plant (engine uam)         STREAM
+/imu                      sensor_msgs/Imu                     plant (engine uam)         STREAM
 /plant_status             std_msgs/Float64MultiArray          plant                      STREAM
 /reference                trajectory_msgs/JointTrajectory     planner (while subscribed) STREAM
 /plan                     trajectory_msgs/JointTrajectory     planner                    LATCHED

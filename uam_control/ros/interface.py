@@ -39,6 +39,9 @@ TOPIC_TABLE = {
                           'plant'),
     'true_contact_wrench': ('/ground_truth/contact_wrench', 'geometry_msgs/msg/WrenchStamped',
                             'stream', 'plant'),
+    # the vehicle's state as a real vehicle reports it (engine uam only: the coupled aircraft)
+    'odometry': ('/odometry', 'nav_msgs/msg/Odometry', 'stream', 'plant'),
+    'imu': ('/imu', 'sensor_msgs/msg/Imu', 'stream', 'plant'),
     'plant_status': ('/plant_status', 'std_msgs/msg/Float64MultiArray', 'plant_status', 'plant'),
     'reference': ('/reference', 'trajectory_msgs/msg/JointTrajectory', 'stream', 'planner'),
     'plan': ('/plan', 'trajectory_msgs/msg/JointTrajectory', 'latched', 'planner'),

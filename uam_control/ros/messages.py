@@ -168,6 +168,45 @@ def accel_msg(stamp: TimeMsg, accel_xz, frame: str = BODY_FRAME) -> AccelStamped
     return msg
 
 
+#: Frames of the vehicle's messages: the world W (NED-like: x forward, y right, z down) and the
+#: vehicle's body (FRD), as uam_sim.uam_engine defines them.
+WORLD_FRAME, VEHICLE_FRAME = 'world', 'base_link'
+
+
+def vehicle_msgs(stamp: TimeMsg, position, quat_wxyz, velocity_w, rate_b, specific_force_b):
+    """(nav_msgs/Odometry, sensor_msgs/Imu) of the vehicle: the pose in W, the twist in the body
+    frame (the child frame, as REP 105 has it), the IMU's rates and specific force in the body."""
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import Imu
+    p = _checked(position, 3, 'Odometry position')
+    qw, qx, qy, qz = _checked(quat_wxyz, 4, 'Odometry orientation (w x y z)')
+    v = _checked(velocity_w, 3, 'Odometry velocity')
+    w = _checked(rate_b, 3, 'Odometry body rate')
+    f = _checked(specific_force_b, 3, 'Imu specific force')
+    # R (body -> W) from the unit quaternion; the twist's linear part is R^T v
+    R = np.array([[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+                  [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+                  [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]])
+    vb = R.T @ np.asarray(v)
+    odo = Odometry()
+    odo.header.stamp = stamp
+    odo.header.frame_id = WORLD_FRAME
+    odo.child_frame_id = VEHICLE_FRAME
+    pos, ori = odo.pose.pose.position, odo.pose.pose.orientation
+    pos.x, pos.y, pos.z = p
+    ori.w, ori.x, ori.y, ori.z = qw, qx, qy, qz
+    lin, ang = odo.twist.twist.linear, odo.twist.twist.angular
+    lin.x, lin.y, lin.z = (float(x) for x in vb)
+    ang.x, ang.y, ang.z = w
+    imu = Imu()
+    imu.header.stamp = stamp
+    imu.header.frame_id = VEHICLE_FRAME
+    imu.orientation.w, imu.orientation.x, imu.orientation.y, imu.orientation.z = qw, qx, qy, qz
+    imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = w
+    imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = f
+    return odo, imu
+
+
 def accel_xz(msg: AccelStamped, topic: str) -> np.ndarray:
     a = msg.accel.linear
     return _vec((a.x, a.z), 2, f'{topic}.accel.linear [x, z]')

@@ -110,7 +110,7 @@ PER_TICK_TOPICS = ('/clock', '/joint_states', '/motor_states', '/contact_wrench'
                    '/disturbance', '/base_accel', '/reference', '/disturbance_estimate',
                    '/effort_command', '/controller_state',
                    '/ground_truth/joint_states', '/ground_truth/motor_states',
-                   '/ground_truth/contact_wrench')
+                   '/ground_truth/contact_wrench', '/odometry', '/imu')
 #: The plant's truth, recorded when its sensors are not exact (config sensing): the metrics
 #: are computed on it, the measured topics become q_meas, qdot_meas, F_e_meas.
 _TRUTH = ('/ground_truth/joint_states', '/ground_truth/motor_states', '/ground_truth/contact_wrench')
@@ -313,6 +313,10 @@ class _Collector:
         elif topic == '/base_accel':
             a = self._decode(channel, schema, rec.data).accel.linear
             store[k] = (a.x, a.z)
+        elif topic == '/odometry':
+            pose = self._decode(channel, schema, rec.data).pose.pose
+            p, o = pose.position, pose.orientation
+            store[k] = (p.x, p.y, p.z, o.w, o.x, o.y, o.z)
         else:
             store[k] = None      # only its presence counts
 
@@ -562,6 +566,12 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
             'sim_time': (M - 1) * dt, 'recording': str(path)}
     if realtime:
         meta['safe_torque_ticks'] = safe_ticks
+    odo = col.values.get('/odometry') or {}
+    if odo and all(int(j) in odo for j in ticks):
+        # the coupled aircraft: the vehicle's position and attitude at every tick, as
+        # simulate(engine='uam') gives them in meta['vehicle']
+        pose = np.array([odo[int(j)] for j in ticks], dtype=float)
+        meta['vehicle'] = {'position': pose[:, 0:3], 'quaternion': pose[:, 3:7]}
     result = SimResult(case=case, controller=controller, t=ticks * dt, X=X, Xdot=Xdot,
                        Xd=ctrl['Xd'], Xr=ctrl['Xr'], u=ctrl['u'], tau=tau,
                        tau_applied=tau_applied, F_e=F_e, q=q, qdot=qdot, theta=theta,

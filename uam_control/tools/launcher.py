@@ -122,7 +122,8 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
     interface : 'native' (the stack's topics) or 'ros2_control' (/joint_states by name, the
         force sensor broadcaster's wrench, Float64MultiArray commands; real time only:
         uam_control.ros.ros2_control)
-    engine : the plant's dynamics, 'builtin' or 'mujoco' (the plant node's ``engine``)
+    engine : the plant's dynamics, 'builtin', 'mujoco' or 'uam' (the whole aircraft; the plant
+        node's ``engine``)
     rt_priority : 0 (normal scheduling) or the run's SCHED_FIFO priority (1..99): every
         process at it less its place on the tick's path (plant, observer, controller,
         planner, the recorder below them), memory locked (uam_control.realtime; a process
@@ -271,7 +272,8 @@ def build_parser() -> argparse.ArgumentParser:
                         '(native) or the ros2_control conventions (real time only; default: '
                         '%(default)s)')
     p.add_argument('--engine', choices=ENGINES, default='builtin',
-                   help="the plant's dynamics: builtin or mujoco (default: builtin)")
+                   help="the plant's dynamics: builtin, mujoco (the hovering arm in MuJoCo) or uam (the "
+                        "whole aircraft, flight controller and wind; adds /odometry and /imu) (default: builtin)")
     p.add_argument('--out', default='results/uam-case', metavar='DIR',
                    help='output folder (default: %(default)s)')
     p.add_argument('--duration', type=_positive, metavar='S', help="simulated time (default: the case's)")

@@ -109,10 +109,14 @@ wait_for_recorder (bool, false), recorder_node (string, recorder), ready_settle 
 wait_for_nodes (string, comma-separated, default ''): nodes whose ``ready`` the plant
     awaits before tick 0 (``uam-case``: planner, observer, controller).
 log_npz (string, default ''): where to write the run log (see common.save_run_log).
-engine (string, builtin | mujoco, default builtin): the dynamics of the
+engine (string, builtin | mujoco | uam, default builtin): the dynamics of the
     :class:`uam_sim.plant.Plant`, its built-in equations or MuJoCo's
     (:class:`uam_sim.mujoco_engine.MujocoEngine`; the same world, sensors, actuators, topics
-    and log; the ``engine`` is in the log's meta and the end record).
+    and log; the ``engine`` is in the log's meta and the end record), or the whole aircraft
+    in MuJoCo (:class:`uam_sim.uam_engine.UamEngine`: the arm's topics as before, plus the
+    vehicle's /odometry (nav_msgs/Odometry: pose in ``world``, W of uam_engine, NED-like;
+    twist in ``base_link``, FRD) and /imu (sensor_msgs/Imu in ``base_link``: body rates and
+    the specific force R^T (a - g)), every tick, exact: the sensing model does not touch them).
 status_every (int, ticks, 100): period of /plant_status.
 """
 from __future__ import annotations
@@ -136,6 +140,7 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_N
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
 from uam_control.trajectory import case_plan
+from uam_control.ros.messages import vehicle_msgs
 from uam_control.ros.ros2_control import declare_interface
 from uam_sim.plant import ENGINES, make_plant
 from uam_sim.safety import safe_torque
@@ -172,7 +177,7 @@ class PlantNode(RunNode):
         if not isinstance(peers, list) or not all(isinstance(x, str) for x in peers):
             raise ConfigError(f'wait_for_nodes = {peers!r}: must be node names, comma-separated')
         self.wait_for_nodes = [x.strip() for x in peers if x.strip()]
-        engine = declare(self, 'engine', 'builtin', 'dynamics of the plant: builtin | mujoco')
+        engine = declare(self, 'engine', 'builtin', 'dynamics of the plant: builtin | mujoco | uam')
         if engine not in ENGINES:
             raise ConfigError(f'engine = {engine!r}: must be one of {", ".join(ENGINES)}')
         if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
@@ -209,6 +214,14 @@ class PlantNode(RunNode):
             self.pub_true_joints = self.create_publisher(JointState, TOPICS['true_joint_states'], q)
             self.pub_true_motors = self.create_publisher(JointState, TOPICS['true_motor_states'], q)
             self.pub_true_wrench = self.create_publisher(WrenchStamped, TOPICS['true_contact_wrench'], q)
+        #: the coupled aircraft (engine uam): the vehicle's odometry and IMU, as a real vehicle
+        #: reports them (uam_sim.uam_engine.UamEngine.vehicle_state, .imu)
+        self.vehicle = self.plant.dynamics if hasattr(self.plant.dynamics, 'vehicle_state') else None
+        if self.vehicle is not None:
+            from nav_msgs.msg import Odometry
+            from sensor_msgs.msg import Imu
+            self.pub_odom = self.create_publisher(Odometry, TOPICS['odometry'], q)
+            self.pub_imu = self.create_publisher(Imu, TOPICS['imu'], q)
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
         if io.ros2_control:
@@ -314,6 +327,14 @@ class PlantNode(RunNode):
             self.pub_dist.publish(wrench_msg(stamp, m['disturbance'][:2]))
         if self.wanted(self.pub_base):
             self.pub_base.publish(accel_msg(stamp, m['disturbance'][2:]))
+        if self.vehicle is not None and (self.wanted(self.pub_odom) or self.wanted(self.pub_imu)):
+            pos, quat, vel, rate = self.vehicle.vehicle_state()
+            _, force = self.vehicle.imu()
+            odo, imu = vehicle_msgs(stamp, pos, quat, vel, rate, force)
+            if self.wanted(self.pub_odom):
+                self.pub_odom.publish(odo)
+            if self.wanted(self.pub_imu):
+                self.pub_imu.publish(imu)
         if not self.exact_sensors:
             if self.wanted(self.pub_true_joints):
                 self.pub_true_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q_true'], m['qd_true'],

@@ -22,7 +22,7 @@ from uam_control.ros.interface import INTERFACES, MODES
 
 PROCESSES = ('separate', 'composed')
 #: the plant node's engines (uam_sim.plant.ENGINES; not imported here: the launcher loads no kernels)
-ENGINES = ('builtin', 'mujoco')
+ENGINES = ('builtin', 'mujoco', 'uam')
 #: the ROS_DOMAIN_IDs a run may be given (uam-case's --domain-id: 0..232, as ROS 2 allows
 #: with Fast DDS's default ports)
 DOMAIN_IDS = range(233)
