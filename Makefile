@@ -65,13 +65,23 @@ test: install
 demo: install
 	$(VENV)/bin/uam-case --out results/demo $(DEMO_ARGS)
 
-# The published study (config/study_paper.yaml, in-process, no ROS): a LocalCluster of one
-# worker per core, or STUDY_ARGS='--scheduler tcp://HOST:PORT'. Resumes from
-# results/study/cache.jsonl; writes results/study/ and docs/study.md (figures in docs/study/);
-# then the same on the fair-tuned profile (config/study_paper_fair.yaml -> docs/study_fair.md).
+# Every published result from scratch (in-process, no ROS; a LocalCluster of one worker per
+# core, or STUDY_ARGS='--scheduler tcp://HOST:PORT'; each step resumes from its cache in
+# results/): the fair tuning (config/study_tune.yaml -> docs/study_tune.md, and its profile
+# copied to config/profile_fair.yaml), the published study (config/study_paper.yaml ->
+# docs/study.md), the same on the fair-tuned profile (-> docs/study_fair.md), the headline of
+# docs/results.md, and the benchmark's leaderboard (config/bench_robustness.yaml ->
+# docs/leaderboard.md). About 25 minutes on 2 cores.
 study: install
+	$(VENV)/bin/uam-study config/study_tune.yaml --out results/tune --doc docs/study_tune.md $(STUDY_ARGS)
+	{ echo '# Fair-tuned gain profile (--profile fair), written by uam-study config/study_tune.yaml (uam_sim/study/tune.py);'; \
+	  echo '# regenerate with make study (or uam-study config/study_tune.yaml --out results/tune and copy results/tune/profile_tuned.yaml here).'; \
+	  echo '# Not the default (config/profile_tuned.yaml is): docs/decisions.md sections 19 and 33 say why and what it changes.'; \
+	  cat results/tune/profile_tuned.yaml; } > config/profile_fair.yaml
 	$(VENV)/bin/uam-study config/study_paper.yaml --out results/study --doc docs/study.md $(STUDY_ARGS)
 	$(VENV)/bin/uam-study config/study_paper_fair.yaml --out results/study_fair --doc docs/study_fair.md $(STUDY_ARGS)
+	$(VENV)/bin/python -m uam_sim.study.headline docs/results.md
+	$(VENV)/bin/uam-bench config/bench_robustness.yaml --out results/bench_board --doc docs/leaderboard.md $(STUDY_ARGS)
 
 # The benchmarks (docs/benchmarks.md), then the report built from their JSON
 # (results/bench/). Not bench/tune_gains.py: that is the gain search (about 12

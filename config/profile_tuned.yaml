@@ -2,12 +2,12 @@
 # Procedure: 48 Sobol points per controller over log ranges (bench/tune_gains.py SPACES),
 # Case 2 in-process with the tuning disturbance seed 3024; objective = mean RMSE of Xr - X
 # over x and z; runs with >1% torque saturation rejected. Result per controller:
-#   fontsm_dob: objective 0.00470 mm, 48 runs, 28 s wall
-#   fontsm: objective 0.01412 mm, 48 runs, 5 s wall
-#   pd_leso: objective 0.01433 mm, 48 runs, 13 s wall
-#   computed_torque: objective 0.27057 mm, 48 runs, 12 s wall
-#   computed_torque_dob: objective 0.03387 mm, 48 runs, 4 s wall
-#   super_twisting: objective 0.00752 mm, 48 runs, 11 s wall
+#   fontsm_dob: objective 0.00470 mm, 48 runs, 23 s wall
+#   fontsm: objective 0.01412 mm, 48 runs, 3 s wall
+#   pd_leso: objective 0.01433 mm, 48 runs, 9 s wall
+#   computed_torque: objective 0.27057 mm, 48 runs, 8 s wall
+#   computed_torque_dob: objective 0.03387 mm, 48 runs, 3 s wall
+#   super_twisting: objective 0.01355 mm, 48 runs, 10 s wall
 /**:
   ros__parameters:
     controller:
@@ -29,6 +29,6 @@
       computed_torque_dob:
         omega: [214.811, 214.811]
       super_twisting:
-        lam: [239.055, 239.055]
-        k1: [20.5669, 20.5669]
-        k2: [614.677, 614.677]
+        lam: [142.744, 142.744]
+        k1: [29.462, 29.462]
+        k2: [544.424, 544.424]

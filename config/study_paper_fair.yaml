@@ -1,5 +1,6 @@
 # The published study on the fair-tuned profile (config/profile_fair.yaml: every controller the
-# same Sobol budget under an effort limit, config/study_tune.yaml): `make study` runs it after
+# same Sobol budget, chosen on validation seeds, no effort limit; config/study_tune.yaml, whose
+# report with the Pareto fronts is docs/study_tune.md): `make study` runs it after
 # config/study_paper.yaml; its report is docs/study_fair.md. Format: uam_sim/study/cli.py.
 #
 # The impairments are those of config/realistic.yaml (docs/decisions.md §18), one part at a
@@ -9,9 +10,9 @@ description: >
   The paper's comparison (FONTSM-DOB against FONTSM and PD-LESO) over 100 disturbance seeds
   per cell, with the measurement, model and actuation impairments of config/realistic.yaml one
   at a time and all together, both cases, the fair-tuned profile (config/profile_fair.yaml:
-  every controller tuned with the same Sobol budget under an effort limit by
-  config/study_tune.yaml); and a map of which controller wins over disturbance level x band
-  (Case 2, 20 seeds per cell).
+  every controller tuned with the same Sobol budget and saturation limit on training seeds,
+  chosen on validation seeds, by config/study_tune.yaml); and a map of which controller wins
+  over disturbance level x band (Case 2, 20 seeds per cell).
 profile: fair
 cases: [case1, case2]
 controllers: [fontsm_dob, fontsm, pd_leso]

@@ -432,6 +432,60 @@ def test_tuning_gives_every_controller_the_same_budget_and_a_loadable_profile(tm
     assert "## Tuning" in (tmp_path / "t" / "report.md").read_text()
 
 
+def test_a_shared_gain_is_tuned_once_and_the_validation_seeds_choose(tmp_path):
+    """controller.dob.gain is one gain of a run: FONTSM-DOB (first) tunes it, CT-DOB is tuned
+    after it with that value held; the chosen points are the best of the top training points
+    on the validation seeds, and the profile holds the owner's observer gain."""
+    st = study.parse_study({**BASE, "controllers": ["fontsm_dob", "computed_torque_dob"],
+                            "seeds": [0], "duration": 0.2,
+                            "tune": {"budget": 4, "seeds": [1000], "max_effort": None,
+                                     "max_saturation": 1.0,
+                                     "validation": {"seeds": [1100, 1101], "top": 2}}})
+    res = study.run_study(st, tmp_path / "t", scheduler="serial", quiet=True)
+    tune = res["info"]["tune"]
+    assert "controller.dob.gain" in tune["spaces"]["fontsm_dob"]
+    assert "controller.dob.gain" not in tune["spaces"]["computed_torque_dob"]
+    g = tune["best"]["fontsm_dob"]["gains"]["controller.dob.gain"]
+    assert tune["shared"]["computed_torque_dob"] == {"controller.dob.gain": g}
+    cfg = load_config(profile=tune["profile_file"])
+    assert cfg.controller.dob.gain == (g, g)
+    for c, pts in tune["points"].items():
+        validated = [p for p in pts if "validation_m" in p]
+        assert len(validated) == 2
+        top2 = sorted((p for p in pts if math.isfinite(p["objective_m"])), key=lambda p: p["objective_m"])[:2]
+        assert {p["index"] for p in validated} == {p["index"] for p in top2}
+        assert tune["best"][c]["validation_m"] == min(p["validation_m"] for p in validated)
+    page = (tmp_path / "t" / "report.md").read_text()
+    assert "Pareto" in page and "no limit on the control effort" in page
+    assert (tmp_path / "t" / "figures" / "tuning.png").stat().st_size > 1000
+
+
+def test_pareto_front_budget_curve_and_edges():
+    from uam_sim.study.tune import budget_curve, edges, pareto_front
+    inf = math.inf
+    pts = [{"index": 0, "objective_m": 3.0, "effort_max": 10.0, "rejected": "", "gains": {}},
+           {"index": 1, "objective_m": inf, "rejected": "failed: diverged", "gains": {}},
+           {"index": 2, "objective_m": 1.0, "effort_max": 50.0, "rejected": "", "gains": {}},
+           {"index": 3, "objective_m": 2.0, "effort_max": 60.0, "rejected": "", "gains": {}},  # dominated
+           {"index": 4, "objective_m": inf, "effort_max": 80.0, "rejected": "effort 80 N/s > 40 N/s",
+            "gains": {}},
+           {"index": 5, "objective_m": inf, "effort_max": 5.0, "rejected": "saturation 3% > 1%", "gains": {}}]
+    pts[4]["objective_m"] = 0.5        # an effort-rejected point still has its objective: on the front
+    assert [p["index"] for p in pareto_front(pts)] == [0, 2, 4]
+    pts[4]["objective_m"] = inf
+    assert budget_curve(pts) == [3.0, 3.0, 1.0, 1.0, 1.0, 1.0]
+    space = {"a": (1.0, 100.0), "b": (1.0, 100.0), "c": (1.0, 100.0)}
+    assert edges({"a": 1.1, "b": 10.0, "c": 95.0}, space) == {"a": "low", "c": "high"}
+
+
+def test_validation_seeds_must_meet_neither_the_training_nor_the_study_seeds():
+    base = {**BASE, "controllers": ["pd_leso"], "seeds": [0, 1]}
+    with pytest.raises(study.StudyError, match="validation.seeds: seed 1000 is also a training seed"):
+        study.parse_study({**base, "tune": {"seeds": [1000], "validation": {"seeds": [1000, 1001]}}})
+    with pytest.raises(study.StudyError, match="validation.seeds: seed 1 is also a study seed"):
+        study.parse_study({**base, "tune": {"seeds": [1000], "validation": {"seeds": [1, 2]}}})
+
+
 @pytest.mark.parametrize("name", ["study_smoke.yaml", "study_tune.yaml", "study_paper.yaml", "study_paper_fair.yaml"])
 def test_shipped_specs_validate(name):
     st = study.load_study(SMOKE.parent / name)

@@ -149,6 +149,33 @@ def test_results_headline_is_what_the_kept_summaries_give():
 @pytest.mark.unit
 def test_the_result_pages_name_no_internal_issue_numbers():
     import re
-    for name in ("results.md", "study.md", "study_fair.md"):
+    for name in ("results.md", "study.md", "study_fair.md", "study_tune.md"):
         text = (REPO / "docs" / name).read_text()
         assert not re.search(r"\bissues? \d+", text, re.I), name
+
+
+@pytest.mark.cli
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_the_published_tuning_report_is_what_its_kept_data_gives():
+    """docs/study_tune.md (the fair tuning: chosen gains, budget curves, Pareto fronts) from
+    docs/study_tune/ alone, and config/profile_fair.yaml holds the gains it chose."""
+    p = subprocess.run([str(BIN / "uam-study"), "config/study_tune.yaml", "--from-data", "docs/study_tune"],
+                       cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == (REPO / "docs" / "study_tune.md").read_text()
+    kept = json.loads((REPO / "docs" / "study_tune" / "summary.json").read_text())
+    tune = kept["info"]["tune"]
+    from uam_control.config import load_config
+    cfg = load_config(profile="fair")
+    for c, b in tune["best"].items():
+        assert b is not None, c
+        for key, v in b["gains"].items():
+            sect, name = key.split(".")[1:]
+            got = getattr(getattr(cfg.controller, sect), name)
+            assert got == (v, v) or got == v, (c, key, got, v)
+        # the seeds were disjoint: training, validation and the report's test seeds
+    tr, va = set(range(tune["seeds"][0], tune["seeds"][1] + 1)), \
+        set(range(tune["validation"]["seeds"][0], tune["validation"]["seeds"][1] + 1))
+    test = set(range(kept["seeds"][0], kept["seeds"][1] + 1))
+    assert not (tr & va or tr & test or va & test)

@@ -84,8 +84,9 @@ class SuperTwisting(ImpedanceController):
         self.S.v[:] = 0.0
 
 
-#: The search space of the fair tuning (log-uniform; x and z equal).
-TUNING = {"lam": (3.0, 300.0), "k1": (1.0, 300.0), "k2": (10.0, 30000.0)}
+#: The search space of the fair tuning (log-uniform; x and z equal). lambda reaches 3000 1/s:
+#: with [3, 300] the optimum sat at the edge (239).
+TUNING = {"lam": (3.0, 3000.0), "k1": (1.0, 300.0), "k2": (10.0, 30000.0)}
 
 CONTROLLERS = (ControllerSpec(
     name="super_twisting", label="STA", params=SuperTwistingParams, factory=SuperTwisting, color="#7b4173",

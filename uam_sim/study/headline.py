@@ -203,8 +203,10 @@ def headline(study: dict, fair: dict) -> str:
           for ax in ("x", "z")]
     fd, fpd = fr.stat("nominal", "case2", COMPARE), fr.stat("nominal", "case2", "pd_leso")
     L.append(
-        f"* *Tuned under an effort limit* (every controller the same Sobol budget, "
-        f"[study_fair.md](study_fair.md)): against PD-LESO, {DOB}'s RMSE is, nominal, "
+        f"* *Fair-tuned* (every controller the same Sobol budget and saturation limit, chosen on "
+        f"validation seeds, no effort limit: [study_tune.md](study_tune.md), with the "
+        f"error-effort Pareto fronts; the comparison: [study_fair.md](study_fair.md)): against "
+        f"PD-LESO, {DOB}'s RMSE is, nominal, "
         f"{verdict(fp[0])} in x ({_cell(fp[0], False)}, error ratio "
         f"{1 - fp[0]['estimate']:.2f}) and {verdict(fp[1])} in z ({_cell(fp[1], False)}); with "
         f"everything together {verdict(fp[2])} in x ({_cell(fp[2], False)}; {_p(fp[2])}) and "
@@ -212,7 +214,7 @@ def headline(study: dict, fair: dict) -> str:
         f"is {fd['u_tv_x_median'] / fpd['u_tv_x_median']:.1f}x and "
         f"{fd['u_tv_z_median'] / fpd['u_tv_z_median']:.1f}x PD-LESO's (nominal Case 2).")
     L.append(f"* *Failed runs*, each counted as a loss of its controller: {_failures(st)}; "
-             f"under the effort limit {_failures(fr)}.")
+             f"on the fair-tuned profile {_failures(fr)}.")
     return "\n".join(L) + "\n"
 
 

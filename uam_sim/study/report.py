@@ -602,10 +602,15 @@ def is_finding(c: dict) -> bool:
     return c.get("p_holm") is not None and math.isfinite(c["p_holm"]) and c["p_holm"] <= ALPHA
 
 
-def figure_plan(st, rows: Sequence[dict], comp: Sequence[dict]) -> list[tuple[str, str, Any]]:
+def figure_plan(st, rows: Sequence[dict], comp: Sequence[dict],
+                info: Mapping | None = None) -> list[tuple[str, str, Any]]:
     """The report's figures: (title, file name, draw(path) -> anything), in page order."""
     plain = [s.name for s in st.scenarios if s.group not in st.sweeps]
     plan: list = []
+    if info and info.get("tune") and info["tune"].get("pareto"):
+        from uam_sim.study.tune import tune_figure
+        plan.append(("tuning: error-effort Pareto fronts and budget curves", "tuning.png",
+                     lambda p: tune_figure(info["tune"], p)))
     for case in st.cases:
         if COMPARE in st.controllers and any(c["case"] == case and c["scenario"] in plain
                                              for c in comp):
@@ -671,7 +676,7 @@ def render(st, rows: Sequence[dict], info: dict, doc: Path) -> tuple[str, dict]:
     files written, no figures drawn (their links only)."""
     rows = kept_rows(rows)
     summary = summarize(st, rows, info)
-    figs = [(t, n) for t, n, _ in figure_plan(st, rows, summary["comparisons"])]
+    figs = [(t, n) for t, n, _ in figure_plan(st, rows, summary["comparisons"], info)]
     return _markdown(st, rows, summary, figs, doc.stem, doc_data(doc)), summary
 
 
@@ -683,7 +688,7 @@ def write_outputs(st, rows: Sequence[dict], out: Path | None, info: dict,
     (:func:`kept_rows`)."""
     rows = kept_rows(rows)
     summary = summarize(st, rows, info)
-    plan = figure_plan(st, rows, summary["comparisons"])
+    plan = figure_plan(st, rows, summary["comparisons"], info)
     figs = [(t, n) for t, n, _ in plan]
     dirs = []
     if out is not None:

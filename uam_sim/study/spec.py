@@ -260,7 +260,8 @@ def load_study(path: str | os.PathLike) -> Study:
 SPACES = {n: dict(s.tuning) for n, s in registry.controllers().items()}
 
 _TUNE_KEYS = {"budget", "seeds", "scenarios", "cases", "duration", "max_saturation",
-              "max_effort", "spaces"}
+              "max_effort", "spaces", "validation"}
+_VALIDATION_KEYS = {"seeds", "top"}
 
 
 def parse_tune(data: Any, st: Study) -> dict:
@@ -293,9 +294,27 @@ def parse_tune(data: Any, st: Study) -> dict:
     lim = {}
     for k, default in (("max_saturation", 0.01), ("max_effort", 150.0)):
         v = data.get(k, default)
+        if v is None and k == "max_effort":      # no effort limit: the Pareto front says the rest
+            lim[k] = math.inf
+            continue
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-            raise StudyError(f"tune.{k} = {v!r}: must be a number > 0")
+            raise StudyError(f"tune.{k} = {v!r}: must be a number > 0"
+                             + (" or null (no limit)" if k == "max_effort" else ""))
         lim[k] = float(v)
+    validation = None
+    if data.get("validation") is not None:
+        val = _mapping("tune.validation", data["validation"])
+        _unknown("tune.validation", val, _VALIDATION_KEYS)
+        vseeds = parse_seeds("tune.validation.seeds", val.get("seeds"))
+        for other, what in ((seeds, "a training seed"), (used, "a study seed")):
+            common = sorted(set(vseeds) & set(other))
+            if common:
+                raise StudyError(f"tune.validation.seeds: seed {common[0]} is also {what} (training, "
+                                 "validation and test seeds must be disjoint)")
+        top = val.get("top", 5)
+        if isinstance(top, bool) or not isinstance(top, int) or top < 1:
+            raise StudyError(f"tune.validation.top = {top!r}: must be an integer >= 1")
+        validation = {"seeds": vseeds, "top": top}
     spaces = {c: dict(SPACES[c]) for c in st.controllers}
     for c, sp in _mapping("tune.spaces", data.get("spaces")).items():
         if c not in st.controllers:
@@ -313,4 +332,5 @@ def parse_tune(data: Any, st: Study) -> dict:
             _check_config(f"tune.spaces.{c}.{key}", st.profile, {key: [rng[0], rng[0]]})
         spaces[c] = {k: (float(a), float(b)) for k, (a, b) in sp.items()}
     return {"budget": budget, "seeds": seeds, "scenarios": list(scen), "cases": cases,
-            "duration": None if duration is None else float(duration), "spaces": spaces, **lim}
+            "duration": None if duration is None else float(duration), "spaces": spaces,
+            "validation": validation, **lim}
