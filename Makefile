@@ -71,7 +71,7 @@ demo: install
 # copied to config/profile_fair.yaml), the published study (config/study_paper.yaml ->
 # docs/study.md), the same on the fair-tuned profile (-> docs/study_fair.md), the headline of
 # docs/results.md, and the benchmark's leaderboard (config/bench_robustness.yaml ->
-# docs/leaderboard.md). About 25 minutes on 2 cores.
+# docs/leaderboard.md). About 20 minutes on 2 cores (tuning 8, studies 3 each, leaderboard 7).
 study: install
 	$(VENV)/bin/uam-study config/study_tune.yaml --out results/tune --doc docs/study_tune.md $(STUDY_ARGS)
 	{ echo '# Fair-tuned gain profile (--profile fair), written by uam-study config/study_tune.yaml (uam_sim/study/tune.py);'; \
