@@ -560,9 +560,19 @@ class RunNode(Node):
         return True
 
     def flush_status(self, timeout: float = 2.0) -> None:
-        """Give /run_status time to reach the others before the process exits."""
+        """Give /run_status time to reach the others before the process exits: first until
+        its writer has matched every subscription of the run's nodes the graph shows (a peer
+        whose reader the writer has not matched yet would never hear the last status; the
+        status is transient-local, so a reader matched now still gets it), then until every
+        matched reader acknowledged it; ``timeout`` s in all."""
         from rclpy.duration import Duration
+        deadline = time.monotonic() + timeout
         try:
-            self.status_pub.wait_for_all_acked(Duration(seconds=timeout))
+            topic = TOPICS['run_status']
+            while time.monotonic() < deadline and \
+                    self.status_pub.get_subscription_count() < self.run_subscriptions(topic):
+                time.sleep(0.01)
+            left = max(0.0, deadline - time.monotonic())
+            self.status_pub.wait_for_all_acked(Duration(seconds=left))
         except Exception:  # noqa: BLE001 - best effort at shutdown
             pass
