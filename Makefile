@@ -64,6 +64,7 @@ test: install
 
 demo: install
 	$(VENV)/bin/uam-case --out results/demo $(DEMO_ARGS)
+	$(VENV)/bin/uam-case --engine uam --case case2 --controller fontsm_dob --out results/demo/aircraft $(DEMO_ARGS)
 
 # Every published result from scratch (in-process, no ROS; a LocalCluster of one worker per
 # core, or STUDY_ARGS='--scheduler tcp://HOST:PORT'; each step resumes from its cache in

@@ -155,6 +155,39 @@ def test_the_cylinder_is_the_plants_p_o_and_the_anchor_the_plants():
 
 
 @pytest.mark.unit
+def test_on_the_whole_aircraft_the_scene_is_in_the_world_and_the_vehicle_moves():
+    """engine='uam': every point of B is drawn at origin + R p_B (the vehicle's pose at that
+    tick), the anchor stays fixed in the world, and the quadrotor's lines follow the vehicle;
+    on the hovering arm the scene stays in B."""
+    from uam_control.arm import ArmModel
+    from uam_control.config import load_config
+    from uam_sim.simulate import simulate
+    cfg = load_config()
+    r = simulate(cfg, case="case2", controller="pd_leso", duration=0.4, engine="uam")
+    sc = an.scene_from_result(r, cfg)
+    hover = an.scene_from_result(simulate(cfg, case="case2", controller="pd_leso", duration=0.4), cfg)
+    assert hover.origin is None and sc.origin is not None and "world frame" in sc.title
+    np.testing.assert_allclose(sc.origin[0], [0.0, 0.0], atol=1e-12)       # B = W at t = 0
+    assert np.max(np.abs(sc.origin[-1])) > 1e-4                             # the base moved
+    arm = ArmModel(cfg.arm)
+    for i in (0, len(sc.t) // 2, len(sc.t) - 1):
+        R, o = sc.rotation[i], sc.origin[i]
+        np.testing.assert_allclose(R @ R.T, np.eye(2), atol=1e-9)          # a pitch, y unseen
+        pb = arm.joint_positions(r.q[i])
+        np.testing.assert_allclose(sc.points[i], o + pb @ R.T, atol=1e-12)
+        np.testing.assert_allclose(sc.X[i], o + R @ r.X[i], atol=1e-12)
+        np.testing.assert_allclose(sc.F_e[i], R @ r.F_e[i], atol=1e-12)
+    np.testing.assert_array_equal(sc.anchor, hover.anchor)
+    af = an.AnimationFigure(sc)
+    af.draw(0)
+    first = np.array(af.quad[0].get_data()).T.copy()
+    af.draw(len(sc.t) - 1)
+    last = np.array(af.quad[0].get_data()).T
+    R, o = sc.rotation[-1], sc.origin[-1]
+    np.testing.assert_allclose(last, o + af._quad_b[0] @ R.T, atol=1e-12)
+    assert not np.allclose(first, last)
+
+
 def test_the_gif_has_the_frames_size_and_timing(tmp_path, odd_cfg):
     from PIL import Image
     scene = an.scene_from_result(_result(odd_cfg), odd_cfg)

@@ -112,6 +112,33 @@ class Scene:
     reach: float
     title: str = ""
     controller: str = ""
+    #: On the whole aircraft (``engine='uam'``): per tick the arm frame B's origin (N, 2) and
+    #: its rotation in the x-z plane (N, 2, 2) in the world W. Every other field is then
+    #: already in W (the anchor stays where it is: B = W at t = 0), and the quadrotor is drawn
+    #: moving with B. None: the hovering arm, drawn in B.
+    origin: np.ndarray | None = None
+    rotation: np.ndarray | None = None
+    #: the arm frame B's origin in the vehicle's body frame [x, z] (the aircraft only)
+    mount: np.ndarray | None = None
+
+
+def _xz_rotation(quat_wxyz: np.ndarray) -> np.ndarray:
+    """(N, 2, 2): the x-z block of each body-to-world rotation (w x y z quaternions)."""
+    w, x, y, z = (quat_wxyz[:, i] for i in range(4))
+    R = np.empty((len(w), 2, 2))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * z + w * y)
+    R[:, 1, 0] = 2 * (x * z - w * y)
+    R[:, 1, 1] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def to_world(p: np.ndarray, origin: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Points of B (N, ..., 2) in W: origin + R p, tick by tick."""
+    p = np.asarray(p, dtype=float)
+    flat = p.reshape(len(p), -1, 2)
+    out = origin[:, None, :] + np.einsum("nij,nkj->nki", rotation, flat)
+    return out.reshape(p.shape)
 
 
 def _array(name: str, a: Any, shape: tuple) -> np.ndarray:
@@ -189,9 +216,23 @@ def scene_from_result(result: Any, cfg: Any, title: str | None = None) -> Scene:
     if title is None:
         from uam_control.metrics import CONTROLLER_LABELS
         title = f"{case} / {CONTROLLER_LABELS.get(ctrl, ctrl)}".strip(" /")
+    origin = rotation = None
+    veh = (getattr(result, "meta", None) or {}).get("vehicle")
+    if veh is not None and "position" in veh and "quaternion" in veh:
+        # the whole aircraft: B moves with the vehicle; draw everything in the world W
+        pos = _array("vehicle position", np.asarray(veh["position"])[:n], (n, 3))
+        quat = _array("vehicle quaternion", np.asarray(veh["quaternion"])[:n], (n, 4))
+        rotation = _xz_rotation(quat)
+        mount = np.asarray(cfg.vehicle.arm_mount, dtype=float)
+        origin = pos[:, [0, 2]] + rotation @ mount
+        X, Xd, Xr, target = (to_world(a, origin, rotation) for a in (X, Xd, Xr, target))
+        points = to_world(points, origin, rotation)
+        F = np.einsum("nij,nj->ni", rotation, F)
+        title = f"{title} (whole aircraft, world frame)"
     return Scene(t=t, q=q, X=X, Xd=Xd, Xr=Xr, F_e=F, target=target, anchor=anchor,
                  points=points, base=np.array(arm.base), reach=float(arm.reach), title=title,
-                 controller=ctrl)
+                 controller=ctrl, origin=origin, rotation=rotation,
+                 mount=None if origin is None else mount)
 
 
 def frame_ticks(t, fps: float = DEFAULT_FPS, max_frames: int = DEFAULT_MAX_FRAMES
@@ -333,14 +374,23 @@ class AnimationFigure:
         half = 0.35 * r
         rotor = 0.16 * r
         lift = 0.04 * r
-        ax.plot([-half, half], [0, 0], color=_QUAD_COLOR, lw=5, solid_capstyle="round",
-                label="quadrotor (schematic)")
-        for sx in (-half, half):
-            ax.plot([sx, sx], [0, -lift], color=_QUAD_COLOR, lw=2)
-            ax.plot([sx - rotor, sx + rotor], [-lift, -lift], color=_QUAD_COLOR, lw=2.5, alpha=0.7)
         bx, bz = scene.base
-        ax.plot([bx, bx], [0, bz], color=_QUAD_COLOR, lw=3)       # the arm's mount
-        self._quad_extent = np.array([[-half - rotor, -lift], [half + rotor, 0.0]])
+        # the schematic in B: airframe, rotor posts, rotors, the arm's mount (polylines),
+        # centred on B's origin, or on the vehicle's centre of mass (-mount in B) on the aircraft
+        cx, cz = (0.0, 0.0) if scene.mount is None else (-scene.mount[0], -scene.mount[1])
+        self._quad_b = [np.array([[cx - half, cz], [cx + half, cz]])]
+        for sx in (cx - half, cx + half):
+            self._quad_b += [np.array([[sx, cz], [sx, cz - lift]]),
+                             np.array([[sx - rotor, cz - lift], [sx + rotor, cz - lift]])]
+        self._quad_b.append(np.array([[bx, cz], [bx, bz]]))
+        styles = [dict(lw=5, solid_capstyle="round", label="quadrotor (schematic)")] + \
+            [dict(lw=2), dict(lw=2.5, alpha=0.7)] * 2 + [dict(lw=3)]
+        self.quad = [ax.plot(*seg.T, color=_QUAD_COLOR, **st)[0] for seg, st in zip(self._quad_b, styles)]
+        quad = np.vstack(self._quad_b)
+        if scene.origin is not None:
+            quad = to_world(np.broadcast_to(quad, (len(ticks),) + quad.shape).copy(),
+                            scene.origin[ticks], scene.rotation[ticks]).reshape(-1, 2)
+        self._quad_extent = np.array([quad.min(axis=0), quad.max(axis=0)])
         # the whole plan, dashed; the anchor
         ax.plot(scene.Xd[:, 0], scene.Xd[:, 1], color=_XD_COLOR, ls="--", lw=1, alpha=0.5,
                 label="$X_d$ planned path")
@@ -388,6 +438,8 @@ class AnimationFigure:
                    frameon=False)
         self.moving = [self.tether, self.target, self.xr_trail, self.x_trail, self.links,
                        self.gripper, self.xd_now, self.arrow, self.label]
+        if scene.origin is not None:
+            self.moving += self.quad
         self.i = None
 
     def _limits(self, ticks) -> tuple[tuple[float, float], tuple[float, float]]:
@@ -412,6 +464,11 @@ class AnimationFigure:
         self.x_trail.set_data(g["X"][:, 0], g["X"][:, 1])
         self.xr_trail.set_data(g["Xr"][:, 0], g["Xr"][:, 1])
         self.xd_now.set_data([g["Xd_now"][0]], [g["Xd_now"][1]])
+        if s.origin is not None:
+            o, R = s.origin[i], s.rotation[i]
+            for line, seg in zip(self.quad, self._quad_b):
+                w = o + seg @ R.T
+                line.set_data(w[:, 0], w[:, 1])
         self.arrow.set_offsets(g["arrow"][:1])
         self.arrow.set_UVC([s.F_e[i, 0]], [s.F_e[i, 1]])
         err = 1000 * float(np.hypot(*(s.Xr[i] - s.X[i])))
