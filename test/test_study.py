@@ -486,7 +486,31 @@ def test_validation_seeds_must_meet_neither_the_training_nor_the_study_seeds():
         study.parse_study({**base, "tune": {"seeds": [1000], "validation": {"seeds": [1, 2]}}})
 
 
-@pytest.mark.parametrize("name", ["study_smoke.yaml", "study_tune.yaml", "study_paper.yaml", "study_paper_fair.yaml"])
+def test_a_scenario_on_the_whole_aircraft_runs_its_engine_and_keeps_the_old_keys(tmp_path):
+    """A scenario's ``engine: uam`` runs simulate_ticks on the coupled aircraft (its metrics
+    are that run's); a builtin run's spec and cache key are what they were before the engine
+    became a field; a bad engine is refused in one line."""
+    from uam_sim.simulate import simulate_ticks
+    from uam_sim.batch import run_metrics
+    st = study.parse_study({**BASE, "controllers": ["pd_leso"], "seeds": [4000], "duration": 0.3,
+                            "scenarios": [{"name": "hover"}, {"name": "air", "engine": "uam"}]})
+    runs = study.study_runs(st)
+    by = {r.scenario.name: r for r in runs}
+    assert by["air"].spec.engine == "uam" and "engine" not in by["hover"].spec.as_dict()
+    assert by["air"].key != by["hover"].key
+    res = study.run_study(st, tmp_path / "o", scheduler="serial", quiet=True, report=False)
+    rows = {r["scenario"]: r for r in res["rows"]}
+    cfg = by["air"].spec.config()
+    ref = simulate_ticks(cfg, case="case2", controller="pd_leso", duration=0.3, engine="uam")
+    m = run_metrics(ref, cfg)
+    assert rows["air"]["status"] == "ok" and rows["air"]["rmse_x"] == m["rmse_x"]
+    assert rows["air"]["rmse_x"] != rows["hover"]["rmse_x"]
+    with pytest.raises(study.StudyError, match="engine = 'warp'"):
+        study.parse_study({**BASE, "scenarios": [{"name": "x", "engine": "warp"}]})
+
+
+@pytest.mark.parametrize("name", ["study_smoke.yaml", "study_tune.yaml", "study_paper.yaml", "study_paper_fair.yaml",
+                                  "study_coupled.yaml"])
 def test_shipped_specs_validate(name):
     st = study.load_study(SMOKE.parent / name)
     runs = study.study_runs(st)

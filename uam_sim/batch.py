@@ -50,6 +50,8 @@ class RunSpec:
     profile : gain profile laid over the defaults ('tuned', 'paper', or a params-file path).
     overrides : ((dotted key, value), ...), applied last (tuples, so the spec is hashable).
     duration : s, overrides the case duration when given.
+    engine : the plant's dynamics (uam_sim.plant.ENGINES): 'builtin' runs the compiled loop;
+        'mujoco' and 'uam' (the whole aircraft) run :func:`uam_sim.simulate.simulate_ticks`.
     """
 
     case: str
@@ -58,6 +60,7 @@ class RunSpec:
     profile: str = "tuned"
     overrides: tuple = field(default_factory=tuple)
     duration: float | None = None
+    engine: str = "builtin"
 
     def __post_init__(self):
         object.__setattr__(self, "overrides", tuple((str(k), _freeze(v)) for k, v in self.overrides))
@@ -75,6 +78,8 @@ class RunSpec:
     def as_dict(self) -> dict:
         d = asdict(self)
         d["overrides"] = [list(kv) for kv in self.overrides]
+        if self.engine == "builtin":      # as before the engine was a field: the same cache keys
+            del d["engine"]
         return d
 
 
@@ -144,16 +149,26 @@ class _Template:
     def run(self, spec: RunSpec) -> dict:
         rs = self.run_setup
         cfg = dataclasses.replace(rs.cfg, disturbance=dataclasses.replace(rs.cfg.disturbance, seed=spec.seed))
-        plant = Plant(cfg, rs.plan.q_start)
-        rs.reset()
-        if self.rec is None:
-            self.rec = np.zeros((rs.N, kn.REC_SIZE))
-        status, tick = run_kernel(rs.ctrl, rs.obs, plant, rs.grid, self.rec)
-        if status != 0:
-            raise _Failed(f"diverged: {FAILURES[status]} at t = {tick * rs.dt:.3f} s")
-        meta = {"case": spec.case, "controller": spec.controller, "dt": rs.dt, "seed": spec.seed,
-                "torque_limit": list(cfg.transmission.torque_limit)}
-        res = result_from_record(self.rec, spec.case, spec.controller, rs.dt, meta)
+        if spec.engine != "builtin":
+            from uam_sim.simulate import RunDiverged, simulate_ticks
+            try:
+                res = simulate_ticks(cfg, case=spec.case, controller=spec.controller,
+                                     duration=spec.duration, engine=spec.engine)
+            except RunDiverged as exc:
+                raise _Failed(f"diverged: {exc}") from None
+            except FloatingPointError as exc:
+                raise _Failed(f"diverged: {exc}") from None
+        else:
+            plant = Plant(cfg, rs.plan.q_start)
+            rs.reset()
+            if self.rec is None:
+                self.rec = np.zeros((rs.N, kn.REC_SIZE))
+            status, tick = run_kernel(rs.ctrl, rs.obs, plant, rs.grid, self.rec)
+            if status != 0:
+                raise _Failed(f"diverged: {FAILURES[status]} at t = {tick * rs.dt:.3f} s")
+            meta = {"case": spec.case, "controller": spec.controller, "dt": rs.dt, "seed": spec.seed,
+                    "torque_limit": list(cfg.transmission.torque_limit)}
+            res = result_from_record(self.rec, spec.case, spec.controller, rs.dt, meta)
         longest, joint = _longest_saturation(res.tau, cfg.transmission.torque_limit, rs.dt)
         m = run_metrics(res, cfg)
         m["saturated_longest"] = longest
@@ -188,7 +203,7 @@ def run_many(specs: Iterable[RunSpec] | Sequence[RunSpec]) -> list[dict]:
     for spec in specs:
         t0 = time.perf_counter()
         res = {"spec": spec.as_dict(), "status": STATUS_OK, "reason": "", "metrics": {}}
-        key = (spec.profile, spec.overrides, spec.case, spec.controller, spec.duration)
+        key = (spec.profile, spec.overrides, spec.case, spec.controller, spec.duration, spec.engine)
         try:
             tpl = templates.get(key)
             if tpl is None:

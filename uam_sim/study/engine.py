@@ -96,7 +96,8 @@ def make_runs(profile: str, scenarios: Sequence[Scenario], cases: Sequence[str],
                 items = tuple(sorted(over.items()))
                 for seed in seeds:
                     spec = RunSpec(case=case, controller=ctrl, seed=int(seed), profile=PROFILES[0],
-                                   overrides=items, duration=duration)
+                                   overrides=items, duration=duration,
+                                   engine=getattr(sc, "engine", "builtin"))
                     runs.append(Run(run_key(spec), sc, spec))
     return runs
 

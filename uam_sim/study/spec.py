@@ -32,7 +32,9 @@ class StudyError(ValueError):
 
 _TOP_KEYS = {"name", "description", "profile", "cases", "controllers", "seeds", "duration",
              "batch", "overrides", "scenarios", "saturation_failure", "tune"}
-_SCENARIO_KEYS = {"name", "description", "overrides", "sweep", "seeds", "cases"}
+_SCENARIO_KEYS = {"name", "description", "overrides", "sweep", "seeds", "cases", "engine"}
+#: A scenario's ``engine``: the plant's dynamics (uam_sim.plant.ENGINES; 'uam' = the aircraft).
+_ENGINES = ("builtin", "mujoco", "uam")
 _SEED_KEYS = {"first", "count"}
 
 
@@ -47,6 +49,7 @@ class Scenario:
     overrides: Mapping[str, Any]
     seeds: tuple | None = None     # None: the study's
     cases: tuple | None = None
+    engine: str = "builtin"
 
 
 @dataclass
@@ -224,6 +227,9 @@ def parse_study(data: Any, source: str = "spec", *, base_dir: Path | None = None
         over.update(_mapping(f"{what}.overrides", s.get("overrides")))
         sc_seeds = parse_seeds(f"{what}.seeds", s["seeds"]) if "seeds" in s else None
         sc_cases = _choices(f"{what}.cases", s["cases"], CASES, "case") if "cases" in s else None
+        engine = s.get("engine", "builtin")
+        if engine not in _ENGINES:
+            raise StudyError(f"{what}.engine = {engine!r}: must be one of {', '.join(_ENGINES)}")
         if "sweep" in s:
             axes, grid = _expand_sweep(f"{what}.sweep", s["sweep"])
             st.sweeps[gname] = axes
@@ -236,7 +242,7 @@ def parse_study(data: Any, source: str = "spec", *, base_dir: Path | None = None
                 raise StudyError(f"{what}: the name {sname!r} repeats")
             seen.add(sname)
             _check_config(f"scenario {sname!r}", profile, o)
-            st.scenarios.append(Scenario(sname, gname, coords, o, sc_seeds, sc_cases))
+            st.scenarios.append(Scenario(sname, gname, coords, o, sc_seeds, sc_cases, engine))
     if "tune" in data:
         st.tune = parse_tune(data["tune"], st)
     return st
