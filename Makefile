@@ -72,7 +72,8 @@ demo: install
 # copied to config/profile_fair.yaml), the published study (config/study_paper.yaml ->
 # docs/study.md), the same on the fair-tuned profile (-> docs/study_fair.md), the headline of
 # docs/results.md, and the benchmark's leaderboard (config/bench_robustness.yaml ->
-# docs/leaderboard.md). About 20 minutes on 2 cores (tuning 8, studies 3 each, leaderboard 7).
+# docs/leaderboard.md), and the coupled family (config/study_coupled.yaml -> docs/study_coupled.md).
+# About 25 minutes on 2 cores (tuning 8, studies 3 each, coupled about 6, leaderboard 7).
 study: install
 	$(VENV)/bin/uam-study config/study_tune.yaml --out results/tune --doc docs/study_tune.md $(STUDY_ARGS)
 	{ echo '# Fair-tuned gain profile (--profile fair), written by uam-study config/study_tune.yaml (uam_sim/study/tune.py);'; \
@@ -82,6 +83,7 @@ study: install
 	$(VENV)/bin/uam-study config/study_paper.yaml --out results/study --doc docs/study.md $(STUDY_ARGS)
 	$(VENV)/bin/uam-study config/study_paper_fair.yaml --out results/study_fair --doc docs/study_fair.md $(STUDY_ARGS)
 	$(VENV)/bin/python -m uam_sim.study.headline docs/results.md
+	$(VENV)/bin/uam-study config/study_coupled.yaml --out results/coupled --doc docs/study_coupled.md $(STUDY_ARGS)
 	$(VENV)/bin/uam-bench config/bench_robustness.yaml --out results/bench_board --doc docs/leaderboard.md $(STUDY_ARGS)
 
 # The benchmarks (docs/benchmarks.md), then the report built from their JSON

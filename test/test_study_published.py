@@ -149,7 +149,7 @@ def test_results_headline_is_what_the_kept_summaries_give():
 @pytest.mark.unit
 def test_the_result_pages_name_no_internal_issue_numbers():
     import re
-    for name in ("results.md", "study.md", "study_fair.md", "study_tune.md"):
+    for name in ("results.md", "study.md", "study_fair.md", "study_tune.md", "study_coupled.md"):
         text = (REPO / "docs" / name).read_text()
         assert not re.search(r"\bissues? \d+", text, re.I), name
 
@@ -179,3 +179,21 @@ def test_the_published_tuning_report_is_what_its_kept_data_gives():
         set(range(tune["validation"]["seeds"][0], tune["validation"]["seeds"][1] + 1))
     test = set(range(kept["seeds"][0], kept["seeds"][1] + 1))
     assert not (tr & va or tr & test or va & test)
+
+
+@pytest.mark.cli
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_the_published_coupled_study_is_what_its_kept_data_gives():
+    """docs/study_coupled.md (every controller hovering and on the whole aircraft, wind
+    levels) from docs/study_coupled/ alone; its aircraft runs ran on the coupled engine."""
+    p = subprocess.run([str(BIN / "uam-study"), "config/study_coupled.yaml", "--from-data", "docs/study_coupled"],
+                       cwd=REPO, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout == (REPO / "docs" / "study_coupled.md").read_text()
+    rows, _ = study_report.read_kept(REPO / "docs" / "study_coupled")
+    hover = {(r["controller"], r["seed"]): r for r in rows if r["scenario"] == "hover"}
+    air = {(r["controller"], r["seed"]): r for r in rows if r["scenario"] == "aircraft"}
+    assert hover.keys() == air.keys() and len(air) == 60
+    # the aircraft is another plant: no run of it repeats its hovering twin
+    assert all(air[k]["rmse_x"] != hover[k]["rmse_x"] for k in air)
