@@ -166,6 +166,10 @@ def __getattr__(name: str):
         return controller_params_class()
     if name == "CONTROLLERS":
         return registry.names()
+    if name == "PAPER_CONTROLLERS":
+        # the paper's three (what `uam-case` runs by default), in the registry's order
+        from uam_control.metrics import CONTROLLERS as paper
+        return tuple(c for c in registry.names() if c in paper)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -154,9 +154,7 @@ class _Template:
             try:
                 res = simulate_ticks(cfg, case=spec.case, controller=spec.controller,
                                      duration=spec.duration, engine=spec.engine)
-            except RunDiverged as exc:
-                raise _Failed(f"diverged: {exc}") from None
-            except FloatingPointError as exc:
+            except (RunDiverged, FloatingPointError) as exc:
                 raise _Failed(f"diverged: {exc}") from None
         else:
             plant = Plant(cfg, rs.plan.q_start)

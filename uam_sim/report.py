@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from uam_control import metrics, plots
-from uam_control.config import CASES, CONTROLLERS, ConfigError, load_config
+from uam_control.config import CASES, CONTROLLERS, PAPER_CONTROLLERS, ConfigError, load_config
 from uam_control.kinematics import UnreachableTargetError, workspace_monte_carlo
 from uam_control.trajectory import case_plan
 from uam_control.arm import ArmModel
@@ -27,7 +27,7 @@ def run_all(cfg, cases=CASES, controllers=None, log=print):
     """{case: {controller: SimResult}}, with progress on ``log``; ``controllers`` defaults to
     the paper's three (``uam-case --controller paper``)."""
     if controllers is None:
-        controllers = tuple(c for c in CONTROLLERS if c in metrics.CONTROLLERS)
+        controllers = PAPER_CONTROLLERS
     out: dict = {}
     for case in cases:
         out[case] = {}

@@ -47,8 +47,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from uam_control import realtime
-from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError
-from uam_control.metrics import CONTROLLERS as _PAPER
+from uam_control.config import CASES, CONTROLLERS, PAPER_CONTROLLERS, PROFILES, ConfigError
 from uam_control.ros.interface import INTERFACES, MODES
 from uam_control.tools.run import RunError
 from uam_control.tools.run.commands import (NODE_MODULES, RECORDER_MODULE, WATCH_NAMESPACE,
@@ -64,9 +63,6 @@ from uam_control.tools.run.session import (EXIT_MEANING, end_record_path, failed
                                            integrity_report, published_counts, read_session,
                                            scheduling_lines, scheduling_report)
 from uam_control.tools.run.supervise import supervise
-
-#: ``--controller paper``, the default: the paper's three controllers, in the registry's order.
-PAPER_CONTROLLERS = tuple(c for c in CONTROLLERS if c in _PAPER)
 
 __all__ = [
     # this module's own

@@ -37,7 +37,6 @@ import argparse
 import csv
 import html
 import io
-import json
 import math
 import os
 import platform

@@ -147,14 +147,8 @@ def _stage(st, ctrls, spaces, shared, base, before, cache, executor, quiet):
     plan = []   # (controller, index, gains, [runs])
     all_runs = []
     for ctrl in ctrls:
-        held = {k: _setting(k, v, before) for k, v in shared.get(ctrl, {}).items()}
         for i, gains in enumerate(candidates(spaces[ctrl], t["budget"])):
-            over = {**held, **{k: _setting(k, v, before) for k, v in gains.items()}}
-            runs = []
-            for sname in t["scenarios"]:
-                sc = base[sname]
-                cand = Scenario(f"tune:{ctrl}:{i}:{sname}", "tune", (), {**sc.overrides, **over})
-                runs += make_runs(st.profile, [cand], t["cases"], [ctrl], t["seeds"], t["duration"])
+            runs = _point_runs(st, ctrl, f"tune:{ctrl}:{i}", gains, shared, base, before, t["seeds"])
             plan.append((ctrl, i, gains, runs))
             all_runs += runs
     ex = execute(all_runs, cache, executor, batch=st.batch, label=f"{st.name}/tune", quiet=quiet)
@@ -174,6 +168,18 @@ def _stage(st, ctrls, spaces, shared, base, before, cache, executor, quiet):
         else:
             best[ctrl] = min(feas, key=lambda p: p["objective_m"]) if feas else None
     return per, best, ex
+
+
+def _point_runs(st, ctrl: str, tag: str, gains: dict, shared: dict, base: dict, before: dict, seeds) -> list:
+    """The runs of one gain point of ``ctrl`` on the tuning's scenarios and cases and ``seeds``,
+    with the gains it shares with another controller held (``shared[ctrl]``)."""
+    t = st.tune
+    over = {k: _setting(k, v, before) for k, v in {**shared.get(ctrl, {}), **gains}.items()}
+    runs = []
+    for sname in t["scenarios"]:
+        cand = Scenario(f"{tag}:{sname}", "tune", (), {**base[sname].overrides, **over})
+        runs += make_runs(st.profile, [cand], t["cases"], [ctrl], seeds, t["duration"])
+    return runs
 
 
 def _results(runs, cache) -> list[dict]:
@@ -198,15 +204,10 @@ def _validate(st, per: dict, val: dict, base: dict, before: dict, cache, executo
     t = st.tune
     plan, all_runs = [], []
     for ctrl, pts in per.items():
-        held = {k: _setting(k, v, before) for k, v in shared.get(ctrl, {}).items()}
         feas = sorted((p for p in pts if math.isfinite(p["objective_m"])), key=lambda p: p["objective_m"])
         for p in feas[:val["top"]]:
-            over = {**held, **{k: _setting(k, v, before) for k, v in p["gains"].items()}}
-            runs = []
-            for sname in t["scenarios"]:
-                sc = base[sname]
-                cand = Scenario(f"validate:{ctrl}:{p['index']}:{sname}", "tune", (), {**sc.overrides, **over})
-                runs += make_runs(st.profile, [cand], t["cases"], [ctrl], val["seeds"], t["duration"])
+            runs = _point_runs(st, ctrl, f"validate:{ctrl}:{p['index']}", p["gains"], shared, base, before,
+                               val["seeds"])
             plan.append((p, runs))
             all_runs += runs
     execute(all_runs, cache, executor, batch=st.batch, label=f"{st.name}/validate", quiet=quiet)
