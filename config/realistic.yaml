@@ -12,6 +12,13 @@
       force_noise: [0.01, 0.01]       # N RMS: a small 6-axis F/T sensor at 1 kHz
       force_bias: [0.05, 0.05]        # N, std of the offset left after taring, per run
       accel_noise: [0.01, 0.01]       # m/s^2 RMS: a MEMS accelerometer at 1 kHz
+      # the vehicle's (engine uam): motion-capture odometry fused with the IMU, and the IMU itself
+      odometry_position_noise: 5.0e-4 # m RMS: a motion-capture system's 0.1-0.5 mm, fused at 1 kHz
+      odometry_attitude_noise: 2.0e-3 # rad RMS (0.11 deg)
+      odometry_velocity_noise: 5.0e-3 # m/s RMS: the estimator's differentiated position
+      odometry_rate_noise: 1.1e-3     # rad/s RMS: the gyro, passed through
+      imu_gyro_noise: 1.1e-3          # rad/s RMS: ICM-20602, 4 mdps/sqrt(Hz) over a 250 Hz band
+      imu_accel_noise: 1.6e-2         # m/s^2 RMS: ICM-20602, 100 ug/sqrt(Hz) over a 250 Hz band
     actuation:
       delay: 1                        # ticks: one period on the bus between controller and drives
       torque_constant_error: 0.03     # 3 % (std) per joint and run

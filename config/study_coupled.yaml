@@ -4,7 +4,7 @@
 # Wind levels: MIL-F-8785C's low-altitude turbulence, W_20 = 15 kt (light) and 30 kt
 # (moderate), with a mean wind of 5 and 10 m/s along x (turbulence alone barely moves this
 # vehicle: sigma = 0.1 W_20). The reference is held in the arm's
-# body frame, as in the paper (the world-frame reference is not built yet).
+# body frame, as in the paper (the world-frame one is compared in config/bench_robustness.yaml).
 name: coupled
 description: >
   Every built-in controller on Case 2 on the hovering arm (the paper's plant) and on the whole

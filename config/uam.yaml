@@ -85,6 +85,8 @@
       nullspace:
         stiffness: [0.5, 0.5, 0.5]
         damping: [0.05, 0.05, 0.05]
+    reference:
+      frame: body                                # body (the paper) or world (engine uam: from /odometry)
     # Realism (docs/decisions.md §18): all off here, as in the paper's simulation; the
     # typical values of a real arm are in config/realistic.yaml.
     sensing:
@@ -96,6 +98,12 @@
       force_noise: [0.0, 0.0]                    # N RMS
       force_bias: [0.0, 0.0]                     # N, std of a per-run bias
       accel_noise: [0.0, 0.0]                    # m/s^2 RMS
+      odometry_position_noise: 0.0               # m RMS per axis (engine uam: /odometry)
+      odometry_attitude_noise: 0.0               # rad RMS about each body axis
+      odometry_velocity_noise: 0.0               # m/s RMS per axis
+      odometry_rate_noise: 0.0                   # rad/s RMS per axis
+      imu_gyro_noise: 0.0                        # rad/s RMS per axis (/imu)
+      imu_accel_noise: 0.0                       # m/s^2 RMS per axis
     actuation:
       delay: 0                                   # ticks
       torque_constant_error: 0.0                 # relative std, per joint and run

@@ -396,3 +396,38 @@ def test_uam_case_on_the_whole_aircraft_reports_the_vehicle_and_equals_the_in_pr
     assert np.max(np.abs(f[1:-1] - f_odo)) < 0.05 * np.max(np.abs(f)), np.max(np.abs(f[1:-1] - f_odo))
     # from trim: at rest, the accelerometer reads -g along the body's z
     np.testing.assert_allclose(f[0], [0.0, 0.0, -gw[2]], atol=0.2)
+
+
+@pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_uam_case_with_a_world_frame_reference_and_noisy_odometry_equals_the_in_process_run(procs, tmp_path):
+    """``reference.frame: world`` and the realistic noise on /odometry and /imu, lockstep,
+    separate processes: the controller node maps the plan into the arm's frame at each tick's
+    /odometry; the arm's signals are the in-process run's (the same noise, the same map), the
+    recorded reference is the mapped one, and the recorded odometry is noisy (not the truth)."""
+    import sys
+
+    from uam_control.tools.analyze import load_session
+    from uam_sim.simulate import simulate_ticks
+
+    params = tmp_path / 'world.yaml'
+    params.write_text('/**:\n  ros__parameters:\n    reference:\n      frame: world\n'
+                      '    sensing:\n      odometry_position_noise: 5.0e-4\n      odometry_attitude_noise: 2.0e-3\n'
+                      '      odometry_velocity_noise: 5.0e-3\n      odometry_rate_noise: 1.1e-3\n'
+                      '      imu_gyro_noise: 1.1e-3\n      imu_accel_noise: 1.6e-2\n')
+    out = tmp_path / 'out'
+    procs.start('uam-case', [sys.executable, '-m', 'uam_control.tools.launcher', '--case', 'case2',
+                             '--controller', 'fontsm_dob', '--engine', 'uam', '--duration', '0.2',
+                             '--params-file', str(params), '--out', str(out), '--no-plots', '--no-animate'])
+    assert procs.wait('uam-case', 240) == 0, procs.describe()
+    session = load_session(out / 'case2_fontsm_dob' / 'session.mcap')
+    assert not session.cut_short and session.ticks == 201
+    got = session.result
+    ref = simulate_ticks(load_config(str(params)), case='case2', controller='fontsm_dob', duration=0.2, engine='uam')
+    for f in ref.ARRAY_FIELDS:
+        assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= 1e-9, f
+    assert np.abs(ref.Xd - ref.meta['plan_world']).max() > 1e-4       # the reference was mapped
+    # the recording's vehicle pose is the odometry's: noisy, about 0.5 mm from the truth
+    dp = got.meta['vehicle']['position'] - ref.meta['vehicle']['position'][:201]
+    assert 2e-4 < np.sqrt(np.mean(dp ** 2)) < 1e-3

@@ -213,6 +213,27 @@ class SensingParams:
                            check="nonneg", length=2)
     accel_noise: tuple = _f("m/s^2", "RMS noise on the measured gripper acceleration (paper-form observer)",
                             check="nonneg", length=2)
+    # The vehicle's own sensors (engine uam: /odometry and /imu, and the world-frame reference's
+    # base compensation), from their own stream: switching them on changes no other draw.
+    odometry_position_noise: float = _f("m", "RMS noise on each axis of the odometry's position", check="nonneg")
+    odometry_attitude_noise: float = _f("rad", "RMS of the odometry's attitude error, a small rotation about "
+                                        "each body axis", check="nonneg")
+    odometry_velocity_noise: float = _f("m/s", "RMS noise on each axis of the odometry's linear velocity",
+                                        check="nonneg")
+    odometry_rate_noise: float = _f("rad/s", "RMS noise on each axis of the odometry's body rate", check="nonneg")
+    imu_gyro_noise: float = _f("rad/s", "RMS noise on each axis of the IMU's angular velocity", check="nonneg")
+    imu_accel_noise: float = _f("m/s^2", "RMS noise on each axis of the IMU's specific force", check="nonneg")
+
+
+@dataclass(frozen=True)
+class ReferenceParams:
+    """Where the arm's reference is held (docs/decisions.md §35). ``body``: in the arm's frame B,
+    as the paper (the planned gripper path moves with the vehicle). ``world``: in the world
+    frame W (B at t = 0), mapped into B at every tick from the vehicle's odometry (the base
+    motion compensated); needs the odometry, so only the coupled engine (engine uam)."""
+
+    frame: str = _f("", "body (the paper) or world (compensated from /odometry; engine uam only)",
+                    choices=("body", "world"))
 
 
 @dataclass(frozen=True)
@@ -323,6 +344,7 @@ class Config:
     simulation: SimulationParams = _f("", "simulation")
     impedance: ImpedanceParams = _f("", "impedance")
     controller: ControllerParams = _f("", "controller")
+    reference: ReferenceParams = _f("", "the frame the reference is held in")
     sensing: SensingParams = _f("", "sensors (what the robot side measures)")
     actuation: ActuationParams = _f("", "command delay and torque-constant error")
     model_error: ModelErrorParams = _f("", "the plant's true parameters against the nominal ones")

@@ -19,11 +19,11 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 
-from uam_control import metrics
+from uam_control import base_motion, metrics
 from uam_control.config import ConfigError, load_config
 from uam_sim import kernels as kn
 from uam_sim.plant import Plant
-from uam_sim.simulate import FAILURES, result_from_record, run_kernel, setup_run
+from uam_sim.simulate import FAILURES, check_reference_frame, result_from_record, run_kernel, setup_run
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -95,7 +95,11 @@ def run_metrics(result, cfg) -> dict[str, float]:
     sat_frac : the largest per-joint share of ticks with |tau| >= 0.95 tau_max;
     err_peak_x, err_peak_z : m, the largest |Xr - X|;
     tau_tv : N m, total variation of the commanded joint torques over the run, summed over
-        the joints (the benchmark's effort).
+        the joints (the benchmark's effort);
+    world_rmse_x, world_rmse_z, world_err_peak : m, on the whole aircraft only (engine uam):
+        the RMSE and the largest distance of the gripper's path in the world frame from the
+        world's plan X_d (what the task in the environment sees: the base's motion included,
+        and the compliance the impedance asks for).
     """
     e = result.Xr - result.X
     out = {
@@ -115,6 +119,15 @@ def run_metrics(result, cfg) -> dict[str, float]:
     ferr = np.max(np.abs(result.F_e - f_imp), axis=0)
     out["fe_err_peak_x"], out["fe_err_peak_z"] = float(ferr[0]), float(ferr[1])
     out["sat_frac"] = float(np.max(metrics.saturation_fraction(result.tau, cfg.transmission.torque_limit)))
+    meta = getattr(result, "meta", None) or {}
+    if "vehicle" in meta and "plan_world" in meta:
+        # on the whole aircraft: the gripper in the world against the world's plan
+        veh = meta["vehicle"]
+        gw = base_motion.gripper_in_world(result.X, veh["position"], veh["quaternion"],
+                                          base_motion.mount_vector(meta["arm_mount"]))
+        ew = gw - np.asarray(meta["plan_world"])
+        out["world_rmse_x"], out["world_rmse_z"] = (float(v) for v in metrics.rmse(ew))
+        out["world_err_peak"] = float(np.max(np.hypot(ew[:, 0], ew[:, 1])))
     return out
 
 
@@ -143,7 +156,9 @@ class _Template:
     reset before each run)."""
 
     def __init__(self, spec: RunSpec):
-        self.run_setup = setup_run(spec.config(), spec.case, spec.controller, spec.duration)
+        cfg = spec.config()
+        check_reference_frame(cfg, spec.engine)
+        self.run_setup = setup_run(cfg, spec.case, spec.controller, spec.duration)
         self.rec = None
 
     def run(self, spec: RunSpec) -> dict:

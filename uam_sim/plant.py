@@ -36,7 +36,7 @@ from uam_control.kernels import saturate_array as saturate  # noqa: F401 - the p
 from uam_sim import kernels as kn
 from uam_sim.engine import (SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE,  # noqa: F401 - re-exported
                             BuiltinEngine, Engine, World)
-from uam_sim.realism import Actuators, Sensors
+from uam_sim.realism import Actuators, Sensors, VehicleSensors
 from uam_sim.world import D_SIZE
 
 
@@ -124,6 +124,8 @@ class Plant:
         self.delay, self.kappa, self.tau_max = self.actuators.delay, self.actuators.kappa, self.actuators.tau_max
         self.dynamics = make_engine(engine, w, **options)
         self.engine = self.dynamics.name
+        #: the vehicle's odometry and IMU (engine uam: :meth:`vehicle_measure`), else None
+        self.vehicle_sensors = VehicleSensors(cfg) if hasattr(self.dynamics, 'vehicle_state') else None
         self._ms = np.zeros(kn.MS_SIZE)
         self._meas = np.zeros(kn.SN_SIZE)
         self.reset()
@@ -153,6 +155,8 @@ class Plant:
         self.tau_applied = self.world.hold.copy()
         self.actuators.reset()
         self.sensors.reset()
+        if self.vehicle_sensors is not None:
+            self.vehicle_sensors.reset()
         self.dynamics.reset()
 
     # ------------------------------------------------------------------ dynamics
@@ -206,6 +210,19 @@ class Plant:
         mv = self._meas
         self.sensors.read(self.k, xa, ms, self.dt, mv)
         return measurement(self.t, self.k, mv, xa, ms, d)
+
+
+    def vehicle_measure(self):
+        """What the vehicle's sensors report at the current tick (engine uam; call after
+        :meth:`measure`, whose state it reads): (odometry, (gyro (3,), specific force (3,))),
+        :class:`uam_control.base_motion.Odometry` and the IMU's readings in the body frame,
+        with the noise of ``sensing.odometry_*`` / ``imu_*``. ValueError on a hovering plant."""
+        if self.vehicle_sensors is None:
+            raise ValueError(f"the {self.engine} plant has no vehicle: odometry needs engine 'uam'")
+        dyn = self.dynamics
+        pos, quat, vel, rate = dyn.vehicle_state()
+        _, force = dyn.imu()
+        return self.vehicle_sensors.read(self.k, pos, quat, vel, rate, force)
 
 
 def make_plant(cfg: Config, q0, engine: str = 'builtin', **options) -> Plant:

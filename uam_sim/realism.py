@@ -10,7 +10,9 @@ the draws of another):
 * :class:`Sensors`: encoders (resolution, noise), velocities differentiated from the measured
   angles, the wrist force sensor (noise, a per-run bias), the accelerometer (``sensing``);
 * :func:`actuation`: the torque-constant error per joint and the command delay
-  (``actuation``), applied by :class:`Actuators` (:func:`uam_sim.kernels.actuate`).
+  (``actuation``), applied by :class:`Actuators` (:func:`uam_sim.kernels.actuate`);
+* :class:`VehicleSensors`: the coupled engine's odometry and IMU (``sensing.odometry_*``,
+  ``sensing.imu_*``).
 
 All zero (the shipped config): the true parameters are the nominal ones, the sensors exact,
 the actuators ideal, and every run is the same as without this module, bit for bit.
@@ -22,10 +24,11 @@ import math
 
 import numpy as np
 
+from uam_control import base_motion
 from uam_control.config import Config
 from uam_sim import kernels as kn
 
-STREAM_MODEL, STREAM_SENSING, STREAM_ACTUATION = 1, 2, 3
+STREAM_MODEL, STREAM_SENSING, STREAM_ACTUATION, STREAM_VEHICLE = 1, 2, 3, 4
 #: Noise rows drawn at a time by a node's sensors (the in-process loop draws a run at once;
 #: numpy's generators give the same sequence either way).
 NOISE_BLOCK = 4096
@@ -175,3 +178,64 @@ class Actuators:
     def apply(self, tau: np.ndarray, k: int, ua: np.ndarray) -> None:
         """The torque applied over [t_k, t_k+1) for the command ``tau`` (3,) of tick k, into ``ua``."""
         kn.actuate(self.pp, tau, self.buf, k, ua)
+
+
+#: Standard normals a tick of :class:`VehicleSensors`: position, attitude, velocity, rate (the
+#: odometry), gyro, accelerometer (the IMU), 3 each.
+VEHICLE_NOISE_COLUMNS = 18
+
+
+class VehicleSensors:
+    """The vehicle's odometry and IMU for one run (engine uam): the true state plus white
+    Gaussian noise of ``sensing.odometry_*`` and ``sensing.imu_*``, from the stream
+    STREAM_VEHICLE (switching it on changes no other draw; off, the readings are the truth).
+
+    The noise of tick k is row k of the stream (VEHICLE_NOISE_COLUMNS normals a tick, drawn
+    NOISE_BLOCK ticks at a time), so a reader that skips ticks (a node publishing only while
+    anyone listens) reads the same noise at a tick as one that reads them all.
+    """
+
+    def __init__(self, cfg: Config):
+        s = cfg.sensing
+        self._cfg = cfg
+        self.sigma = np.repeat([s.odometry_position_noise, s.odometry_attitude_noise, s.odometry_velocity_noise,
+                                s.odometry_rate_noise, s.imu_gyro_noise, s.imu_accel_noise], 3)
+        self.noisy = bool(np.any(self.sigma > 0))
+        self.reset()
+
+    def reset(self) -> None:
+        self._gen = stream(self._cfg, STREAM_VEHICLE)
+        self._block = np.zeros((NOISE_BLOCK, VEHICLE_NOISE_COLUMNS))
+        self._block_start = None
+
+    def row(self, k: int) -> np.ndarray:
+        """The noise (VEHICLE_NOISE_COLUMNS,) of tick k, scaled by the sigmas (ticks in order;
+        a skipped block is drawn and passed over)."""
+        if not self.noisy:
+            return self._block[0]
+        start = (k // NOISE_BLOCK) * NOISE_BLOCK
+        if self._block_start is not None and start < self._block_start:
+            raise ValueError(f"vehicle sensor noise is read in tick order; tick {k} after block {self._block_start}")
+        while self._block_start != start:
+            self._block = self._gen.standard_normal((NOISE_BLOCK, VEHICLE_NOISE_COLUMNS)) * self.sigma
+            self._block_start = 0 if self._block_start is None else self._block_start + NOISE_BLOCK
+        return self._block[k - start]
+
+    def read(self, k: int, position, quaternion, velocity_world, rate_body, specific_force):
+        """(odometry, (gyro (3,), accelerometer (3,))) of tick k from the vehicle's true state:
+        :class:`uam_control.base_motion.Odometry` and the IMU's body rate and specific force."""
+        if not self.noisy:
+            odo = base_motion.odometry(position, quaternion, velocity_world, rate_body)
+            return odo, (odo.rate.copy(), np.array(specific_force, dtype=float))
+        n = self.row(k)
+        q = np.asarray(quaternion, dtype=float)
+        half = 0.5 * n[3:6]           # a small rotation about the body axes: q (x) [1, d/2]
+        dq = np.array([1.0, half[0], half[1], half[2]])
+        qm = np.array([q[0] * dq[0] - q[1] * dq[1] - q[2] * dq[2] - q[3] * dq[3],
+                       q[0] * dq[1] + q[1] * dq[0] + q[2] * dq[3] - q[3] * dq[2],
+                       q[0] * dq[2] - q[1] * dq[3] + q[2] * dq[0] + q[3] * dq[1],
+                       q[0] * dq[3] + q[1] * dq[2] - q[2] * dq[1] + q[3] * dq[0]])
+        qm /= np.linalg.norm(qm)
+        true = base_motion.odometry(position, q, velocity_world, rate_body)
+        odo = base_motion.Odometry(true.position + n[0:3], qm, true.velocity + n[6:9], true.rate + n[9:12])
+        return odo, (true.rate + n[12:15], np.asarray(specific_force, dtype=float) + n[15:18])

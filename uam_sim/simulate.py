@@ -31,8 +31,8 @@ import numba
 import numpy as np
 from numba import types
 
-from uam_control import registry
-from uam_control.config import Config, load_config
+from uam_control import base_motion, registry
+from uam_control.config import Config, ConfigError, load_config
 from uam_control.controllers import ImpedanceController, Inputs, make_controller
 from uam_control.controllers.base import cached_typeof, new_outputs
 from uam_control.observer import DisturbanceObserver, make_observer
@@ -105,6 +105,15 @@ def setup_run(cfg: Config, case: str | None = None, controller: str | None = Non
     return RunSetup(cfg, case, algorithm, N, plan, grid, ctrl, obs)
 
 
+def check_reference_frame(cfg: Config, engine: str) -> None:
+    """ConfigError if the run's reference frame needs what its plant does not have: a
+    world-frame reference (``reference.frame: world``) is mapped into the arm's frame from
+    the vehicle's odometry, which only the coupled engine has."""
+    if cfg.reference.frame == 'world' and engine != 'uam':
+        raise ConfigError(f"reference.frame = 'world' needs the vehicle's odometry: engine 'uam', not {engine!r} "
+                          "(on the hovering plant the base does not move; the reference is the body frame's)")
+
+
 def simulate(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
              duration: float | None = None,
              progress: Callable[[int, int], None] | None = None, engine: str = 'builtin') -> SimResult:
@@ -141,6 +150,7 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
         The run stopped early; its ``result`` holds the ticks before the failure.
     """
     cfg = cfg or load_config()
+    check_reference_frame(cfg, engine)
     if engine != 'builtin':
         return simulate_ticks(cfg, case=case, controller=controller, duration=duration, engine=engine)
     run = setup_run(cfg, case, controller, duration)
@@ -176,11 +186,18 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
         As :func:`simulate` (a singular pose or a non-finite value).
     """
     cfg = cfg or load_config()
+    check_reference_frame(cfg, engine)
     run = setup_run(cfg, case, controller, duration)
     N, grid, ctrl, obs = run.N, run.grid, run.ctrl, run.obs
     plant = make_plant(cfg, run.plan.q_start, engine)
     rec = np.zeros((N, kn.REC_SIZE))
     meta = run.meta(engine=engine)
+    world = cfg.reference.frame == 'world'
+    if world:
+        # the plan is the world's; each tick's row of the controller's grid is it mapped into
+        # the arm's frame at the vehicle's odometry (uam_control.base_motion, as the node does)
+        mount3 = base_motion.mount_vector(cfg.vehicle.arm_mount)
+        plan_w, grid = grid, Grid(*(a.copy() for a in grid))
     tick = _tick_entry(ctrl, obs, grid)
     ob = _observer_record(obs)
     inp, out, ob_out = _blank_inputs(), new_outputs(), np.empty(4)
@@ -195,6 +212,10 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
             meas[kn.SN_QD:kn.SN_QD + 3] = m["qd"]
             meas[kn.SN_FE:kn.SN_FE + 2] = m["F_e"]
             meas[kn.SN_XDD:kn.SN_XDD + 2] = m["Xdd"]
+            if world:
+                odo, _ = plant.vehicle_measure()
+                grid.X_d[k], grid.Xd_d[k], grid.Xdd_d[k] = base_motion.to_body(
+                    plan_w.X_d[k], plan_w.Xd_d[k], plan_w.Xdd_d[k], odo, mount3)
             status = tick(k, ctrl.step_fn, ctrl.P, ctrl.S, uses, ob, meas, grid, inp, out, ob_out)
             if status != 0:
                 break
@@ -219,6 +240,10 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
     if hasattr(plant.dynamics, "vehicle_record"):
         # the coupled engine's vehicle at every tick ({column: (n, w)}, uam_sim.uam_engine)
         meta["vehicle"] = plant.dynamics.vehicle_record(n)
+        meta["reference_frame"] = cfg.reference.frame
+        meta["arm_mount"] = list(cfg.vehicle.arm_mount)
+        # the world's plan (with a body-frame reference the recorded X_d is the plan itself)
+        meta["plan_world"] = (plan_w if world else grid).X_d[:n].copy()
     result = result_from_record(rec[:n], run.case, run.algorithm, run.dt, meta)
     if status != 0:
         raise RunDiverged(FAILURES[status], k, result)

@@ -46,7 +46,11 @@ Subscribes
 ----------
 /joint_states (sensor_msgs/JointState, STREAM), /contact_wrench (geometry_msgs/WrenchStamped,
 STREAM), /plan (trajectory_msgs/JointTrajectory, LATCHED), /disturbance_estimate
-(geometry_msgs/WrenchStamped, STREAM; FONTSM-DOB only), /run_status (std_msgs/String, STATUS).
+(geometry_msgs/WrenchStamped, STREAM; FONTSM-DOB only), /run_status (std_msgs/String, STATUS),
+/odometry (nav_msgs/Odometry, STREAM; ``reference.frame: world`` only: the plan is then the
+world's, and tick k's reference is it mapped into the arm's frame at tick k's odometry,
+:func:`uam_control.base_motion.to_body`; in real time the newest odometry is held, as an
+estimate; a rejected one is replaced by the last valid one).
 
 The ros2_control interface (``interface:=ros2_control``, real time only)
 --------------------------------------------------------------------------
@@ -60,8 +64,9 @@ stamped on /effort_command while anyone subscribes (the observer, a recorder). S
 Parameters
 ----------
 controller.algorithm (string: fontsm_dob, fontsm or pd_leso) and the other Config sections
-arm.*, transmission.*, simulation.*, impedance.*, controller.* (``profile`` picks the shipped
-defaults). mode, lockstep_timeout, startup_timeout (see common.py). hold_limit (double, s,
+arm.*, transmission.*, simulation.*, impedance.*, controller.*, reference.*, vehicle.*
+(``profile`` picks the shipped defaults; vehicle.arm_mount places the arm's frame on the
+vehicle for a world-frame reference). mode, lockstep_timeout, startup_timeout (see common.py). hold_limit (double, s,
 0.05): the longest run of held commands (above). interface (native | ros2_control), joints,
 command_joints, joint_states_topic, wrench_topic, wrench_frame, command_topic
 (docs/parameters.md, "The topic interface").
@@ -76,6 +81,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
+from uam_control import base_motion
 from uam_control.controllers import Reference, make_controller
 from uam_control.config import ConfigError
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
@@ -83,11 +89,12 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_S
                                     TickBuffer, declare, declare_config, dt_nanoseconds,
                                     joint_state_msg, labelled_msg,
                                     run_main, tick_stamp, wrench_xz)
-from uam_control.ros.messages import PlanTable
+from uam_control.ros.messages import PlanTable, odometry_arrays
 from uam_control.ros.ros2_control import declare_interface
 
 _SOURCES = {'q': '/joint_states from the plant', 'F_e': '/contact_wrench from the plant',
-            'ref': '/plan from the planner', 'phi_hat': '/disturbance_estimate from the observer'}
+            'ref': '/plan from the planner', 'phi_hat': '/disturbance_estimate from the observer',
+            'odom': "/odometry from the plant (reference.frame world: the plant's engine must be uam)"}
 
 
 class ControllerNode(RunNode):
@@ -100,7 +107,13 @@ class ControllerNode(RunNode):
         self.ctrl = make_controller(cfg, self.algorithm)
         self.ctrl.reset()
         self.uses_observer = self.ctrl.uses_observer
-        self.buf = TickBuffer(('q', 'F_e') + (('phi_hat',) if self.uses_observer else ()))
+        #: reference.frame world: the plan is the world's, mapped into the arm's frame at each
+        #: tick's /odometry (uam_control.base_motion, as simulate_ticks does)
+        self.world = cfg.reference.frame == 'world'
+        self.mount3 = base_motion.mount_vector(cfg.vehicle.arm_mount) if self.world else None
+        self.held_inputs = ('phi_hat',) + (('odom',) if self.world else ())
+        self.buf = TickBuffer(('q', 'F_e') + (('phi_hat',) if self.uses_observer else ())
+                              + (('odom',) if self.world else ()))
         self.plan: PlanTable | None = None
         self.last_k = -1
         self.last_out = ()
@@ -131,8 +144,12 @@ class ControllerNode(RunNode):
         self.subscribe(JointTrajectory, TOPICS['plan'], self._on_plan, QOS_LATCHED)
         if self.uses_observer:
             self.subscribe(WrenchStamped, TOPICS['disturbance_estimate'], self._on_estimate, q)
+        if self.world:
+            from nav_msgs.msg import Odometry
+            self.subscribe(Odometry, TOPICS['odometry'], self._on_odometry, q)
         self.get_logger().info(f'{self.algorithm}'
-                               + (' (with /disturbance_estimate)' if self.uses_observer else ''))
+                               + (' (with /disturbance_estimate)' if self.uses_observer else '')
+                               + (', reference in the world frame (from /odometry)' if self.world else ''))
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
@@ -173,6 +190,9 @@ class ControllerNode(RunNode):
 
     def _on_estimate(self, msg: WrenchStamped) -> None:
         self._held_input(msg, TOPICS['disturbance_estimate'], 'phi_hat', wrench_xz)
+
+    def _on_odometry(self, msg) -> None:
+        self._held_input(msg, TOPICS['odometry'], 'odom', odometry_arrays)
 
     def _held_input(self, msg, topic: str, name: str, convert) -> None:
         """An estimate; a rejected one is replaced by the last valid one."""
@@ -226,7 +246,7 @@ class ControllerNode(RunNode):
         if self.exit_code is not None or self.plan is None:
             return
         while True:
-            nxt = self.sync.next(self.buf, self.last_k, held=('phi_hat',))
+            nxt = self.sync.next(self.buf, self.last_k, held=self.held_inputs)
             if nxt is None:
                 return
             k, inputs = nxt
@@ -237,7 +257,11 @@ class ControllerNode(RunNode):
     def _compute(self, k: int, inp: dict) -> None:
         q, qd, stamp = inp['q']
         r = self.plan.row(k)
-        ref = Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
+        if self.world:
+            X, Xd, Xdd = base_motion.to_body(r['X_d'], r['Xd_d'], r['Xdd_d'], inp['odom'], self.mount3)
+            ref = Reference(X, Xd, Xdd, r['q_d'])
+        else:
+            ref = Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
         phi_in = inp.get('phi_hat')
         tau = self.ctrl.step(q, qd, inp['F_e'], ref, phi_hat=phi_in)
         if not np.all(np.isfinite(tau)):
@@ -250,6 +274,8 @@ class ControllerNode(RunNode):
         self.last_tau = tau
         if phi_in is not None:
             self.last_valid['phi_hat'] = phi_in
+        if self.world:
+            self.last_valid['odom'] = inp['odom']
         self.held_run = 0
         if not self.wanted(self.pub_state):
             self.last_out = sent

@@ -173,38 +173,51 @@ def accel_msg(stamp: TimeMsg, accel_xz, frame: str = BODY_FRAME) -> AccelStamped
 WORLD_FRAME, VEHICLE_FRAME = 'world', 'base_link'
 
 
-def vehicle_msgs(stamp: TimeMsg, position, quat_wxyz, velocity_w, rate_b, specific_force_b):
-    """(nav_msgs/Odometry, sensor_msgs/Imu) of the vehicle: the pose in W, the twist in the body
-    frame (the child frame, as REP 105 has it), the IMU's rates and specific force in the body."""
+def vehicle_msgs(stamp: TimeMsg, odo, gyro_b, specific_force_b):
+    """(nav_msgs/Odometry, sensor_msgs/Imu) of the vehicle: ``odo`` an
+    :class:`uam_control.base_motion.Odometry` (the pose in W, the twist in the body frame: the
+    child frame, as REP 105 has it), the IMU's rates and specific force in the body, its
+    orientation the odometry's."""
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Imu
-    p = _checked(position, 3, 'Odometry position')
-    qw, qx, qy, qz = _checked(quat_wxyz, 4, 'Odometry orientation (w x y z)')
-    v = _checked(velocity_w, 3, 'Odometry velocity')
-    w = _checked(rate_b, 3, 'Odometry body rate')
+    p = _checked(odo.position, 3, 'Odometry position')
+    qw, qx, qy, qz = _checked(odo.quaternion, 4, 'Odometry orientation (w x y z)')
+    vb = _checked(odo.velocity, 3, 'Odometry velocity')
+    w = _checked(odo.rate, 3, 'Odometry body rate')
+    g = _checked(gyro_b, 3, 'Imu angular velocity')
     f = _checked(specific_force_b, 3, 'Imu specific force')
-    # R (body -> W) from the unit quaternion; the twist's linear part is R^T v
-    R = np.array([[1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-                  [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-                  [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)]])
-    vb = R.T @ np.asarray(v)
-    odo = Odometry()
-    odo.header.stamp = stamp
-    odo.header.frame_id = WORLD_FRAME
-    odo.child_frame_id = VEHICLE_FRAME
-    pos, ori = odo.pose.pose.position, odo.pose.pose.orientation
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = WORLD_FRAME
+    msg.child_frame_id = VEHICLE_FRAME
+    pos, ori = msg.pose.pose.position, msg.pose.pose.orientation
     pos.x, pos.y, pos.z = p
     ori.w, ori.x, ori.y, ori.z = qw, qx, qy, qz
-    lin, ang = odo.twist.twist.linear, odo.twist.twist.angular
-    lin.x, lin.y, lin.z = (float(x) for x in vb)
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    lin.x, lin.y, lin.z = vb
     ang.x, ang.y, ang.z = w
     imu = Imu()
     imu.header.stamp = stamp
     imu.header.frame_id = VEHICLE_FRAME
     imu.orientation.w, imu.orientation.x, imu.orientation.y, imu.orientation.z = qw, qx, qy, qz
-    imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = w
+    imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = g
     imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = f
-    return odo, imu
+    return msg, imu
+
+
+def odometry_arrays(msg, topic: str):
+    """The :class:`uam_control.base_motion.Odometry` a nav_msgs/Odometry carries (the numbers
+    :func:`vehicle_msgs` put in it, unchanged); MessageError on a non-finite value or a
+    quaternion that is not of unit length (to 1e-6)."""
+    from uam_control.base_motion import Odometry
+    p, o = msg.pose.pose.position, msg.pose.pose.orientation
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    q = _vec((o.w, o.x, o.y, o.z), 4, f'{topic}.pose.pose.orientation')
+    if abs(float(np.dot(q, q)) - 1.0) > 1e-6:
+        raise MessageError(f'{topic}: the orientation {q.tolist()} is not a unit quaternion')
+    return Odometry(_vec((p.x, p.y, p.z), 3, f'{topic}.pose.pose.position'), q,
+                    _vec((lin.x, lin.y, lin.z), 3, f'{topic}.twist.twist.linear'),
+                    _vec((ang.x, ang.y, ang.z), 3, f'{topic}.twist.twist.angular'))
 
 
 def accel_xz(msg: AccelStamped, topic: str) -> np.ndarray:

@@ -96,7 +96,8 @@ joints, command_joints, motor_joints, joint_states_topic, wrench_topic, command_
 
 Parameters
 ----------
-case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulation.*
+case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulation.*,
+sensing.*, actuation.*, model_error.*, vehicle.*, flight_controller.*, wind.*
     The Config sections of the plant (config/uam.yaml; ``profile`` picks the shipped
     defaults, see :func:`uam_control.ros.common.declare_config`).
 duration (double, s, default 0 = the case's duration)
@@ -116,7 +117,10 @@ engine (string, builtin | mujoco | uam, default builtin): the dynamics of the
     in MuJoCo (:class:`uam_sim.uam_engine.UamEngine`: the arm's topics as before, plus the
     vehicle's /odometry (nav_msgs/Odometry: pose in ``world``, W of uam_engine, NED-like;
     twist in ``base_link``, FRD) and /imu (sensor_msgs/Imu in ``base_link``: body rates and
-    the specific force R^T (a - g)), every tick, exact: the sensing model does not touch them).
+    the specific force R^T (a - g)), every tick while anyone subscribes, with the noise of
+    ``sensing.odometry_*`` and ``sensing.imu_*`` (:class:`uam_sim.realism.VehicleSensors`).
+    The vehicle, its autopilot and the wind are configured by ``vehicle.*``,
+    ``flight_controller.*`` and ``wind.*``.
 status_every (int, ticks, 100): period of /plant_status.
 """
 from __future__ import annotations
@@ -328,9 +332,8 @@ class PlantNode(RunNode):
         if self.wanted(self.pub_base):
             self.pub_base.publish(accel_msg(stamp, m['disturbance'][2:]))
         if self.vehicle is not None and (self.wanted(self.pub_odom) or self.wanted(self.pub_imu)):
-            pos, quat, vel, rate = self.vehicle.vehicle_state()
-            _, force = self.vehicle.imu()
-            odo, imu = vehicle_msgs(stamp, pos, quat, vel, rate, force)
+            odo_arrays, (gyro, force) = self.plant.vehicle_measure()
+            odo, imu = vehicle_msgs(stamp, odo_arrays, gyro, force)
             if self.wanted(self.pub_odom):
                 self.pub_odom.publish(odo)
             if self.wanted(self.pub_imu):

@@ -128,7 +128,9 @@ def ranked(rows: Sequence[Mapping], controllers: Sequence[str]) -> list[dict]:
                     "error": med, "error_lo": lo, "error_hi": hi,
                     "peak": med_of("err_peak_x", "err_peak_z"),
                     "fe_err": med_of("fe_err_peak_x", "fe_err_peak_z"),
-                    "effort": med_of("tau_tv"), "saturation": med_of("sat_frac")})
+                    "effort": med_of("tau_tv"), "saturation": med_of("sat_frac"),
+                    # on the whole aircraft: the gripper in the world against the world's plan
+                    "world": med_of("world_rmse_x", "world_rmse_z")})
     out.sort(key=lambda d: (d["error"], d["failed"], d["controller"]))
     for i, d in enumerate(out):
         d["rank"] = i + 1
@@ -278,8 +280,18 @@ def _g(v, unit=1.0, fmt="{:.3g}") -> str:
     return f"{x:.0f}" if abs(x) >= 1000 and fmt == "{:.3g}" else fmt.format(x)
 
 
+def _has_world(t: Mapping) -> bool:
+    """A table of runs on the whole aircraft (their world-frame error is known)."""
+    return any(math.isfinite(d.get("world", math.nan)) for d in t["rows"])
+
+
+def _table_head(t: Mapping) -> list[str]:
+    return TABLE_HEAD + (["world error (um)"] if _has_world(t) else [])
+
+
 def _table_rows(t: Mapping) -> list[list[str]]:
     out = []
+    world = _has_world(t)
     for d in t["rows"]:
         out.append([str(d["rank"]), d["label"],
                     f"{_g(d['error'], 1e-6)} [{_g(d['error_lo'], 1e-6)}, {_g(d['error_hi'], 1e-6)}]",
@@ -287,7 +299,8 @@ def _table_rows(t: Mapping) -> list[list[str]]:
                     _g(d["peak"], 1e-6), _g(d["fe_err"]), _g(d["effort"]), _g(d["saturation"] * 100
                                                                          if d["saturation"] == d["saturation"]
                                                                          else math.nan, 1.0, "{:.2f}"),
-                    f"{d['failed']}/{d['n']} [{d['failed_lo'] * 100:.0f}-{d['failed_hi'] * 100:.0f} %]"])
+                    f"{d['failed']}/{d['n']} [{d['failed_lo'] * 100:.0f}-{d['failed_hi'] * 100:.0f} %]"]
+                   + ([_g(d["world"], 1e-6)] if world else []))
     return out
 
 
@@ -331,7 +344,13 @@ def markdown(board: Mapping, data: str) -> str:
              "(the peak deviation of the contact force from the impedance's), effort (total "
              "variation of the joint torques over the run) and saturation (share of ticks at "
              "95 % of a torque limit) are medians over the runs that finished. Failure shares "
-             "carry 95 % Wilson intervals.")
+             "carry 95 % Wilson intervals. On the whole aircraft (the scenarios of engine uam: "
+             "the quadrotor, its flight controller and the wind) the error is still the arm's "
+             "own, in its frame B; the `world error` column adds the gripper's path in the world "
+             "against the world's plan (the mean of its x and z RMSE, um): the base's motion is "
+             "in it, which a body-frame reference leaves to the vehicle and a world-frame one "
+             "(`_world` scenarios: the plan mapped into B at each tick's odometry) asks the arm "
+             "to take out.")
     L.append("")
     L.append("## Top of each table")
     L.append("")
@@ -344,8 +363,9 @@ def markdown(board: Mapping, data: str) -> str:
     for t in board["tables"]:
         L.append(f"## {t['scenario']}, {t['case']}")
         L.append("")
-        L.append("| " + " | ".join(TABLE_HEAD) + " |")
-        L.append("|" + "---|" * len(TABLE_HEAD))
+        head = _table_head(t)
+        L.append("| " + " | ".join(head) + " |")
+        L.append("|" + "---|" * len(head))
         for row in _table_rows(t):
             L.append("| " + " | ".join(row) + " |")
         L.append("")
@@ -396,7 +416,7 @@ def csv_text(board: Mapping) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["scenario", "case", "rank", "controller", "error_m", "error_lo_m", "error_hi_m",
                 "settled", "peak_m", "fe_err_N", "effort_Nm", "saturation", "failed", "n",
-                "failed_lo", "failed_hi", "p50_us", "p99_us"])
+                "failed_lo", "failed_hi", "p50_us", "p99_us", "world_m"])
     for t in board["tables"]:
         for d in t["rows"]:
             k = board["cost"].get(d["controller"], {})
@@ -405,7 +425,8 @@ def csv_text(board: Mapping) -> str:
                        + [int(d["settled"])]
                        + [f"{d[x]:.6g}" for x in ("peak", "fe_err", "effort", "saturation")]
                        + [d["failed"], d["n"], f"{d['failed_lo']:.4f}", f"{d['failed_hi']:.4f}",
-                          f"{k.get('p50_us', math.nan):.2f}", f"{k.get('p99_us', math.nan):.2f}"])
+                          f"{k.get('p50_us', math.nan):.2f}", f"{k.get('p99_us', math.nan):.2f}",
+                          f"{d.get('world', math.nan):.6g}"])
     return buf.getvalue()
 
 
@@ -421,7 +442,7 @@ def html_text(board: Mapping, data: str) -> str:
              f"<p>{board['runs']} runs ({board['failed']} failed); kept data: {html.escape(data)}/</p>"]
     for t in board["tables"]:
         parts.append(f"<h2>{html.escape(t['scenario'])}, {html.escape(t['case'])}</h2><table><tr>"
-                     + "".join(f"<th>{html.escape(h)}</th>" for h in TABLE_HEAD) + "</tr>")
+                     + "".join(f"<th>{html.escape(h)}</th>" for h in _table_head(t)) + "</tr>")
         for row in _table_rows(t):
             parts.append("<tr>" + "".join(f"<td>{html.escape(x)}</td>" for x in row) + "</tr>")
         parts.append("</table>")

@@ -187,6 +187,9 @@ def plan_run(options: RunOptions) -> RunPlan:
     cfg = load_config(*options.params_files, profile=options.profile,
                       overrides={'case': options.case, 'controller.algorithm': options.controller})
     _check_plan(cfg, options.case)
+    if cfg.reference.frame == 'world' and options.engine != 'uam':
+        raise ConfigError(f"reference.frame = 'world' needs the vehicle's odometry: --engine uam, not "
+                          f"{options.engine!r} (on the hovering plant the base does not move)")
     duration = options.duration
     if duration is None:
         duration = cfg.case_params(options.case).duration
