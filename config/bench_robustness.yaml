@@ -6,9 +6,9 @@ name: robustness
 description: >
   Every controller on one protocol: nominal and realistic (both cases), each model parameter
   of the plant one at a time over +-25 % (21 values), sensing noise at 0.5-4x the realistic
-  level, command delay of 0-40 ticks, the disturbance level x band map (Case 2), and Case 2 on
-  the whole aircraft without wind and at two wind levels, the reference held in the arm's frame
-  or in the world.
+  level, command delay of 0-40 ticks, the disturbance level x band map (Case 2), and both cases
+  on the whole aircraft without wind and at two wind levels, the reference held in the arm's
+  frame or in the world.
 profile: tuned
 cases: [case1, case2]
 controllers: [fontsm_dob, fontsm, pd_leso, computed_torque, computed_torque_dob, super_twisting]
@@ -262,38 +262,38 @@ scenarios:
         0.2-1 Hz: {disturbance.frequency_min: 0.2, disturbance.frequency_max: 1.0}
         1-5 Hz: {disturbance.frequency_min: 1.0, disturbance.frequency_max: 5.0}
         5-20 Hz: {disturbance.frequency_min: 5.0, disturbance.frequency_max: 20.0}
-  # The coupled family: Case 2 on the whole aircraft (engine uam: the quadrotor, its PX4-style
+  # The coupled family: both cases on the whole aircraft (engine uam: the quadrotor, its PX4-style
   # flight controller, Dryden wind), without wind and in light (W_20 = 15 kt = 7.7 m/s, mean
   # 5 m/s along x) and moderate (30 kt = 15.4 m/s, mean 10 m/s) turbulence, the reference held
   # in the arm's frame B as in the paper, and (the _world scenarios) held in the world, mapped
   # into B at each tick from the odometry (reference.frame: world). Nominal sensing; the
-  # hovering plant's Case 2 is the nominal scenario above.
+  # hovering plant's cases are the nominal scenario above.
   - name: aircraft
     engine: uam
-    cases: [case2]
+    cases: [case1, case2]
     seeds: {first: 2000, count: 10}
   - name: aircraft_light_wind
     engine: uam
-    cases: [case2]
+    cases: [case1, case2]
     seeds: {first: 2000, count: 10}
     overrides: {wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
   - name: aircraft_moderate_wind
     engine: uam
-    cases: [case2]
+    cases: [case1, case2]
     seeds: {first: 2000, count: 10}
     overrides: {wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}
   - name: aircraft_world
     engine: uam
-    cases: [case2]
+    cases: [case1, case2]
     seeds: {first: 2000, count: 10}
     overrides: {reference.frame: world}
   - name: aircraft_light_wind_world
     engine: uam
-    cases: [case2]
+    cases: [case1, case2]
     seeds: {first: 2000, count: 10}
     overrides: {reference.frame: world, wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
   - name: aircraft_moderate_wind_world
     engine: uam
-    cases: [case2]
+    cases: [case1, case2]
     seeds: {first: 2000, count: 10}
     overrides: {reference.frame: world, wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}

@@ -43,6 +43,7 @@ KERNEL_SOURCES = (
     _HERE.parent / "uam_sim" / "simulate.py",    # the records closed_loop takes
     _HERE.parent / "uam_sim" / "world.py",
     _HERE.parent / "uam_sim" / "mujoco_callback.py",
+    _HERE.parent / "uam_sim" / "flight.py",      # the coupled engine's autopilot
 )
 _ROOT = str(_HERE.parent)
 

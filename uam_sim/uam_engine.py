@@ -89,6 +89,12 @@ class UamEngine:
         self._vt = np.array([jv(n) for n in TARGET_JOINTS])
         self._qxz = self._qt[[0, 2]]
         self._vxz = self._vt[[0, 2]]
+        # the state x's positions (q, theta, p_o) and velocities (qd, thetad, v_o) at once
+        xi = np.arange(16)
+        self._x_pos = np.concatenate([xi[SL_Q], xi[SL_TH], xi[SL_PO]])
+        self._x_vel = np.concatenate([xi[SL_QD], xi[SL_THD], xi[SL_VO]])
+        self._d_pos = np.concatenate([self._qj, self._qm, self._qxz])
+        self._d_vel = np.concatenate([self._vj, self._vm, self._vxz])
         self._qv, self._vv = jq(VEHICLE), jv(VEHICLE)
         if (self._qv, self._vv) != (0, 0):
             raise ValueError('the vehicle must be the first joint of the model')
@@ -119,7 +125,8 @@ class UamEngine:
         self._fill(d)
         self._put(world.x0, d)
         d.ctrl[:3] = world.hold
-        mujoco.mj_forward(m, d)
+        with _Forces(None):     # gravity only (a coupled engine's callback may be installed)
+            mujoco.mj_forward(m, d)
         M = np.zeros((m.nv, m.nv))
         mujoco.mj_fullM(m, d, M)
         self.fc_mass = float(M[0, 0])
@@ -154,21 +161,21 @@ class UamEngine:
             mujoco.mj_step(self.model, d)
         self._fill(self.data)
 
+    def _install(self) -> None:
+        """This engine's passive callback in place for its MuJoCo calls. It is left installed
+        afterwards (setting it costs about 2.5 us, a check 0.1 us; a tick makes two calls): it
+        ignores every data but a coupled engine's (their userdata and tag), and an engine that
+        needs another installs its own around its calls (:class:`uam_sim.mujoco_engine._Forces`)."""
+        if mujoco.get_mjcb_passive() is not self._cb:
+            mujoco.set_mjcb_passive(self._cb)
+
     def _put(self, x, d) -> None:
-        d.qpos[self._qj] = x[SL_Q]
-        d.qpos[self._qm] = x[SL_TH]
-        d.qpos[self._qxz] = x[SL_PO]
-        d.qvel[self._vj] = x[SL_QD]
-        d.qvel[self._vm] = x[SL_THD]
-        d.qvel[self._vxz] = x[SL_VO]
+        d.qpos[self._d_pos] = x[self._x_pos]
+        d.qvel[self._d_vel] = x[self._x_vel]
 
     def _get(self, d, x) -> None:
-        x[SL_Q] = d.qpos[self._qj]
-        x[SL_TH] = d.qpos[self._qm]
-        x[SL_PO] = d.qpos[self._qxz]
-        x[SL_QD] = d.qvel[self._vj]
-        x[SL_THD] = d.qvel[self._vm]
-        x[SL_VO] = d.qvel[self._vxz]
+        x[self._x_pos] = d.qpos[self._d_pos]
+        x[self._x_vel] = d.qvel[self._d_vel]
 
     # ------------------------------------------------------------------ the vehicle
     def vehicle_state(self):
@@ -215,6 +222,7 @@ class UamEngine:
     def reset(self) -> None:
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
+        self._badqacc = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
         self._fill(d)
         self._put(self.world.x0, d)
         d.act[self._act] = self.thrust0
@@ -232,8 +240,8 @@ class UamEngine:
         self._put(x, d)
         d.time = t
         d.ctrl[:3] = ua
-        with _Forces(self._cb):
-            mujoco.mj_forward(self.model, d)
+        self._install()
+        mujoco.mj_forward(self.model, d)
 
     def outputs(self, t, x, ua, dd, ms) -> None:
         self._forward(t, x, ua)
@@ -263,12 +271,12 @@ class UamEngine:
         d.time = t0
         d.ctrl[:3] = ua
         d.ctrl[3:7] = self._cmd
-        with _Forces(self._cb):
-            mujoco.mj_step(self.model, d, self.substeps)
+        self._install()
+        mujoco.mj_step(self.model, d, self.substeps)
         xn = np.empty_like(x)
         self._get(d, xn)
-        bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
-        if not finite(xn) or not finite(d.qpos[0:7]) or bad.number:
+        bad = self._badqacc
+        if bad.number or not finite(xn) or not finite(d.qpos[0:7]):
             bad.number = 0
             return False
         x[:] = xn
