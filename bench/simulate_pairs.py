@@ -2,6 +2,7 @@
 """simulate() of two codes in pairs, run next to each other in time (one run, one machine).
 
     .venv/bin/python bench/simulate_pairs.py [--baseline 955e79d] [--against REV] [--pairs 16] \
+        [--engine builtin|mujoco|uam] [--controllers A,B] [--cases case1,case2] \
         [--json docs/data/registry/6_simulate_pairs.json]
 
 Why pairs: on these machines a process runs its kernels at one of a few speeds (52 to 80 ms
@@ -53,16 +54,18 @@ WORKER = textwrap.dedent("""
         finally:
             spent.append(time.perf_counter() - t0)
     S.run_kernel = timed
-    for c in %r:
-        S.simulate(cfg, case="case2", controller=c, duration=0.01)
+    engine = sys.argv[2]
+    for c in sys.argv[3].split(","):
+        S.simulate(cfg, case="case2", controller=c, duration=0.01, engine=engine)
     print(json.dumps({"ready": S.__file__}), flush=True)
     for line in sys.stdin:
         case, c = line.split()
         spent.clear()
         t0 = time.perf_counter()
-        S.simulate(cfg, case=case, controller=c)
-        print(json.dumps([time.perf_counter() - t0, spent[0]]), flush=True)
-""" % (CONTROLLERS,))
+        r = S.simulate(cfg, case=case, controller=c, engine=engine)
+        # the closed loop: the compiled kernel's call, or (engine mujoco, uam) the tick loop's
+        print(json.dumps([time.perf_counter() - t0, spent[0] if spent else r.meta["wall_time"]]), flush=True)
+""")
 
 
 def _extract(rev: str, into: Path) -> Path:
@@ -74,8 +77,9 @@ def _extract(rev: str, into: Path) -> Path:
 
 
 class Side:
-    def __init__(self, tree: Path):
-        self.p = subprocess.Popen([sys.executable, "-c", WORKER, str(tree)], stdin=subprocess.PIPE,
+    def __init__(self, tree: Path, engine: str = "builtin", controllers=CONTROLLERS):
+        self.p = subprocess.Popen([sys.executable, "-c", WORKER, str(tree), engine, ",".join(controllers)],
+                                  stdin=subprocess.PIPE,
                                   stdout=subprocess.PIPE, text=True, cwd=tempfile.gettempdir())
         ready = json.loads(self.p.stdout.readline())
         if not str(ready["ready"]).startswith(str(tree)):
@@ -102,18 +106,23 @@ def main(argv=None) -> int:
     ap.add_argument("--against", default=None, help="a revision (default: the working tree)")
     ap.add_argument("--pairs", type=int, default=16)
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--engine", default="builtin", help="the plant: builtin (the compiled loop), mujoco or uam "
+                    "(the whole aircraft: simulate_ticks; 'closed loop' is then its tick loop)")
+    ap.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated")
+    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated")
     args = ap.parse_args(argv)
+    controllers, cases = args.controllers.split(","), args.cases.split(",")
     m = machine()
     m["git_commit"] = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
                                      capture_output=True, text=True).stdout.strip()
     with tempfile.TemporaryDirectory() as tmp:
         a_tree = _extract(args.baseline, Path(tmp) / "a")
         b_tree = _extract(args.against, Path(tmp) / "b") if args.against else ROOT
-        a, b = Side(a_tree), Side(b_tree)
+        a, b = Side(a_tree, args.engine, controllers), Side(b_tree, args.engine, controllers)
         rows = []
         try:
-            for case in CASES:
-                for c in CONTROLLERS:
+            for case in cases:
+                for c in controllers:
                     pairs = []
                     for i in range(args.pairs):
                         first, second = (a, b) if i % 2 == 0 else (b, a)
@@ -134,7 +143,7 @@ def main(argv=None) -> int:
             a.close()
             b.close()
     if args.json:
-        write_json(args.json, {"bench": "simulate_pairs", "machine": m, "baseline": args.baseline,
+        write_json(args.json, {"bench": "simulate_pairs", "machine": m, "engine": args.engine, "baseline": args.baseline,
                                "against": args.against or f"{m['git_commit']} (working tree)",
                                "pairs": args.pairs, "rows": rows})
     return 0

@@ -267,33 +267,34 @@ scenarios:
   # 5 m/s along x) and moderate (30 kt = 15.4 m/s, mean 10 m/s) turbulence, the reference held
   # in the arm's frame B as in the paper, and (the _world scenarios) held in the world, mapped
   # into B at each tick from the odometry (reference.frame: world). Nominal sensing; the
-  # hovering plant's cases are the nominal scenario above.
+  # hovering plant's cases are the nominal scenario above. Six seeds a cell: a coupled run is a
+  # Python loop around MuJoCo (about 4x real time), and the whole benchmark stays within 20 min.
   - name: aircraft
     engine: uam
     cases: [case1, case2]
-    seeds: {first: 2000, count: 10}
+    seeds: {first: 2000, count: 6}
   - name: aircraft_light_wind
     engine: uam
     cases: [case1, case2]
-    seeds: {first: 2000, count: 10}
+    seeds: {first: 2000, count: 6}
     overrides: {wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
   - name: aircraft_moderate_wind
     engine: uam
     cases: [case1, case2]
-    seeds: {first: 2000, count: 10}
+    seeds: {first: 2000, count: 6}
     overrides: {wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}
   - name: aircraft_world
     engine: uam
     cases: [case1, case2]
-    seeds: {first: 2000, count: 10}
+    seeds: {first: 2000, count: 6}
     overrides: {reference.frame: world}
   - name: aircraft_light_wind_world
     engine: uam
     cases: [case1, case2]
-    seeds: {first: 2000, count: 10}
+    seeds: {first: 2000, count: 6}
     overrides: {reference.frame: world, wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
   - name: aircraft_moderate_wind_world
     engine: uam
     cases: [case1, case2]
-    seeds: {first: 2000, count: 10}
+    seeds: {first: 2000, count: 6}
     overrides: {reference.frame: world, wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}
