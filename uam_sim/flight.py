@@ -21,7 +21,8 @@ Frames: world x forward, y right, z down (gravity +z); body FRD; the quaternion 
 world. m and I are the vehicle's with the arm at its start pose (the free joint's block of
 MuJoCo's mass matrix there: what a tuned autopilot with a converged hover-thrust estimate
 knows); gains are in acceleration units, so a vehicle 10^6 times heavier is flown the same way.
-The state is the true one (no estimator yet: odometry and its noise are a later step).
+The state is the true one (no estimator: the odometry's noise, ``sensing.odometry_*``, is
+what the arm's side sees, not what the autopilot flies on).
 
 Rotors (quad X, PX4's numbering): 1 front right, 2 rear left, 3 front left, 4 rear right, at
 (+-a, +-a) with a = arm_length / sqrt 2; 1 and 2 turn counter-clockwise seen from above
@@ -53,10 +54,6 @@ def allocation(cfg: Config) -> np.ndarray:
     xy, spin = rotor_layout(cfg)
     km = cfg.vehicle.moment_coefficient
     return np.array([np.ones(4), -xy[:, 1], xy[:, 0], spin * km])
-
-
-def _clamp(x, lo, hi):
-    return lo if x < lo else hi if x > hi else x
 
 
 # The cascade's parameters (one float vector) and state (another), for the compiled step.
@@ -279,26 +276,8 @@ def flight_step(P, S, k, p, quat, v, w, out):
 
 @njit(cache=True, error_model='numpy', nogil=True)
 def _quat_of_f(r11, r21, r31, r12, r22, r32, r13, r23, r33):
-    """:func:`_quat_of` of the columns b1 = (r11, r21, r31), b2, b3 (compiled)."""
-    tr = r11 + r22 + r33
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        return 0.25 * s, (r32 - r23) / s, (r13 - r31) / s, (r21 - r12) / s
-    if r11 > r22 and r11 > r33:
-        s = 2.0 * math.sqrt(1.0 + r11 - r22 - r33)
-        return (r32 - r23) / s, 0.25 * s, (r12 + r21) / s, (r13 + r31) / s
-    if r22 > r33:
-        s = 2.0 * math.sqrt(1.0 + r22 - r11 - r33)
-        return (r13 - r31) / s, (r12 + r21) / s, 0.25 * s, (r23 + r32) / s
-    s = 2.0 * math.sqrt(1.0 + r33 - r11 - r22)
-    return (r21 - r12) / s, (r13 + r31) / s, (r23 + r32) / s, 0.25 * s
-
-
-def _quat_of(b1, b2, b3):
-    """The unit quaternion (w, x, y, z) of the rotation matrix with columns b1, b2, b3."""
-    r11, r21, r31 = b1
-    r12, r22, r32 = b2
-    r13, r23, r33 = b3
+    """The unit quaternion (w, x, y, z) of the rotation matrix with columns b1 = (r11, r21, r31),
+    b2 = (r12, r22, r32), b3 = (r13, r23, r33)."""
     tr = r11 + r22 + r33
     if tr > 0.0:
         s = 2.0 * math.sqrt(tr + 1.0)

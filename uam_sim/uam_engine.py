@@ -31,8 +31,9 @@ that trim) or ``start='level'`` (equal thrusts, total = weight, integrators empt
 :meth:`vehicle_record` gives the vehicle's state at every tick.
 
 Reference frame of the arm's controllers: the body frame B, as in the paper (they see only
-q, theta, F_e). The hook for a world-frame reference with odometry compensation is
-:meth:`body_pose` (B's origin and orientation in W at the current state).
+q, theta, F_e), or (``reference.frame: world``) the world's plan mapped into B at each tick
+from the vehicle's odometry (:mod:`uam_control.base_motion`; the plant's
+:meth:`uam_sim.plant.Plant.vehicle_measure`).
 """
 from __future__ import annotations
 
@@ -183,13 +184,6 @@ class UamEngine:
         velocity (3,) in W, body rate (3,) in the body frame) at the current state."""
         d = self.data
         return d.qpos[0:3].copy(), d.qpos[3:7].copy(), d.qvel[0:3].copy(), d.qvel[3:6].copy()
-
-    def body_pose(self):
-        """(origin (3,), rotation (3, 3)) of the arm's frame B in W: where a world-frame
-        reference would be mapped into B (odometry compensation, a later step)."""
-        d = self.data
-        R = d.xmat[self._body].reshape(3, 3)
-        return d.qpos[0:3] + R @ self.mount, R.copy()
 
     def imu(self):
         """(body rate (3,), specific force (3,)) in the body frame at the state of the last
