@@ -44,6 +44,17 @@ class Odometry(NamedTuple):
     rate: np.ndarray
 
 
+def check_frame(cfg, engine: str) -> None:
+    """ConfigError if the run's reference frame needs what its plant does not have: a
+    world-frame reference (``reference.frame: world``) is mapped into the arm's frame from the
+    vehicle's odometry, which only the coupled engine has (simulate, the batch runner and
+    uam-case call this before they start anything)."""
+    if cfg.reference.frame == 'world' and engine != 'uam':
+        from uam_control.config import ConfigError
+        raise ConfigError(f"reference.frame = 'world' needs the vehicle's odometry: engine 'uam' "
+                          f"(uam-case --engine uam), not {engine!r} (on the hovering plant the base does not move)")
+
+
 def rotation(q) -> np.ndarray:
     """R (3, 3), body -> W, of the unit quaternion ``q`` = (w, x, y, z)."""
     qw, qx, qy, qz = (float(v) for v in q)

@@ -23,7 +23,7 @@ from uam_control import base_motion, metrics
 from uam_control.config import ConfigError, load_config
 from uam_sim import kernels as kn
 from uam_sim.plant import Plant
-from uam_sim.simulate import FAILURES, check_reference_frame, result_from_record, run_kernel, setup_run
+from uam_sim.simulate import FAILURES, result_from_record, run_kernel, setup_run
 
 STATUS_OK = "ok"
 STATUS_FAILED = "failed"
@@ -157,7 +157,7 @@ class _Template:
 
     def __init__(self, spec: RunSpec):
         cfg = spec.config()
-        check_reference_frame(cfg, spec.engine)
+        base_motion.check_frame(cfg, spec.engine)
         self.run_setup = setup_run(cfg, spec.case, spec.controller, spec.duration)
         self.rec = None
 

@@ -211,7 +211,6 @@ class Plant:
         self.sensors.read(self.k, xa, ms, self.dt, mv)
         return measurement(self.t, self.k, mv, xa, ms, d)
 
-
     def vehicle_measure(self):
         """What the vehicle's sensors report at the current tick (engine uam; call after
         :meth:`measure`, whose state it reads): (odometry, (gyro (3,), specific force (3,))),

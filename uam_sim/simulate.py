@@ -32,7 +32,7 @@ import numpy as np
 from numba import types
 
 from uam_control import base_motion, registry
-from uam_control.config import Config, ConfigError, load_config
+from uam_control.config import Config, load_config
 from uam_control.controllers import ImpedanceController, Inputs, make_controller
 from uam_control.controllers.base import cached_typeof, new_outputs
 from uam_control.observer import DisturbanceObserver, make_observer
@@ -105,15 +105,6 @@ def setup_run(cfg: Config, case: str | None = None, controller: str | None = Non
     return RunSetup(cfg, case, algorithm, N, plan, grid, ctrl, obs)
 
 
-def check_reference_frame(cfg: Config, engine: str) -> None:
-    """ConfigError if the run's reference frame needs what its plant does not have: a
-    world-frame reference (``reference.frame: world``) is mapped into the arm's frame from
-    the vehicle's odometry, which only the coupled engine has."""
-    if cfg.reference.frame == 'world' and engine != 'uam':
-        raise ConfigError(f"reference.frame = 'world' needs the vehicle's odometry: engine 'uam', not {engine!r} "
-                          "(on the hovering plant the base does not move; the reference is the body frame's)")
-
-
 def simulate(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
              duration: float | None = None,
              progress: Callable[[int, int], None] | None = None, engine: str = 'builtin') -> SimResult:
@@ -150,7 +141,7 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
         The run stopped early; its ``result`` holds the ticks before the failure.
     """
     cfg = cfg or load_config()
-    check_reference_frame(cfg, engine)
+    base_motion.check_frame(cfg, engine)
     if engine != 'builtin':
         return simulate_ticks(cfg, case=case, controller=controller, duration=duration, engine=engine)
     run = setup_run(cfg, case, controller, duration)
@@ -186,7 +177,7 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
         As :func:`simulate` (a singular pose or a non-finite value).
     """
     cfg = cfg or load_config()
-    check_reference_frame(cfg, engine)
+    base_motion.check_frame(cfg, engine)
     run = setup_run(cfg, case, controller, duration)
     N, grid, ctrl, obs = run.N, run.grid, run.ctrl, run.obs
     plant = make_plant(cfg, run.plan.q_start, engine)

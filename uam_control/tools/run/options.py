@@ -15,7 +15,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping, Sequence
 
-from uam_control import realtime, registry
+from uam_control import base_motion, realtime, registry
 from uam_control.config import (CASES, CONTROLLERS, PROFILES, ConfigError, config_dir,
                                 load_config, profile_path)
 from uam_control.ros.interface import INTERFACES, MODES
@@ -187,9 +187,7 @@ def plan_run(options: RunOptions) -> RunPlan:
     cfg = load_config(*options.params_files, profile=options.profile,
                       overrides={'case': options.case, 'controller.algorithm': options.controller})
     _check_plan(cfg, options.case)
-    if cfg.reference.frame == 'world' and options.engine != 'uam':
-        raise ConfigError(f"reference.frame = 'world' needs the vehicle's odometry: --engine uam, not "
-                          f"{options.engine!r} (on the hovering plant the base does not move)")
+    base_motion.check_frame(cfg, options.engine)
     duration = options.duration
     if duration is None:
         duration = cfg.case_params(options.case).duration
