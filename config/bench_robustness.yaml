@@ -268,7 +268,7 @@ scenarios:
   # in the arm's frame B as in the paper, and (the _world scenarios) held in the world, mapped
   # into B at each tick from the odometry (reference.frame: world). Nominal sensing; the
   # hovering plant's cases are the nominal scenario above. Six seeds a cell: a coupled run is a
-  # Python loop around MuJoCo (about 4x real time), and the whole benchmark stays within 20 min.
+  # Python loop around MuJoCo (a few times real time), and the whole benchmark stays within 20 min.
   - name: aircraft
     engine: uam
     cases: [case1, case2]
