@@ -5,7 +5,7 @@
 
 Reads what the bench scripts wrote into that folder, run against the code before the change
 (``bench_simulate.py --baseline``, ``simulate_pairs.py``, ``bench_core_stack.py --baseline``,
-``bench_stack.py --only targets --against``; ``plugin_cost.py``; any number of files of each,
+``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; any number of files of each,
 in name order) and writes one
 markdown page: per file the machine, commit, load and date it was measured at, and the
 figures of both codes side by side. Nothing is typed in by hand; ``--check`` exits 1 when
@@ -201,6 +201,23 @@ def plugin_cost_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def startup_section(name: str, d: dict) -> list[str]:
+    trees = list(d['trees'])
+    out = _opening(f'`{name}`: bench_startup.py, {d["repeats"]} runs per tree and way', d,
+                   '`uam-case --case case2 --controller fontsm_dob --duration 0.5` (lockstep, '
+                   'recorded), the trees in turn. Per node: seconds from the start of its process '
+                   'to its `ready` (it may take tick 0); and from `uam-case`\'s start to the '
+                   'plant\'s tick 0. Median [min, max] over the runs.',
+                   ['processes', 'node'] + trees)
+    for kind, rows in d['table'].items():
+        for node, cells in rows.items():
+            label = 'uam-case -> tick 0' if node == 'tick 0' else node
+            out.append(f'| {kind} | {label} | ' + ' | '.join(
+                '-' if cells.get(t) is None else f'{cells[t][0]:.2f} [{cells[t][1]:.2f}, {cells[t][2]:.2f}]'
+                for t in trees) + ' |')
+    return out + ['']
+
+
 def render(folder: Path) -> str:
     title = folder.name
     lines = [f'# Side by side: {title}', '',
@@ -222,6 +239,8 @@ def render(folder: Path) -> str:
             lines += pairs_section(path.name, d)
         elif bench == 'plugin_cost':
             lines += plugin_cost_section(path.name, d)
+        elif bench == 'startup':
+            lines += startup_section(path.name, d)
         elif 'side_by_side' in d:
             lines += stack_section(path.name, d)
         elif 'results' in d and 'baseline' in d:

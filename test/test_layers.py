@@ -1,7 +1,9 @@
 """The package's layers, as import-linter contracts (.importlinter): the core imports no ROS,
 uam_control never imports uam_sim, only the ros packages import rclpy, no import cycles between
-the modules of a package, the study package imports one way. Checked on the installed copy
-(the one the suite tests), by the real ``lint-imports``."""
+the modules of a package, the study package imports one way, the configuration and the
+registry load no kernel. Checked on the installed copy (the one the suite tests), by the real
+``lint-imports``; and that a node's module imports neither numba nor scipy (its kernels load
+beside discovery, uam_control.ros.node.CoreBuilder)."""
 import shutil
 import subprocess
 import sys
@@ -23,7 +25,7 @@ def test_every_layer_contract_is_kept():
     out = _lint(REPO / '.importlinter', REPO.parent)
     text = out.stdout + out.stderr
     assert out.returncode == 0, text[-4000:]
-    assert 'Contracts: 5 kept, 0 broken.' in text, text[-4000:]
+    assert 'Contracts: 6 kept, 0 broken.' in text, text[-4000:]
 
 
 def test_a_broken_layer_is_caught(tmp_path):
@@ -46,3 +48,19 @@ def test_a_broken_layer_is_caught(tmp_path):
     assert out.returncode != 0, text[-3000:]
     assert 'uam_control does not import uam_sim BROKEN' in text, text[-3000:]
     assert 'uam_control.metrics -> uam_sim.plant' in text, text[-3000:]
+
+
+@pytest.mark.parametrize('module', ['uam_control.ros.planner_node', 'uam_control.ros.controller_node',
+                                    'uam_control.ros.observer_node', 'uam_sim.ros.plant_node',
+                                    'uam_sim.ros.composed'])
+def test_a_node_module_loads_no_kernel(module):
+    # what a node process imports before rclpy.init and its topics: no numba, no scipy (0.4-0.6 s
+    # of a node's start on this machine), and the registry read without them
+    code = (f'import sys, {module}\n'
+            'from uam_control import registry\n'
+            'assert len(registry.names()) >= 6, registry.names()\n'
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numba', 'scipy', 'llvmlite')"
+            " or m in ('uam_control.kernels', 'uam_control.jit', 'uam_sim.kernels')))\n")
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == '[]', out.stdout[:2000]

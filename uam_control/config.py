@@ -224,6 +224,15 @@ class SensingParams:
     imu_gyro_noise: float = _f("rad/s", "RMS noise on each axis of the IMU's angular velocity", check="nonneg")
     imu_accel_noise: float = _f("m/s^2", "RMS noise on each axis of the IMU's specific force", check="nonneg")
 
+    @property
+    def exact(self) -> bool:
+        """Whether the arm's sensors report the truth: no noise, bias, quantisation or velocity
+        filter (the vehicle's own sensors apart). Then the plant publishes no separate truth."""
+        noisy = any(v > 0 for v in (self.joint_encoder_noise, self.motor_encoder_noise, *self.force_noise,
+                                    *self.accel_noise, *self.force_bias))
+        return not noisy and not self.joint_encoder_bits and not self.motor_encoder_bits \
+            and not self.velocity_cutoff > 0
+
 
 @dataclass(frozen=True)
 class ReferenceParams:
@@ -656,3 +665,10 @@ if __name__ == "__main__":  # pragma: no cover - validation helper
         print(f"config: {exc}", file=sys.stderr)
         raise SystemExit(2)
     print("configuration OK")
+
+
+def n_ticks(cfg: "Config", case: str, duration: float | None = None) -> int:
+    """Number of samples of a run of ``case``: ticks 0..round(duration/dt), inclusive
+    (``duration`` defaults to the case's)."""
+    T = cfg.case_params(case).duration if duration is None else duration
+    return int(round(T / cfg.simulation.dt)) + 1

@@ -4,8 +4,10 @@ A controller is one module that declares a :class:`ControllerSpec`: its name and
 parameters (a frozen dataclass of :func:`uam_control.params.param` fields, each with unit and
 range), whether it needs the disturbance observer, its tuning space and its factory (a
 :class:`uam_control.controllers.ImpedanceController` subclass whose per-tick step is a compiled
-kernel). The built-ins are listed in :data:`BUILTINS`; anything else enters through the
-entry-point group ``uam_impedance.controllers`` of an installed distribution::
+kernel, or its ``"module:attr"`` name, imported when the first controller is built). The
+built-ins are declared in :data:`BUILTINS` (:mod:`uam_control.builtin_controllers`, which
+imports none of their kernels); anything else enters through the entry-point group
+``uam_impedance.controllers`` of an installed distribution::
 
     [project.entry-points."uam_impedance.controllers"]
     admittance = "uam_admittance:CONTROLLER"
@@ -31,10 +33,9 @@ from uam_control.params import Range, resolve_check
 
 #: The entry-point group a plugin registers its ControllerSpec under.
 ENTRY_POINT_GROUP = "uam_impedance.controllers"
-#: The built-in controllers' modules, in the order of every table and legend.
-BUILTINS = ("uam_control.controllers.fontsm_dob", "uam_control.controllers.fontsm",
-            "uam_control.controllers.pd_leso", "uam_control.controllers.computed_torque",
-            "uam_control.controllers.super_twisting")
+#: The modules declaring the built-in controllers (their CONTROLLERS, in the order of every
+#: table and legend). Reading them imports no kernel: their factories are named, not imported.
+BUILTINS = ("uam_control.builtin_controllers",)
 #: Config sections that are not a controller's own (a plugin may not take these names).
 RESERVED = ("algorithm", "dob", "nullspace")
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
@@ -60,8 +61,10 @@ class ControllerSpec:
     params : type
         A frozen dataclass whose fields are made with :func:`uam_control.params.param`, each
         with a range (``check``) or ``choices``; a plugin's fields carry their defaults too.
-    factory : callable(Config) -> ImpedanceController
-        Builds the controller for one run.
+    factory : callable(Config) -> ImpedanceController, or str
+        Builds the controller for one run. A ``"module:attr"`` string names it instead; it is
+        imported at the first call (a :class:`NamedFactory`), so that reading the registry
+        does not load the controller's kernels.
     uses_observer : bool
         Needs the disturbance observer's estimate (``controller.dob``) each tick.
     tuning : mapping
@@ -87,6 +90,10 @@ class ControllerSpec:
     section: str = ""
     summary: str = ""
 
+    def __post_init__(self):
+        if isinstance(self.factory, str):
+            object.__setattr__(self, "factory", NamedFactory(self.factory))
+
     @property
     def config_section(self) -> str:
         return self.section or self.name
@@ -98,6 +105,34 @@ class ControllerSpec:
             if f.default is not MISSING:
                 out[f.name] = list(f.default) if isinstance(f.default, tuple) else f.default
         return out
+
+
+_TARGET = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$")
+
+
+class NamedFactory:
+    """A factory given as ``"module:attr"``: imported at its first call, then called."""
+
+    __slots__ = ("target", "_resolved")
+
+    def __init__(self, target: str):
+        self.target = target
+        self._resolved = None
+
+    def resolve(self) -> Callable[..., Any]:
+        if self._resolved is None:
+            mod, _, attr = self.target.partition(":")
+            obj = getattr(importlib.import_module(mod), attr)
+            if not callable(obj):
+                raise PluginError(f"factory {self.target!r} is a {type(obj).__name__}, not callable")
+            self._resolved = obj
+        return self._resolved
+
+    def __call__(self, *args, **kwargs):
+        return self.resolve()(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"NamedFactory({self.target!r})"
 
 
 def _check_spec(spec: Any, where: str, builtin: bool, taken: Mapping[str, str]) -> ControllerSpec:
@@ -113,7 +148,11 @@ def _check_spec(spec: Any, where: str, builtin: bool, taken: Mapping[str, str]) 
             raise PluginError(f"name {n!r} clashes with {taken[n]}")
     if not isinstance(spec.label, str) or not spec.label.strip():
         raise PluginError("label must be a non-empty string")
-    if not callable(spec.factory):
+    if isinstance(spec.factory, NamedFactory):
+        if not _TARGET.match(spec.factory.target):
+            raise PluginError(f"factory {spec.factory.target!r} must be 'module:attr' (a dotted module, "
+                              "a name in it)")
+    elif not callable(spec.factory):
         raise PluginError(f"factory {spec.factory!r} is not callable")
     if not (isinstance(spec.params, type) and is_dataclass(spec.params)
             and getattr(spec.params, "__dataclass_params__").frozen):

@@ -17,6 +17,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from uam_control.arm import ArmModel, FastArm
+from uam_control.config import n_ticks  # noqa: F401 - re-exported (it needs no kernel)
 
 from uam_control.kernels import task_motion
 from uam_control.kinematics import UnreachableTargetError, solve_ik
@@ -297,13 +298,6 @@ def plan_case(model, case_params, name: str | None = None) -> CartesianPlan:
     goal = None if case_params.kind == "quintic" else case_params.goal
     return CartesianPlan(model, case_params.kind, q_start, q_goal, case_params.duration,
                          move_time=case_params.move_time, goal=goal)
-
-
-def n_ticks(cfg, case: str, duration: float | None = None) -> int:
-    """Number of samples of a run of ``case``: ticks 0..round(duration/dt), inclusive
-    (``duration`` defaults to the case's)."""
-    T = cfg.case_params(case).duration if duration is None else duration
-    return int(round(T / cfg.simulation.dt)) + 1
 
 
 @functools.lru_cache(maxsize=16)

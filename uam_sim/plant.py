@@ -33,6 +33,7 @@ import numpy as np
 
 from uam_control.config import Config
 from uam_control.kernels import saturate_array as saturate  # noqa: F401 - the plant's eq. (15)
+from uam_sim import ENGINES  # noqa: F401 - re-exported (declared where no kernel is imported)
 from uam_sim import kernels as kn
 from uam_sim.engine import (SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, STATE_SIZE,  # noqa: F401 - re-exported
                             BuiltinEngine, Engine, World)
@@ -54,13 +55,6 @@ def measurement(t: float, k: int, mv, xa, ms, disturbance) -> dict:
         "X": ms[kn.MS_X:kn.MS_X + 2].copy(), "Xd": ms[kn.MS_XD:kn.MS_XD + 2].copy(),
         "disturbance": disturbance,
     }
-
-
-#: The plant's engines: the built-in equations (:class:`uam_sim.engine.BuiltinEngine`),
-#: MuJoCo's dynamics (:class:`uam_sim.mujoco_engine.MujocoEngine`, docs/decisions.md §25), both
-#: with the base hovering, or the whole aircraft in MuJoCo: the arm under a quadrotor flown
-#: by its flight controller, in the wind (:class:`uam_sim.uam_engine.UamEngine`, §30).
-ENGINES = ('builtin', 'mujoco', 'uam')
 
 
 def make_engine(name: str, world: World, **options) -> Engine:

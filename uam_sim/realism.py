@@ -112,7 +112,7 @@ class Sensors:
         self._cfg = cfg
         self.sp = sp
         self.ss = np.zeros(kn.SS_SIZE)
-        self.exact = not self.noisy and sp[kn.SP_QLSB] == 0 and sp[kn.SP_TLSB] == 0 and sp[kn.SP_ALPHA] < 0
+        self.exact = s.exact
         self.reset()
 
     def _generator(self):

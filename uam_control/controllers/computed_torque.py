@@ -15,23 +15,13 @@ cables, the contact, the base's motion, the external disturbance), so the two ar
 from __future__ import annotations
 
 from collections import namedtuple
-from dataclasses import dataclass
 
 import numpy as np
 
 from uam_control import kernels as kn
+from uam_control.builtin_controllers import ComputedTorqueParams  # noqa: F401 (its parameters)
 from uam_control.controllers.base import ImpedanceController
 from uam_control.jit import kernel
-from uam_control.params import param
-from uam_control.registry import ControllerSpec
-
-
-@dataclass(frozen=True)
-class ComputedTorqueParams:
-    """The PD of the inner loop as a second-order error dynamics per axis."""
-
-    omega: tuple = param("rad/s", "omega, natural frequency of the error dynamics [x, z]", check="pos", length=2)
-    zeta: tuple = param("1", "zeta, damping ratio of the error dynamics [x, z]", check="pos", length=2)
 
 
 #: Parameters: the frame, whether the observer's estimate enters (dob), K_p, K_d (2,) and the
@@ -92,24 +82,3 @@ class ComputedTorqueDOB(ComputedTorque):
 
     name = "computed_torque_dob"
     uses_observer = True
-
-
-#: The search space of the fair tuning (log-uniform; x and z equal): the bandwidth only, with
-#: zeta at 1 (critical damping), the parametrisation of PD-LESO's controller (K_p = w_c^2,
-#: K_d = 2 w_c). With zeta free, a tracking-error objective drives it to the edge of any range
-#: (0.33 of [0.3, 3], 0.12 of [0.1, 3]): a lightly damped loop, which the benchmark should not
-#: call the baseline.
-TUNING = {"omega": (5.0, 1000.0)}
-
-CONTROLLERS = (
-    ControllerSpec(
-        name="computed_torque", label="CT", params=ComputedTorqueParams, factory=ComputedTorque,
-        color="#ff7f0e", tuning={f"controller.computed_torque.{k}": v for k, v in TUNING.items()},
-        summary="computed-torque impedance: inverse dynamics on the nominal model and a PD (a benchmark baseline)"),
-    ControllerSpec(
-        name="computed_torque_dob", label="CT-DOB", params=ComputedTorqueParams, factory=ComputedTorqueDOB,
-        uses_observer=True, color="#ad494a",
-        tuning={**{f"controller.computed_torque_dob.{k}": v for k, v in TUNING.items()},
-                "controller.dob.gain": (20.0, 600.0)},
-        summary="computed-torque impedance with the disturbance observer's estimate (a benchmark baseline)"),
-)

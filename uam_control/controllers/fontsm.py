@@ -14,32 +14,14 @@ observer's estimate, w_hat = M_x^-1 Phi_hat.
 from __future__ import annotations
 
 from collections import namedtuple
-from dataclasses import dataclass
 
 import numpy as np
 
 from uam_control import kernels as kn
+from uam_control.builtin_controllers import FontsmParams  # noqa: F401 (its parameters)
 from uam_control.controllers.base import FrameState, ImpedanceController
 from uam_control.fractional import FractionalIntegral
 from uam_control.jit import kernel
-from uam_control.params import param
-from uam_control.registry import ControllerSpec
-
-
-@dataclass(frozen=True)
-class FontsmParams:
-    """Surface eq. (24) s = e' + k D^(r-1) sig(e)^beta, reaching law eq. (27)."""
-
-    k: tuple = param("1/s^(1+r) m^(1-beta)", "k, fractional term gain [x, z]", check="pos", length=2)
-    r: tuple = param("1", "r (gamma in Table 2), fractional order, 0 < r < 1", check="unit_open", length=2)
-    beta: tuple = param("1", "beta, sig exponent, 0 < beta < 1", check="unit_open", length=2)
-    eta: tuple = param("m/s^2", "eta, switching gain of the reaching law", check="nonneg", length=2)
-    h: tuple = param("1/s", "h, proportional gain of the reaching law", check="nonneg", length=2)
-    boundary_layer: tuple = param("m/s", "phi: sign(s) is replaced by sat(s/phi); 0 = pure sign",
-                                  check="nonneg", length=2)
-    fractional_derivative: str = param("", "D^r in u_eq", choices=("caputo", "riemann_liouville"))
-    fractional_difference: str = param("", "D^r at t_k from the integral: bdf2 (second order at t_k) or "
-                                       "backward (first order; exact at t_k - dt/2)", choices=("bdf2", "backward"))
 
 
 #: Parameters of the compiled step: the frame, whether the observer's estimate enters (dob),
@@ -124,12 +106,3 @@ class FONTSM(ImpedanceController):
     def reset_state(self) -> None:
         self.S.X[:] = 0.0
         self.S.hist[:] = 0.0
-
-
-#: The search space of the fair tuning (log-uniform; x and z equal).
-TUNING = {"k": (3.0, 300.0), "eta": (0.3, 30.0), "h": (10.0, 1000.0)}
-
-CONTROLLERS = (ControllerSpec(
-    name="fontsm", label="FONTSM", params=FontsmParams, factory=FONTSM, color="#2ca02c",
-    tuning={f"controller.fontsm.{k}": v for k, v in TUNING.items()},
-    summary="fractional-order nonsingular terminal sliding mode, no observer (the paper's baseline)"),)

@@ -11,24 +11,14 @@ w_c = 800 is the reverse of the usual rule of thumb; it is reproduced as given.
 from __future__ import annotations
 
 from collections import namedtuple
-from dataclasses import dataclass
 
 import numpy as np
 
 from uam_control import kernels as kn
+from uam_control.builtin_controllers import LesoParams  # noqa: F401 (its parameters)
 from uam_control.controllers.base import ImpedanceController
 from uam_control.jit import kernel
 from uam_control.observer import LinearESO
-from uam_control.params import param
-from uam_control.registry import ControllerSpec
-
-
-@dataclass(frozen=True)
-class LesoParams:
-    """PD-LESO in the bandwidth form (Gao): observer omega_o, controller omega_c."""
-
-    omega_o: tuple = param("rad/s", "observer bandwidth [x, z]", check="pos", length=2)
-    omega_c: tuple = param("rad/s", "controller bandwidth [x, z]", check="pos", length=2)
 
 
 #: Parameters: the frame, w_c (2,), the LESO's exact discretisation (Phi (2, 3, 3), G_a, G_y0,
@@ -99,9 +89,3 @@ class PDLESO(ImpedanceController):
     def reset_state(self) -> None:
         for a in (self.S.z, self.S.y_prev, self.S.a_prev, self.S.started):
             a[:] = 0.0
-
-
-CONTROLLERS = (ControllerSpec(
-    name="pd_leso", label="PD-LESO", params=LesoParams, factory=PDLESO, color="#1f77b4",
-    tuning={"controller.pd_leso.omega_c": (10.0, 800.0), "controller.pd_leso.omega_o": (30.0, 3000.0)},
-    summary="PD on a linear extended state observer with disturbance cancellation (the paper's baseline)"),)

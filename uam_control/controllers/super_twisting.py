@@ -15,24 +15,13 @@ from __future__ import annotations
 
 import math
 from collections import namedtuple
-from dataclasses import dataclass
 
 import numpy as np
 
 from uam_control import kernels as kn
+from uam_control.builtin_controllers import SuperTwistingParams  # noqa: F401 (its parameters)
 from uam_control.controllers.base import ImpedanceController
 from uam_control.jit import kernel
-from uam_control.params import param
-from uam_control.registry import ControllerSpec
-
-
-@dataclass(frozen=True)
-class SuperTwistingParams:
-    """Surface s = e' + lambda e; the super-twisting gains."""
-
-    lam: tuple = param("1/s", "lambda, slope of the sliding surface [x, z]", check="pos", length=2)
-    k1: tuple = param("m^(1/2)/s^(3/2)", "k_1, gain of |s|^(1/2) sign(s)", check="pos", length=2)
-    k2: tuple = param("m/s^3", "k_2, gain of the integrated sign(s)", check="pos", length=2)
 
 
 #: Parameters: the frame, lambda, k_1, k_2 (2,).
@@ -82,13 +71,3 @@ class SuperTwisting(ImpedanceController):
 
     def reset_state(self) -> None:
         self.S.v[:] = 0.0
-
-
-#: The search space of the fair tuning (log-uniform; x and z equal). lambda reaches 3000 1/s:
-#: with [3, 300] the optimum sat at the edge (239).
-TUNING = {"lam": (3.0, 3000.0), "k1": (1.0, 300.0), "k2": (10.0, 30000.0)}
-
-CONTROLLERS = (ControllerSpec(
-    name="super_twisting", label="STA", params=SuperTwistingParams, factory=SuperTwisting, color="#7b4173",
-    tuning={f"controller.super_twisting.{k}": v for k, v in TUNING.items()},
-    summary="super-twisting (second-order) sliding mode, no observer (a benchmark baseline)"),)

@@ -81,8 +81,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from uam_control import base_motion
-from uam_control.controllers import Reference, make_controller
+from uam_control import base_motion, registry
 from uam_control.config import ConfigError
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_SECTIONS,
                                     QOS_LATCHED, QOS_STREAM, TOPICS, MessageError, RunNode,
@@ -104,9 +103,9 @@ class ControllerNode(RunNode):
         self.dt = cfg.simulation.dt
         self.dt_ns = dt_nanoseconds(self.dt)
         self.algorithm = cfg.controller.algorithm
-        self.ctrl = make_controller(cfg, self.algorithm)
-        self.ctrl.reset()
-        self.uses_observer = self.ctrl.uses_observer
+        #: the controller (its kernels), built beside discovery (:meth:`build_core`, below)
+        self.ctrl = None
+        self.uses_observer = registry.uses_observer(self.algorithm)
         #: reference.frame world: the plan is the world's, mapped into the arm's frame at each
         #: tick's /odometry (uam_control.base_motion, as simulate_ticks does)
         self.world = cfg.reference.frame == 'world'
@@ -150,6 +149,14 @@ class ControllerNode(RunNode):
         self.get_logger().info(f'{self.algorithm}'
                                + (' (with /disturbance_estimate)' if self.uses_observer else '')
                                + (', reference in the world frame (from /odometry)' if self.world else ''))
+
+        def build():
+            from uam_control.controllers import Reference, make_controller
+            ctrl = make_controller(cfg, self.algorithm)
+            ctrl.reset()
+            self.Reference, self.ctrl = Reference, ctrl
+        # (done: any tick already in, a node that joined a running run)
+        self.build_core(build, self._process)
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
@@ -243,7 +250,7 @@ class ControllerNode(RunNode):
         """Compute what the tick synchronisation says is next (lockstep: every tick in order
         once all its inputs are in; real time: the newest tick whose measurements are in,
         with the newest estimate held: a late observer delays nothing)."""
-        if self.exit_code is not None or self.plan is None:
+        if self.exit_code is not None or self.plan is None or not self.core_ready:
             return
         while True:
             nxt = self.sync.next(self.buf, self.last_k, held=self.held_inputs)
@@ -259,9 +266,9 @@ class ControllerNode(RunNode):
         r = self.plan.row(k)
         if self.world:
             X, Xd, Xdd = base_motion.to_body(r['X_d'], r['Xd_d'], r['Xdd_d'], inp['odom'], self.mount3)
-            ref = Reference(X, Xd, Xdd, r['q_d'])
+            ref = self.Reference(X, Xd, Xdd, r['q_d'])
         else:
-            ref = Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
+            ref = self.Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])
         phi_in = inp.get('phi_hat')
         tau = self.ctrl.step(q, qd, inp['F_e'], ref, phi_hat=phi_in)
         if not np.all(np.isfinite(tau)):

@@ -65,6 +65,43 @@ UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
 NAME_WAIT_SCANS = 3
 
 
+def process_age() -> float | None:
+    """Seconds since this process started (Linux: its start time in /proc against the boot
+    clock, 10 ms resolution), or None where that cannot be read."""
+    import os
+    try:
+        with open('/proc/self/stat') as f:
+            start_ticks = int(f.read().rsplit(')', 1)[1].split()[19])
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - start_ticks / os.sysconf('SC_CLK_TCK')
+    except (OSError, ValueError, IndexError, AttributeError):
+        return None
+
+
+class CoreBuilder:
+    """Where a node builds its core (:meth:`RunNode.build_core`): the controller, observer,
+    plant or plan, whose construction imports numba and loads (or compiles) the kernels.
+
+    In line by default (a node made by a program or a test has its core when its constructor
+    returns). In a node's own process (:func:`uam_control.ros.spin.run_main` sets
+    :attr:`background`), on one thread beside the spin loop: the node has declared its
+    parameters and made its publishers and subscriptions first, so DDS discovery, matching
+    and the readiness settle run while the kernels load, and the node is ready when both are
+    done. One thread for the process: the nodes of a composed process build one after the
+    other, as they did in line (two threads importing the same modules gain nothing under
+    the GIL).
+    """
+
+    background = False
+    _pool = None
+
+    @classmethod
+    def submit(cls, build):
+        from concurrent.futures import ThreadPoolExecutor
+        if cls._pool is None:
+            cls._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='uam-core')
+        return cls._pool.submit(build)
+
+
 def gid_text(gid) -> str:
     """A publisher's GID as rclpy prints it (``01.0f.78...``)."""
     return '.'.join(format(int(x), '02x') for x in gid)
@@ -112,6 +149,10 @@ class RunNode(Node):
         self.ended_run = False         # interrupted while the run was on: it ended the run
         self.peer_interrupted = False  # ended because a peer was interrupted mid-run
         self.t_created = time.monotonic()
+        #: start-up, s since the process started: at this node's creation and when it became
+        #: ready (the end record's ``startup``; docs/benchmarks.md, "Start-up")
+        self.age_created = process_age()
+        self.age_ready: float | None = None
         self.t_last = self.t_created   # last awaited input
         self.waiting_for = 'the first tick from the plant (/clock, /joint_states)'
         self.ready = False             # see the module docstring, "Recording"
@@ -135,6 +176,13 @@ class RunNode(Node):
         #: GID -> graph looks its node name has been awaited (see NAME_WAIT_SCANS)
         self._name_waits: dict[str, int] = {}
         self._graph_next = 0.0
+        #: the core (see :meth:`build_core`): being built in the background (a Future), the
+        #: callback to run on the spin thread once it is, and whether it is
+        self._core_future = None
+        self._core_done = None
+        self.core_ready = True
+        #: s from this node's creation to its core's (None: no core of its own)
+        self.core_seconds: float | None = None
         self._drop_clock_subscription()
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
@@ -344,6 +392,50 @@ class RunNode(Node):
         return pub
 
     # -- readiness -----------------------------------------------------------------------
+    # -- the core -----------------------------------------------------------------------
+    def build_core(self, build, done=None) -> None:
+        """Build this node's core: ``build()`` (imports the kernels, makes the core objects,
+        which call each kernel once), then ``done()`` (what needs the core and the ROS side:
+        publishing the plan, a first tick).
+
+        Call it after the node's publishers and subscriptions exist. In line unless
+        :attr:`CoreBuilder.background`; then ``build`` runs on the builder thread and
+        ``done`` on the spin thread, when :meth:`poll_core` sees it finished, and the node is
+        not ready before that. ``build`` must not touch the ROS side (no publishing, no
+        callbacks of other nodes: composed, a publication is delivered in-process) and the
+        node's callbacks must not use the core while :attr:`core_ready` is False. An
+        exception of ``build`` is raised where the node's constructor would have raised it:
+        in line at once, in the background by the next :meth:`poll_core`, on the spin thread
+        (a ConfigError then ends the process as before: one line, exit 2)."""
+        t0 = time.monotonic()
+
+        def timed():
+            build()
+            self.core_seconds = time.monotonic() - self.t_created
+            self.get_logger().debug(f'core built in {time.monotonic() - t0:.3f} s')
+
+        self._core_done = done
+        if not CoreBuilder.background:
+            timed()
+            if done is not None:
+                done()
+            return
+        self.core_ready = False
+        self._core_future = CoreBuilder.submit(timed)
+
+    def poll_core(self) -> bool:
+        """Whether the core is built (running ``done`` the first time it is); raises the
+        build's exception."""
+        if self.core_ready:
+            return True
+        if not self._core_future.done():
+            return False
+        self._core_future.result()
+        self.core_ready = True
+        if self._core_done is not None:
+            self._core_done()
+        return True
+
     def stack_publishers(self) -> list:
         return [p for p in self.publishers if p.topic_name in self.stack_topic_names]
 
@@ -407,12 +499,16 @@ class RunNode(Node):
         if now - self._ready_since < self.run['ready_settle']:
             self._not_ready = [f'settling ({self.run["ready_settle"]:g} s)']
             return False
+        if not self.poll_core():
+            self._not_ready = ['loading its compiled core (the kernels)']
+            return False
         peers = self.peers_missing()
         if peers:
             self._not_ready = [f"no 'ready' from {', '.join(peers)}"]
             return False
         self.ready = True
         self._not_ready = []
+        self.age_ready = process_age()
         self.status_pub.publish(String(data=f'{STATUS_READY} {self.get_name()}'))
         self.get_logger().info('ready' + (' (the recorder subscribes to every topic of this '
                                           'node)' if self.run['wait_for_recorder'] else ''))
@@ -485,6 +581,8 @@ class RunNode(Node):
                 self.scan_publishers()
             if self.exit_code is not None:
                 return
+        if not self.core_ready:
+            self.poll_core()
         if not self.ready and not self.started:   # (once the run is on, it no longer matters)
             self.poll_ready(now)
         if not self.started:
@@ -515,6 +613,15 @@ class RunNode(Node):
     def end_info(self) -> dict:
         """What this node adds to its end record (the plant: the run's figures)."""
         return {}
+
+    def startup(self) -> dict:
+        """Its start-up, s: since the process started, at the node's creation (imports,
+        rclpy.init, the node's parameters) and at ``ready``; and from creation to its core
+        built (beside discovery when built in the background)."""
+        def r(x):
+            return None if x is None else round(x, 4)
+        return {'created_s': r(self.age_created), 'core_s': r(self.core_seconds),
+                'ready_s': r(self.age_ready), 'core_in_background': self._core_future is not None}
 
     def on_run_interrupted(self) -> None:
         """Called once when the run ends for this node because a peer was interrupted mid-run

@@ -48,7 +48,6 @@ from uam_control.ros.common import (JOINT_NAMES, NODE_SECTIONS, TOPICS, MessageE
                                     RunNode, TickBuffer, accel_xz, check_order,
                                     declare_config, dt_nanoseconds, joint_state_arrays,
                                     run_main, stamp_tick, tick_stamp, wrench_msg)
-from uam_control.observer import make_observer
 from uam_control.ros.ros2_control import declare_interface
 
 
@@ -57,7 +56,8 @@ class ObserverNode(RunNode):
         super().__init__('observer', **kwargs)
         cfg = declare_config(self, NODE_SECTIONS['observer'])
         self.dt_ns = dt_nanoseconds(cfg.simulation.dt)
-        self.obs = make_observer(cfg)
+        #: the observer (its kernels), built beside discovery (:meth:`build_core`, below)
+        self.obs = None
         self.paper = cfg.controller.dob.form == 'paper'
         # 'cmd' of tick k: the command of tick k-1, (k-1, tau), applied before the step of k
         self.buf = TickBuffer((('q', 'Xdd') if self.paper else ('q',)) + ('cmd',))
@@ -74,6 +74,11 @@ class ObserverNode(RunNode):
             self.subscribe(AccelStamped, TOPICS['ee_accel'], self._on_accel, self.qos)
         self.subscribe(JointState, TOPICS['effort_command'], self._on_command, self.qos)
         self.get_logger().info(f'{cfg.controller.dob.form} form, gain l = {list(cfg.controller.dob.gain)}')
+
+        def build():
+            from uam_control.observer import make_observer
+            self.obs = make_observer(cfg)
+        self.build_core(build, self._process)
 
     # ------------------------------------------------------------------ inputs
     def _tick(self, stamp, topic: str) -> int | None:
@@ -140,7 +145,7 @@ class ObserverNode(RunNode):
         """Compute what the tick synchronisation says is next: in lockstep tick k once its
         measurements and the command of tick k-1 are in (the first tick without one); in
         real time the newest measured tick, after the newest command not applied yet."""
-        if self.exit_code is not None:
+        if self.exit_code is not None or not self.core_ready:
             return
         while True:
             nxt = self.sync.next(self.buf, self.last_k, held=('cmd',), first_without=('cmd',))

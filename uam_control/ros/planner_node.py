@@ -43,14 +43,12 @@ import numpy as np
 from rosgraph_msgs.msg import Clock as ClockMsg
 from trajectory_msgs.msg import JointTrajectory
 
-from uam_control.config import ConfigError
+from uam_control.config import ConfigError, n_ticks
 from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     check_order, declare, declare_config, dt_nanoseconds,
                                     reference_msg, run_main, stamp_tick, tick_stamp)
-from uam_control.ros.messages import plan_msg
+from uam_control.ros.messages import MessageError, plan_msg
 from uam_control.ros.node import GRAPH_SCAN_PERIOD
-from uam_control.trajectory import case_plan
-from uam_control.trajectory import n_ticks
 
 
 #: The nodes of the run whose leaving ends a planner that only serves /plan (``_watch_peers``).
@@ -67,9 +65,8 @@ class PlannerNode(RunNode):
                            'duration (the plan covers the run)')
         if isinstance(duration, bool) or not isinstance(duration, (int, float)) or duration < 0:
             raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
-        self.plan = case_plan(cfg)
-        self.grid = self._grid(n_ticks(cfg, cfg.case, float(duration) or None))
-        self.n_grid = self.grid.t.shape[0]
+        self.plan = self.grid = None
+        self.n_grid = 0
         self.last_k = -1
         self.last_msg = None
         self.waiting_for = '/clock from the plant'
@@ -88,8 +85,27 @@ class PlannerNode(RunNode):
             self.clock_sub = self.subscribe(ClockMsg, TOPICS['clock'], self._on_clock, self.qos) \
                 or True
         self._follow_listeners()
-        self.pub_plan.publish(plan_msg(self.grid))
-        self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
+        n = n_ticks(cfg, cfg.case, float(duration) or None)
+
+        def build():
+            # the inverse kinematics and the quintic, on the run's tick grid (the kernels)
+            from uam_control.trajectory import case_plan
+            self.plan = case_plan(cfg)
+            self.grid = self._grid(n)
+            self.n_grid = self.grid.t.shape[0]
+
+        def latch():
+            self.pub_plan.publish(plan_msg(self.grid))
+            self.get_logger().info(f'{cfg.case}: {self.plan!r}, {self.n_grid} ticks latched on /plan')
+            early, self._early = self._early, []
+            for m in early:
+                try:
+                    self._on_clock(m)
+                except MessageError as exc:
+                    self.reject(TOPICS['clock'], exc)
+        #: /clock messages that came before the plan was made
+        self._early: list = []
+        self.build_core(build, latch)
 
     def _grid(self, N: int):
         """The plan on the run's ticks 0..N-1, as :func:`uam_sim.simulate.simulate` samples it.
@@ -174,6 +190,10 @@ class PlannerNode(RunNode):
 
     def _on_clock(self, msg: ClockMsg) -> None:
         if self.exit_code is not None:
+            return
+        if not self.core_ready:
+            # (a plant that does not wait for the planner's ready: answered once the plan is)
+            self._early.append(msg)
             return
         k = stamp_tick(msg.clock, self.dt_ns, TOPICS['clock'])
         check_order(k, self.last_k, TOPICS['clock'], self.sync.max_ahead)

@@ -12,7 +12,7 @@ from uam_control.ros.interface import (END_RECORD_PARAMETER, END_RECORD_VERSION,
                                        write_end_record)
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError
-from uam_control.ros.node import INTERRUPTED_ACK_WAIT, INTERRUPTED_STATUS_WAIT, STOP, RunNode
+from uam_control.ros.node import INTERRUPTED_ACK_WAIT, INTERRUPTED_STATUS_WAIT, STOP, CoreBuilder, RunNode
 
 
 def make_executor(context=None):
@@ -254,6 +254,7 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
                     'ended_run': n.ended_run,
                     'parameters_refused': dict(getattr(n, 'refused', {})),
                     'foreign_publishers': {t: sorted(v.values()) for t, v in n.foreign.items() if v},
+                    'startup': n.startup(),
                     **n.end_info()})
     if error:
         ended = 'error'
@@ -323,6 +324,9 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
 
     from rclpy.signals import SignalHandlerOptions
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    # the nodes' cores (their kernels) load beside the spin loop: discovery, matching and
+    # the readiness settle run meanwhile (uam_control.ros.node.CoreBuilder)
+    was_background, CoreBuilder.background = CoreBuilder.background, True
     saved = STOP.install()     # restored at the end (main() called from a Python program)
     nodes = []
     code = EXIT_ERROR
@@ -383,6 +387,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             n.destroy_node()
         rclpy.try_shutdown()
         STOP.restore(saved)
+        CoreBuilder.background = was_background
     if own_process:
         end_process(code)
     return code

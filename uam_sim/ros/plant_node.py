@@ -134,7 +134,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, String
 
-from uam_control.config import ConfigError, to_dict
+from uam_control.config import ConfigError, n_ticks, to_dict
 from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_NAMES,
                                     MOTOR_NAMES, NODE_SECTIONS, PLANT_STATUS_FIELDS,
                                     QOS_PLANT_STATUS, QOS_STREAM, STATUS_DONE, TOPICS,
@@ -143,12 +143,10 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_N
                                     joint_state_arrays, joint_state_msg, labelled_arrays,
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
-from uam_control.trajectory import case_plan
 from uam_control.ros.messages import vehicle_msgs
 from uam_control.ros.ros2_control import declare_interface
-from uam_sim.plant import ENGINES, make_plant
+from uam_sim import ENGINES
 from uam_sim.safety import safe_torque
-from uam_control.trajectory import n_ticks
 
 #: SimResult fields the plant fills from its own state and from /controller_state.
 _STATE_FIELDS = {'X': 2, 'Xdot': 2, 'F_e': 2, 'q': 3, 'qdot': 3, 'theta': 3, 'disturbance': 2,
@@ -195,10 +193,11 @@ class PlantNode(RunNode):
         self.dt_ns = dt_nanoseconds(self.dt)
         self.N = n_ticks(cfg, self.case, float(duration) or None)
         self.watchdog_ticks = max(1, int(round(self.watchdog / self.dt)))
-        plan = case_plan(cfg, self.case)
-        self.plant = make_plant(cfg, plan.q_start, engine)
-        # The torque that held the arm at rest before t = 0: the command until the first arrives.
-        self.hold = self.plant.arm.gravity(plan.q_start)
+        self.engine = engine
+        #: the plant (its kernels; the hovering arm or the aircraft), built beside discovery
+        #: (:meth:`build_core`, below), and the torque that held the arm at rest before t = 0:
+        #: the command until the first arrives
+        self.plant = self.hold = None
 
         q = self.qos
         #: the topic interface (uam_control.ros.ros2_control): native or ros2_control
@@ -213,15 +212,15 @@ class PlantNode(RunNode):
         self.pub_dist = self.create_publisher(WrenchStamped, TOPICS['disturbance'], q)
         self.pub_base = self.create_publisher(AccelStamped, TOPICS['base_accel'], q)
         # the truth, where the sensors are not exact (else /joint_states is the truth)
-        self.exact_sensors = self.plant.sensors.exact
+        self.exact_sensors = cfg.sensing.exact
         if not self.exact_sensors:
             self.pub_true_joints = self.create_publisher(JointState, TOPICS['true_joint_states'], q)
             self.pub_true_motors = self.create_publisher(JointState, TOPICS['true_motor_states'], q)
             self.pub_true_wrench = self.create_publisher(WrenchStamped, TOPICS['true_contact_wrench'], q)
         #: the coupled aircraft (engine uam): the vehicle's odometry and IMU, as a real vehicle
         #: reports them (uam_sim.uam_engine.UamEngine.vehicle_state, .imu)
-        self.vehicle = self.plant.dynamics if hasattr(self.plant.dynamics, 'vehicle_state') else None
-        if self.vehicle is not None:
+        self.vehicle = None      # (the engine, once built)
+        if engine == 'uam':
             from nav_msgs.msg import Odometry
             from sensor_msgs.msg import Imu
             self.pub_odom = self.create_publisher(Odometry, TOPICS['odometry'], q)
@@ -253,10 +252,10 @@ class PlantNode(RunNode):
         self.algorithm = ''
 
         self.k = 0
-        # waiting (for the recorder and the peers) -> starting (tick 0 out, unanswered)
-        # -> running -> draining -> ended
-        self.phase = 'starting'
-        self.latest = (-1, self.hold)  # realtime: (tick, tau) of the newest command
+        # waiting (for its core, the recorder and the peers) -> starting (tick 0 out,
+        # unanswered) -> running -> draining -> ended
+        self.phase = 'waiting'
+        self.latest = None             # realtime: (tick, tau) of the newest command
         self.counts = {'on_time': 0, 'late': 0, 'missing': 0, 'resent': 0, 'startup_resent': 0,
                        'overruns': 0, 'safe_ticks': 0}
         self.q_hold = None             # realtime: the posture held under the safe torque
@@ -272,11 +271,25 @@ class PlantNode(RunNode):
             f'mode {self.run["mode"]}, log {self.log_npz or "(none)"}'
             + (f', waiting for {", ".join(self.wait_for_nodes)}' if self.wait_for_nodes else '')
             + (' and the recorder' if self.run['wait_for_recorder'] else ''))
-        if self.run['wait_for_recorder'] or self.wait_for_nodes:
-            self.phase = 'waiting'
-            self.waiting_for = 'the peers and the recorder to be ready'
-        else:
-            self._publish_tick()
+        waits = bool(self.run['wait_for_recorder'] or self.wait_for_nodes)
+        self.waiting_for = 'the peers and the recorder to be ready' if waits else \
+            'its core (the kernels) to load'
+
+        def build():
+            from uam_control.trajectory import case_plan
+            from uam_sim.plant import make_plant
+            q0 = case_plan(cfg, self.case).q_start
+            plant = make_plant(cfg, q0, engine)
+            self.hold = plant.arm.gravity(q0)
+            self.latest = (-1, self.hold)
+            self.vehicle = plant.dynamics if engine == 'uam' else None
+            self.plant = plant
+
+        def start():
+            if not waits and self.phase == 'waiting' and self.exit_code is None:
+                self.phase = 'starting'
+                self._publish_tick()   # (nobody to wait for: tick 0 at once)
+        self.build_core(build, start)
 
     # ------------------------------------------------------------------ start-up
     def peers_missing(self) -> list[str]:
@@ -501,6 +514,8 @@ class PlantNode(RunNode):
 
     # ------------------------------------------------------------------ time limits, end
     def awaiting(self) -> str:
+        if self.phase == 'waiting' and not self.core_ready:
+            return 'its core (the kernels) to load'
         if self.phase == 'waiting':
             return ', '.join((['the recorder'] if self.run['wait_for_recorder'] else [])
                              + self.wait_for_nodes) + ' (to start tick 0)'
@@ -583,7 +598,7 @@ class PlantNode(RunNode):
             'case': self.case, 'controller': self.algorithm, 'dt': self.dt,
             'seed': self.cfg.disturbance.seed, 'torque_limit': list(self.cfg.transmission.torque_limit),
             'wall_time': wall, 'sim_time': sim, 'speed': sim / wall if wall > 0 else float('inf'),
-            'mode': self.run['mode'], 'engine': self.plant.engine, 'ticks': self.N, **self.counts,
+            'mode': self.run['mode'], 'engine': self.engine, 'ticks': self.N, **self.counts,
             'controller_state_missing': int((~self.ctrl_rows).sum()),
             'rejected': dict(self.rejected),
             'commands_received': int(got.size),

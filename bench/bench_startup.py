@@ -1,0 +1,159 @@
+#!/usr/bin/env python3
+"""Start-up of each node of a run, side by side with older codes of this repository.
+
+    python bench/bench_startup.py [--against e3e0e76,97fd44f] [--repeats 5]
+        [--processes separate,composed] [--json results/bench/startup.json]
+
+Runs ``uam-case --case case2 --controller fontsm_dob --duration 0.5`` (lockstep, recorded, no
+plots) of every tree in turn, alternating, ``--repeats`` times each, and measures, per node:
+
+* **ready**: seconds from the start of the node's process (its start time in /proc, read
+  while it runs) to its ``ready`` log line, the moment it may take tick 0: imports,
+  rclpy.init, parameters, topics, its core (the kernels), discovery and matching with its
+  peers and the recorder, the readiness settle;
+* and for the whole run, from ``uam-case``'s start to the plant's ``publishing tick 0``.
+
+``--against``: commits extracted with ``git archive`` and run from their own tree with this
+venv (as bench/bench_stack.py does; e3e0e76 is the code before the compiled core). Each tree
+is run once before the measured runs (its kernels compiled into its own cache; that run is
+not counted). Not a test: figures go to the JSON file, with the machine, commit and load.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "bench"))
+from bench_stack import _LOGLINE, extract_tree, next_domain, plant_window, stop_pids, tree_env  # noqa: E402
+from benchlib import machine, write_json  # noqa: E402
+
+NODES = ("planner", "observer", "controller", "plant")
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+_STARTED = re.compile(r"started (\w+) \(pid (\d+)\)")
+
+
+def _start_epoch(pid: int) -> float | None:
+    """Epoch time (s) at which process ``pid`` started, or None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            ticks = int(f.read().rsplit(")", 1)[1].split()[19])
+    except (OSError, ValueError, IndexError):
+        return None
+    boot = time.time() - time.clock_gettime(time.CLOCK_BOOTTIME)
+    return boot + ticks / CLK_TCK
+
+
+def one_run(tree: Path, processes: str, work: Path, timeout: float = 120.0) -> dict:
+    out = work / f"run_{time.monotonic_ns()}"
+    domain = next_domain()
+    env = tree_env(tree, domain, out / "ros_log")
+    argv = [sys.executable, "-m", "uam_control.tools.launcher", "--case", "case2", "--controller",
+            "fontsm_dob", "--processes", processes, "--duration", "0.5", "--out", str(out),
+            "--domain-id", str(domain), "--no-plots"]
+    started: dict[str, float | None] = {}
+    pids: dict[int, str] = {}
+    procs = {}
+    t0 = time.time()
+    try:
+        p = procs["uam-case"] = subprocess.Popen(argv, env=env, cwd=str(tree), stdin=subprocess.DEVNULL,
+                                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                                 text=True, start_new_session=True)
+        err_lines: list[str] = []
+
+        def read():
+            for line in p.stderr:
+                err_lines.append(line)
+                m = _STARTED.search(line)
+                if m:
+                    pid = int(m.group(2))
+                    pids[pid] = m.group(1)
+                    started[m.group(1)] = _start_epoch(pid)
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        rc = p.wait(timeout)
+        reader.join(5)
+    finally:
+        stop_pids(procs)
+    if rc != 0:
+        raise RuntimeError(f"uam-case exited {rc}: {''.join(err_lines[-5:])}")
+    ready: dict[str, float] = {}
+    for f in (out / "ros_log").glob("*.log"):
+        for m in _LOGLINE.finditer(f.read_text(errors="replace")):
+            if m.group(3).startswith("ready") and m.group(2) in NODES:
+                ready.setdefault(m.group(2), float(m.group(1)))
+    main = "composed" if processes == "composed" else "plant"
+    t_tick0 = plant_window((out / "case2_fontsm_dob" / "logs" / f"{main}.err").read_text(errors="replace"))[0]
+    row = {"to_first_tick_s": (t_tick0 - t0) if t_tick0 else None, "ready_s": {}}
+    for n in NODES:
+        proc = "composed" if processes == "composed" else n
+        if started.get(proc) is not None and n in ready:
+            row["ready_s"][n] = ready[n] - started[proc]
+    subprocess.run(["rm", "-rf", str(out)], check=False)
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--against", default="e3e0e76", help="comma-separated commits to compare with")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--processes", default="separate,composed")
+    ap.add_argument("--json", type=Path, default=ROOT / "results" / "bench" / "startup.json")
+    args = ap.parse_args(argv)
+    mach = machine()
+    print(f"machine: {mach['cpu']}, {mach['cores']} cores, load average {mach['loadavg_at_start']}", flush=True)
+    work = Path(tempfile.mkdtemp(prefix="uam_bench_startup_"))
+    trees = {c: extract_tree(c, work / c) for c in args.against.split(",") if c}
+    trees["this tree"] = ROOT
+    kinds = args.processes.split(",")
+    res: dict = {t: {k: [] for k in kinds} for t in trees}
+    try:
+        for t, path in trees.items():
+            for k in kinds:
+                print(f"  first run of {t} ({k}; compiles its kernels, not counted)", flush=True)
+                one_run(path, k, work, timeout=900.0)
+        for r in range(args.repeats):
+            for k in kinds:
+                for t, path in trees.items():
+                    row = one_run(path, k, work)
+                    res[t][k].append(row)
+                    print(f"  repeat {r + 1}/{args.repeats} {k:9s} {t:12s} tick 0 after "
+                          f"{row['to_first_tick_s']:.2f} s; ready "
+                          + ", ".join(f"{n} {v:.2f}" for n, v in row["ready_s"].items()), flush=True)
+    finally:
+        subprocess.run(["rm", "-rf", str(work)], check=False)
+
+    def med(vals):
+        vals = [v for v in vals if v is not None]
+        return (statistics.median(vals), min(vals), max(vals)) if vals else None
+
+    print(f"\nstart-up, s: median [min, max] over {args.repeats} runs; node: process start -> ready")
+    table = {}
+    for k in kinds:
+        print(f"\n{k}:")
+        print(f"{'':22s}" + "".join(f"{t:>24s}" for t in trees))
+        for n in NODES + ("tick 0",):
+            cells = []
+            for t in trees:
+                vals = [row["to_first_tick_s"] for row in res[t][k]] if n == "tick 0" else \
+                    [row["ready_s"].get(n) for row in res[t][k]]
+                m = med(vals)
+                table.setdefault(k, {}).setdefault(n, {})[t] = m
+                cells.append("-" if m is None else f"{m[0]:.2f} [{m[1]:.2f}, {m[2]:.2f}]")
+            label = "uam-case -> tick 0" if n == "tick 0" else n
+            print(f"{label:22s}" + "".join(f"{c:>24s}" for c in cells))
+    write_json(args.json, {"bench": "startup", "machine": mach, "repeats": args.repeats,
+                           "trees": {t: str(p) for t, p in trees.items()}, "runs": res, "table": table})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
