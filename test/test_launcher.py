@@ -89,6 +89,10 @@ def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
         assert rec is not None and rec['process'] == name and rec['exit_code'] == 0, name
         [node] = rec['nodes']
         assert node['node'] == name and node['ended'] == 'completed', node
+        # its kernels loaded beside discovery, and it was ready only once they had
+        st = node['startup']
+        assert st['core_in_background'] is True, st
+        assert 0 < st['created_s'] < st['created_s'] + st['core_s'] <= st['ready_s'] + 0.02, st
         for topic, n in node['published'].items():
             published[topic] = published.get(topic, 0) + n
     assert published == run_row['published']
@@ -96,7 +100,16 @@ def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
     rec = read_end_record(run / 'logs' / 'recorder.end.json')
     assert rec['state'] == 'ended' and rec['cut_short'] is False
     assert rec['counts']['/joint_states'] == 201
-    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in (run / 'commands.txt').read_text()
+    text = (run / 'commands.txt').read_text()
+    assert 'ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST' in text
+    # each line is what a shell gives back as the process's argv: the recorder's metadata
+    # (JSON inside a YAML quote) survives a paste into a shell
+    import shlex
+
+    import yaml
+    [rec_line] = [ln for ln in text.splitlines() if ln.startswith('recorder: ')]
+    [meta] = [a for a in shlex.split(rec_line[len('recorder: '):]) if a.startswith('session_metadata:=')]
+    assert json.loads(yaml.safe_load(meta.split(':=', 1)[1]))['case'] == 'case2'
 
 
 @pytest.mark.cli

@@ -10,6 +10,7 @@ hand.
 from __future__ import annotations
 
 import os
+import shlex
 import site
 import sys
 import time
@@ -188,9 +189,10 @@ def recorder_command(plan: RunPlan, session: Mapping[str, Any]) -> list[str]:
 
 def write_commands(path: Path, env: Mapping[str, str], partition: str | None,
                    nodes: Mapping[str, Sequence[str]], recorder: Sequence[str]) -> None:
-    """``commands.txt``: the isolation of the run's environment, then each command line."""
+    """``commands.txt``: the isolation of the run's environment, then each command line, quoted
+    for a POSIX shell (a line pasted into one runs the process with the same arguments)."""
     iso = ' '.join(f'{k}={env[k]}' for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE', 'ROS_DOMAIN_ID')
                    + ((FASTDDS_PROFILES_VARIABLE,) if partition else ()))
     path.write_text(f'# environment: {iso}\n' + ''.join(
-        f'{n}: ' + ' '.join(argv) + '\n' for n, argv in nodes.items())
-        + 'recorder: ' + ' '.join(recorder) + '\n')
+        f'{n}: ' + shlex.join(argv) + '\n' for n, argv in nodes.items())
+        + 'recorder: ' + shlex.join(recorder) + '\n')
