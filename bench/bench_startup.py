@@ -27,6 +27,7 @@ not counted). Not a test: figures go to the JSON file, with the machine, commit 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import re
@@ -40,12 +41,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "bench"))
-from bench_stack import _LOGLINE, extract_tree, next_domain, plant_window, stop_pids, tree_env  # noqa: E402
+from bench_stack import _LOGLINE, extract_tree, plant_window, stop_pids, tree_env  # noqa: E402
 from benchlib import machine, write_json  # noqa: E402
 
 NODES = ("planner", "observer", "controller", "plant")
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 _STARTED = re.compile(r"started (\w+) \(pid (\d+)\)")
+#: ROS domains taken in turn (a run's processes are all gone before the next run starts;
+#: more runs than domains reuse them)
+_DOMAINS = itertools.cycle(range(160, 230))
+
+
+def next_domain() -> int:
+    return next(_DOMAINS)
 
 
 def _start_epoch(pid: int) -> float | None:

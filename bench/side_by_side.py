@@ -207,7 +207,9 @@ def startup_section(name: str, d: dict) -> list[str]:
                    '`uam-case --case case2 --controller fontsm_dob --duration 0.5` (lockstep, '
                    'recorded), the trees in turn. Per node: seconds from the start of its process '
                    'to its `ready` (it may take tick 0); and from `uam-case`\'s start to the '
-                   'plant\'s tick 0. Median [min, max] over the runs.',
+                   'plant\'s tick 0. `joining`: the node started alone into a run whose other '
+                   'nodes and recorder are up and waiting (as a node restarted by hand), process '
+                   'start to `ready`. Median [min, max] over the runs.',
                    ['processes', 'node'] + trees)
     for kind, rows in d['table'].items():
         for node, cells in rows.items():

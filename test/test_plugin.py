@@ -324,6 +324,11 @@ class Gain:
 SHORTTAU = ControllerSpec(name="shorttau", label="Short tau", params=Gain, factory=_factory(two_torques))
 NANTAU = ControllerSpec(name="nantau", label="NaN tau", params=Gain, factory=_factory(nan_torque))
 WRONGRET = ControllerSpec(name="wrongret", label="Wrong return", params=Gain, factory=_factory(wrong_return))
+# factories named, not imported: a good one, one whose module does not exist, one not a name
+NAMED = ControllerSpec(name="named", label="Named", params=AdmittanceParams,
+                       factory="uam_admittance.controller:Admittance")
+NOWHERE = ControllerSpec(name="nowhere", label="Nowhere", params=Gain, factory="uam_badplugins.nomodule:C")
+BADNAME = ControllerSpec(name="badname", label="Bad name", params=Gain, factory="not a module name")
 '''
 
 
@@ -335,7 +340,7 @@ def bad_py(tmp_path_factory):
     (pkg / 'uam_badplugins').mkdir(parents=True)
     (pkg / 'uam_badplugins' / '__init__.py').write_text(BAD_PKG)
     eps = {'norange': 'NORANGE', 'clash': 'CLASH', 'shorttau': 'SHORTTAU', 'nantau': 'NANTAU',
-           'wrongret': 'WRONGRET'}
+           'wrongret': 'WRONGRET', 'named': 'NAMED', 'nowhere': 'NOWHERE', 'badname': 'BADNAME'}
     (pkg / 'pyproject.toml').write_text(
         '[build-system]\nrequires = ["setuptools>=61"]\nbuild-backend = "setuptools.build_meta"\n'
         '[project]\nname = "uam-badplugins"\nversion = "0"\n'
@@ -357,19 +362,20 @@ def test_bad_declarations_are_refused_in_one_line_and_the_rest_works(bad_py, ros
         refused = registry.refused()
         cfg = load_config()
         first_step = {}
-        for name in ("shorttau", "nantau", "wrongret"):
+        for name in ("shorttau", "nantau", "wrongret", "nowhere"):
             try:
                 make_controller(cfg, name)
                 first_step[name] = None
             except ValueError as exc:
                 first_step[name] = str(exc)
         ok = {c: bool(len(simulate(cfg, case="case2", controller=c, duration=0.05).t) == 51)
-              for c in ("pd_leso", "fontsm_dob", "admittance")}
+              for c in ("pd_leso", "fontsm_dob", "admittance", "named")}
         print(json.dumps({"refused": registry.refused(), "at_load": refused, "first_step": first_step,
                           "names": registry.names(), "ok": ok}))
     ''', ros_env)
     at_load = got['at_load']
-    assert set(at_load) == {'norange', 'clash', 'broken'}, at_load
+    assert set(at_load) == {'norange', 'clash', 'broken', 'badname'}, at_load
+    assert "factory 'not a module name' must be 'module:attr'" in at_load['badname']
     assert "parameter 'gain' has no range" in at_load['norange']
     assert "name 'pd_leso' clashes with the built-in pd_leso" in at_load['clash']
     assert 'cannot be loaded: ModuleNotFoundError' in at_load['broken']
@@ -377,14 +383,15 @@ def test_bad_declarations_are_refused_in_one_line_and_the_rest_works(bad_py, ros
     assert 'tau (3,) non-finite or unwritten' in fs['shorttau'] and 'nan' in fs['shorttau']
     assert 'tau (3,) non-finite or unwritten' in fs['nantau']
     assert 'does not compile as step(P, S, inp, out) -> int' in fs['wrongret']
+    assert "ModuleNotFoundError: No module named 'uam_badplugins.nomodule'" in fs['nowhere']
     for name, line in {**at_load, **fs}.items():
         assert '\n' not in line and line.startswith(f"controller plugin '{name}' ("), line
         assert line == got['refused'][name]
     from uam_control import registry
     builtins = [n for n in registry.names() if registry.is_builtin(n)]
     assert builtins[:3] == ['fontsm_dob', 'fontsm', 'pd_leso']
-    assert got['names'] == builtins + ['admittance']     # the built-ins, then the good plugin only
-    assert got['ok'] == {'pd_leso': True, 'fontsm_dob': True, 'admittance': True}
+    assert got['names'] == builtins + ['admittance', 'named']     # the built-ins, then the good plugins
+    assert got['ok'] == {'pd_leso': True, 'fontsm_dob': True, 'admittance': True, 'named': True}
 
 
 @pytest.mark.ros
