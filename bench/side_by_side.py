@@ -5,7 +5,7 @@
 
 Reads what the bench scripts wrote into that folder, run against the code before the change
 (``bench_simulate.py --baseline``, ``simulate_pairs.py``, ``bench_core_stack.py --baseline``,
-``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; any number of files of each,
+``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; ``soak.py``, one tree; any number of files of each,
 in name order) and writes one
 markdown page: per file the machine, commit, load and date it was measured at, and the
 figures of both codes side by side. Nothing is typed in by hand; ``--check`` exits 1 when
@@ -220,6 +220,53 @@ def startup_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def soak_section(name: str, d: dict) -> list[str]:
+    """One soak (bench/soak.py): memory over time per process, and the run's real-time figures."""
+    way = f'{d["processes"]}, {"--rt" if d["rt"] else "no --rt"}, {d["hogs"]} CPU hogs beside it'
+    out = _opening(f'`{name}`: soak.py, {d["minutes"]:g} min real time, {way}', d,
+                   f'`uam-case --mode realtime --processes {d["processes"]}` (case 2, FONTSM-DOB, '
+                   f'recorded), `uam-case` exit {d["launcher_exit"]} after {d["wall_s"]:.0f} s. '
+                   'Resident memory (VmRSS) of each process from /proc every '
+                   f'{d["sample_every_s"]:g} s; growth: the least-squares slope after the first '
+                   'minute; CPU: its share of one core over the run.',
+                   ['process', 'RSS after 1 min, MB', 'RSS end, MB', 'RSS max, MB', 'growth, MB/min',
+                    'CPU'])
+    for proc, r in d['per_process'].items():
+        out.append(f'| {proc} | {r["rss_mb_start"]:.1f} | {r["rss_mb_end"]:.1f} | {r["rss_mb_max"]:.1f} | '
+                   f'{r["rss_mb_per_min"]:+.3f} | {100 * r["cpu_share"]:.1f} % |')
+    # memory over time: every 5 minutes
+    marks = [60.0 * m for m in range(0, int(d['minutes']) + 1, 5)]
+    out += ['', '| RSS, MB, at minute | ' + ' | '.join(f'{m / 60:g}' for m in marks) + ' |',
+            '|---|' + '---|' * len(marks)]
+    for proc, samples in d['raw'].items():
+        cells = []
+        for m in marks:
+            near = [x for x in samples if x[0] >= m]
+            cells.append(f'{near[0][1] / 2**20:.0f}' if near else '-')
+        out.append(f'| {proc} | ' + ' | '.join(cells) + ' |')
+    r = d.get('run') or {}
+    rec = r.get('from_recording') or {}
+    out += ['', '| the run | |', '|---|---|',
+            f'| ticks | {r.get("ticks", "-")} |',
+            f'| commands on time (stepped with their own tick\'s command) | {r.get("on_time", "-")} |',
+            f'| missing, late | {r.get("missing", "-")}, {r.get("late", "-")} |',
+            f'| deadline misses (periods that overran) | {r.get("overruns", "-")} |',
+            f'| safe-torque ticks | {r.get("safe_ticks", "-")} |',
+            f'| commands within 1 ms, from the recording | {_rng([rec.get("within_1ms")], pct=True)} |',
+            f'| x real time, from the recording | {_rng([rec.get("speed")], fmt="{:.3f}")} |',
+            f'| messages lost (published, not recorded) | {r.get("lost_total", "-")} |']
+    sched = d.get('scheduling') or {}
+    if sched:
+        out.append('| scheduling in force | ' + '; '.join(
+            f'{p} {v.get("policy", "?")} {v.get("priority", "")}'.rstrip() for p, v in sched.items()
+            if isinstance(v, dict)) + ' |')
+    fr = d.get('fractional')
+    if fr:
+        out.append(f'| fractional operator, held memory at the start and the end | '
+                   f'{fr["held_bytes_start"]} B, {fr["held_bytes_end"]} B |')
+    return out + ['']
+
+
 def render(folder: Path) -> str:
     title = folder.name
     lines = [f'# Side by side: {title}', '',
@@ -243,6 +290,8 @@ def render(folder: Path) -> str:
             lines += plugin_cost_section(path.name, d)
         elif bench == 'startup':
             lines += startup_section(path.name, d)
+        elif bench == 'soak':
+            lines += soak_section(path.name, d)
         elif 'side_by_side' in d:
             lines += stack_section(path.name, d)
         elif 'results' in d and 'baseline' in d:

@@ -332,6 +332,9 @@ def test_a_node_started_by_hand_takes_rt_priority(procs, tmp_path, rt_allowed):
                             '-p', 'rt_priority:=60', '-p', 'rt_lock_memory:=false',
                             '-p', f"end_record:='{path}'"])
     procs.wait_for_output('planner', 'scheduling: SCHED_FIFO 57, memory not locked', 60)
+    # its core is built beside the spin loop at normal scheduling (start-up work), and every
+    # thread is at the loop's priority once it is: wait for the plan it latches then
+    procs.wait_for_output('planner', 'ticks latched on /plan', 60)
     procs.stop(['planner'])
     assert procs.procs['planner'].returncode == 0, procs.describe()
     from uam_control.ros.interface import read_end_record

@@ -3,7 +3,10 @@ publications, rejected messages, an exit code, its tick synchronisation) and the
 :mod:`uam_control.ros.common` for the protocol."""
 from __future__ import annotations
 
+import os
+import threading
 import time
+from concurrent.futures import Future
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -68,7 +71,6 @@ NAME_WAIT_SCANS = 3
 def process_age() -> float | None:
     """Seconds since this process started (Linux: its start time in /proc against the boot
     clock, 10 ms resolution), or None where that cannot be read."""
-    import os
     try:
         with open('/proc/self/stat') as f:
             start_ticks = int(f.read().rsplit(')', 1)[1].split()[19])
@@ -86,20 +88,87 @@ class CoreBuilder:
     :attr:`background`), on one thread beside the spin loop: the node has declared its
     parameters and made its publishers and subscriptions first, so DDS discovery, matching
     and the readiness settle run while the kernels load, and the node is ready when both are
-    done. One thread for the process: the nodes of a composed process build one after the
-    other, as they did in line (two threads importing the same modules gain nothing under
-    the GIL).
+    done. One thread for the process, which builds what was queued one after the other (the
+    nodes of a composed process: two threads importing the same modules gain nothing under
+    the GIL) and ends when nothing is left. It starts at :meth:`start`, once the process's
+    real-time scheduling is applied, and runs at normal scheduling (start-up work, not the
+    loop's); :attr:`when_done` (run_main: the scheduling applied again, to every thread the
+    builds made) runs on the spin thread once every build is done.
     """
 
     background = False
-    _pool = None
+    when_done = None
+    _pending: list = []
+    _thread = None
+    _running = False
+    _started = False
+    _lock = threading.Lock()
 
     @classmethod
-    def submit(cls, build):
-        from concurrent.futures import ThreadPoolExecutor
-        if cls._pool is None:
-            cls._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='uam-core')
-        return cls._pool.submit(build)
+    def submit(cls, build) -> Future:
+        future = Future()
+        with cls._lock:
+            cls._pending.append((future, build))
+            if cls._started:
+                cls._ensure_thread()
+        return future
+
+    @classmethod
+    def start(cls) -> None:
+        with cls._lock:
+            cls._started = True
+            cls._ensure_thread()
+
+    @classmethod
+    def reset(cls) -> None:
+        """Back to in-line builds (the end of run_main; what was queued and not built is
+        dropped with its nodes)."""
+        with cls._lock:
+            cls.background, cls.when_done, cls._started, cls._pending = False, None, False, []
+            cls._running = False
+
+    @classmethod
+    def idle(cls) -> bool:
+        """Nothing queued and nothing being built."""
+        with cls._lock:
+            return not cls._pending and not cls._running
+
+    @classmethod
+    def run_when_done(cls) -> None:
+        """:attr:`when_done`, once, if every build is done (the spin thread calls it)."""
+        if cls.when_done is not None and cls.idle():
+            when, cls.when_done = cls.when_done, None
+            when()
+
+    @classmethod
+    def _ensure_thread(cls) -> None:
+        if cls._pending and cls._thread is None:
+            cls._thread = threading.Thread(target=cls._work, name='uam-core', daemon=True)
+            cls._thread.start()
+
+    @classmethod
+    def _work(cls) -> None:
+        try:   # (a thread may always lower its own policy)
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except (AttributeError, OSError):
+            pass
+        while True:
+            with cls._lock:
+                if not cls._pending:
+                    cls._thread = None
+                    return
+                future, build = cls._pending.pop(0)
+                cls._running = True
+            try:
+                result, error = build(), None
+            except BaseException as exc:  # noqa: BLE001 - raised on the spin thread
+                result, error = None, exc
+            with cls._lock:
+                cls._running = False     # (before the future: idle once it is seen done)
+            if error is None:
+                future.set_result(result)
+            else:
+                future.set_exception(error)
 
 
 def gid_text(gid) -> str:
@@ -434,6 +503,7 @@ class RunNode(Node):
         self.core_ready = True
         if self._core_done is not None:
             self._core_done()
+        CoreBuilder.run_when_done()
         return True
 
     def stack_publishers(self) -> list:
@@ -583,6 +653,8 @@ class RunNode(Node):
                 return
         if not self.core_ready:
             self.poll_core()
+        elif CoreBuilder.when_done is not None:
+            CoreBuilder.run_when_done()
         if not self.ready and not self.started:   # (once the run is on, it no longer matters)
             self.poll_ready(now)
         if not self.started:

@@ -326,7 +326,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
     # the nodes' cores (their kernels) load beside the spin loop: discovery, matching and
     # the readiness settle run meanwhile (uam_control.ros.node.CoreBuilder)
-    was_background, CoreBuilder.background = CoreBuilder.background, True
+    CoreBuilder.background = True
     saved = STOP.install()     # restored at the end (main() called from a Python program)
     nodes = []
     code = EXIT_ERROR
@@ -338,6 +338,11 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         # the nodes exist (their parameters declared, the DDS participant and its threads
         # made): real-time scheduling of every thread of the process, before the spin loop
         applied = apply_scheduling(nodes)
+        if (applied.priority or applied.cpus) and not applied.problems:
+            # the threads the builds make (and any made meanwhile) get the same
+            CoreBuilder.when_done = lambda a=applied: realtime.apply(a.priority, a.cpus,
+                                                                      lock_memory=a.lock_memory)
+        CoreBuilder.start()
         code = spin_nodes(nodes)
         # recorded: up to 5 s for the recorder to acknowledge the last samples (a recorder
         # that fell behind under load still gets them; Fast DDS acknowledges at its next
@@ -387,7 +392,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             n.destroy_node()
         rclpy.try_shutdown()
         STOP.restore(saved)
-        CoreBuilder.background = was_background
+        CoreBuilder.reset()
     if own_process:
         end_process(code)
     return code
