@@ -225,7 +225,8 @@ def soak_section(name: str, d: dict) -> list[str]:
     way = f'{d["processes"]}, {"--rt" if d["rt"] else "no --rt"}, {d["hogs"]} CPU hogs beside it'
     out = _opening(f'`{name}`: soak.py, {d["minutes"]:g} min real time, {way}', d,
                    f'`uam-case --mode realtime --processes {d["processes"]}` (case 2, FONTSM-DOB, '
-                   f'recorded), `uam-case` exit {d["launcher_exit"]} after {d["wall_s"]:.0f} s. '
+                   f'recorded), `uam-case` exit {d["launcher_exit"]} after {d["wall_s"]:.0f} s (the run, '
+                   'then its analysis from the recording). '
                    'Resident memory (VmRSS) of each process from /proc every '
                    f'{d["sample_every_s"]:g} s; growth: the least-squares slope after the first '
                    'minute; CPU: its share of one core over the run.',
@@ -234,8 +235,10 @@ def soak_section(name: str, d: dict) -> list[str]:
     for proc, r in d['per_process'].items():
         out.append(f'| {proc} | {r["rss_mb_start"]:.1f} | {r["rss_mb_end"]:.1f} | {r["rss_mb_max"]:.1f} | '
                    f'{r["rss_mb_per_min"]:+.3f} | {100 * r["cpu_share"]:.1f} % |')
-    # memory over time: every 5 minutes
-    marks = [60.0 * m for m in range(0, int(d['minutes']) + 1, 5)]
+    # memory over time: every 5 minutes of the wall clock, to the last sample (a run slower
+    # than real time, and the launcher's analysis of the recording after it, take longer)
+    last = max((x[-1][0] for x in d['raw'].values() if x), default=60.0 * d['minutes'])
+    marks = [60.0 * m for m in range(0, int(last // 60) + 1, 5)]
     out += ['', '| RSS, MB, at minute | ' + ' | '.join(f'{m / 60:g}' for m in marks) + ' |',
             '|---|' + '---|' * len(marks)]
     for proc, samples in d['raw'].items():
@@ -255,6 +258,11 @@ def soak_section(name: str, d: dict) -> list[str]:
             f'| commands within 1 ms, from the recording | {_rng([rec.get("within_1ms")], pct=True)} |',
             f'| x real time, from the recording | {_rng([rec.get("speed")], fmt="{:.3f}")} |',
             f'| messages lost (published, not recorded) | {r.get("lost_total", "-")} |']
+    fl = d.get('floor')
+    if fl:
+        out.append(f'| floor just before: the bare 3-process rclpy chain (floor_chain.py, realtime, '
+                   f'normal scheduling, the same hogs) | {100 * fl["within_1ms"]:.1f} % within 1 ms at '
+                   f'{fl["ticks_per_s"] / 1000:.2f}x |')
     sched = d.get('scheduling') or {}
     if sched:
         out.append('| scheduling in force | ' + '; '.join(

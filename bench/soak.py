@@ -45,6 +45,23 @@ CLK_TCK = os.sysconf('SC_CLK_TCK')
 PAGE = os.sysconf('SC_PAGE_SIZE')
 
 
+def floor_reference(env: dict, out: Path) -> dict | None:
+    """What this machine's bare rclpy chain holds now (bench/floor_chain.py, realtime, 5000
+    ticks, normal scheduling, beside the same hogs): the ceiling a realtime figure of the stack
+    is read against. None if it failed."""
+    path = out / 'floor.json'
+    r = subprocess.run([sys.executable, str(ROOT / 'bench' / 'floor_chain.py'), '--ticks', '5000',
+                        '--mode', 'realtime', '--json', str(path)], env=env, capture_output=True,
+                       text=True, timeout=120)
+    if r.returncode != 0 or not path.is_file():
+        print(f'soak: the floor chain failed (exit {r.returncode}); going on without it', flush=True)
+        return None
+    d = json.loads(path.read_text())
+    print(f"soak: floor (bare 3-process rclpy chain, realtime): {d['within_1ms']:.1%} within 1 ms "
+          f"at {d['ticks_per_s'] / 1000:.2f}x", flush=True)
+    return d
+
+
 def proc_sample(pid: int):
     """(rss_bytes, cpu_seconds) of ``pid``, or None once it is gone."""
     try:
@@ -99,6 +116,8 @@ def main(argv=None) -> int:
     ap.add_argument('--rt', action='store_true', help='uam-case --rt (SCHED_FIFO, mlockall)')
     ap.add_argument('--hogs', type=int, default=0, help='CPU-bound processes beside the run')
     ap.add_argument('--skip-fractional', action='store_true')
+    ap.add_argument('--no-floor', action='store_true',
+                    help='skip the floor: bench/floor_chain.py realtime (5 s) before the soak')
     args = ap.parse_args(argv)
     if args.minutes <= 0 or args.every <= 0 or args.hogs < 0:
         ap.error('--minutes and --every must be > 0, --hogs >= 0')
@@ -122,6 +141,8 @@ def main(argv=None) -> int:
     pids: dict[str, int] = {}
     t_start = time.monotonic()
     with open(err_path, 'wb') as ferr, CpuHogs(args.hogs):
+        floor = None if args.no_floor else floor_reference(env, args.out)
+        t_start = time.monotonic()
         proc = subprocess.Popen(launcher, env=env, stdout=subprocess.DEVNULL, stderr=ferr,
                                 start_new_session=True)
         try:
@@ -211,7 +232,7 @@ def main(argv=None) -> int:
                                                          .get('scheduling') if metrics_file.is_file()
                                                          else None),
         'launcher_exit': rc, 'wall_s': wall, 'per_process': rows, 'run': run,
-        'fractional': frac, 'sample_every_s': args.every,
+        'fractional': frac, 'sample_every_s': args.every, 'floor': floor,
         'raw': {n: v for n, v in samples.items()}}, indent=1))
     print(f'wrote {args.json}')
     return 0 if rc == 0 else 1
