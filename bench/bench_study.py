@@ -38,7 +38,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
 from benchlib import RESULTS, machine, write_json  # noqa: E402
-from uam_control.config import CASES, CONTROLLERS  # noqa: E402
+from uam_control.config import PAPER_CASES as CASES, CONTROLLERS  # noqa: E402
 from uam_sim import study  # noqa: E402
 
 

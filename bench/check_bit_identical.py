@@ -45,7 +45,11 @@ ROOT = Path(__file__).resolve().parent.parent
 CODE = Path(os.environ.get("UAM_CODE_ROOT", ROOT))
 sys.path.insert(0, str(CODE))
 
-from uam_control.config import CASES, load_config  # noqa: E402
+from uam_control import config as _config  # noqa: E402
+from uam_control.config import load_config  # noqa: E402
+
+#: The paper's cases (a tree from before the hover case names them CASES).
+CASES = getattr(_config, 'PAPER_CASES', _config.CASES)
 from uam_control.config import CONTROLLERS as _REGISTERED  # noqa: E402
 from uam_control.metrics import CONTROLLERS as _PAPER  # noqa: E402
 from uam_control.result import SimResult  # noqa: E402

@@ -6,9 +6,9 @@ name: robustness
 description: >
   Every controller on one protocol: nominal and realistic (both cases), each model parameter
   of the plant one at a time over +-25 % (21 values), sensing noise at 0.5-4x the realistic
-  level, command delay of 0-40 ticks, the disturbance level x band map (Case 2), and both cases
-  on the whole aircraft without wind and at two wind levels, the reference held in the arm's
-  frame or in the world.
+  level, command delay of 0-40 ticks, the disturbance level x band map (Case 2), and hover and
+  both cases on the whole aircraft without wind and at two wind levels, the reference held in
+  the arm's frame or in the world (compensated in full, or its slow part only).
 profile: tuned
 cases: [case1, case2]
 controllers: [fontsm_dob, fontsm, pd_leso, computed_torque, computed_torque_dob, super_twisting]
@@ -262,8 +262,9 @@ scenarios:
         0.2-1 Hz: {disturbance.frequency_min: 0.2, disturbance.frequency_max: 1.0}
         1-5 Hz: {disturbance.frequency_min: 1.0, disturbance.frequency_max: 5.0}
         5-20 Hz: {disturbance.frequency_min: 5.0, disturbance.frequency_max: 20.0}
-  # The coupled family: both cases on the whole aircraft (engine uam: the quadrotor, its PX4-style
-  # flight controller, Dryden wind), without wind and in light (W_20 = 15 kt = 7.7 m/s, mean
+  # The coupled family: hover (the arm holds Case 1's home point: station keeping) and both
+  # cases on the whole aircraft (engine uam: the quadrotor, its PX4-style flight controller,
+  # Dryden wind), without wind and in light (W_20 = 15 kt = 7.7 m/s, mean
   # 5 m/s along x) and moderate (30 kt = 15.4 m/s, mean 10 m/s) turbulence, the reference held
   # in the arm's frame B as in the paper, and (the _world scenarios) held in the world, mapped
   # into B at each tick from the odometry (reference.frame: world). Nominal sensing; the
@@ -271,30 +272,51 @@ scenarios:
   # Python loop around MuJoCo (a few times real time), and the whole benchmark stays within 20 min.
   - name: aircraft
     engine: uam
-    cases: [case1, case2]
+    cases: [hover, case1, case2]
     seeds: {first: 2000, count: 6}
   - name: aircraft_light_wind
     engine: uam
-    cases: [case1, case2]
+    cases: [hover, case1, case2]
     seeds: {first: 2000, count: 6}
     overrides: {wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
   - name: aircraft_moderate_wind
     engine: uam
-    cases: [case1, case2]
+    cases: [hover, case1, case2]
     seeds: {first: 2000, count: 6}
     overrides: {wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}
   - name: aircraft_world
     engine: uam
-    cases: [case1, case2]
+    cases: [hover, case1, case2]
     seeds: {first: 2000, count: 6}
     overrides: {reference.frame: world}
   - name: aircraft_light_wind_world
     engine: uam
-    cases: [case1, case2]
+    cases: [hover, case1, case2]
     seeds: {first: 2000, count: 6}
     overrides: {reference.frame: world, wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
   - name: aircraft_moderate_wind_world
     engine: uam
-    cases: [case1, case2]
+    cases: [hover, case1, case2]
     seeds: {first: 2000, count: 6}
     overrides: {reference.frame: world, wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}
+  # The band-limited compensation: the world-frame reference mapped at the odometry's pose
+  # low-passed with tau = 1 s (about 1 / MPC_XY_P, the position loop's time constant; the
+  # attitude loop's is 1 / MC_PITCH_P = 0.15 s): the arm takes out the vehicle's drift, not its
+  # attitude motion (docs/decisions.md §37).
+  - name: aircraft_world_lowpass
+    engine: uam
+    cases: [hover, case1, case2]
+    seeds: {first: 2000, count: 6}
+    overrides: {reference.frame: world, reference.compensation_time_constant: 1.0}
+  - name: aircraft_light_wind_world_lowpass
+    engine: uam
+    cases: [hover, case1, case2]
+    seeds: {first: 2000, count: 6}
+    overrides: {reference.frame: world, reference.compensation_time_constant: 1.0,
+                wind.speed_20ft: 7.7, wind.mean: [5.0, 0.0, 0.0]}
+  - name: aircraft_moderate_wind_world_lowpass
+    engine: uam
+    cases: [hover, case1, case2]
+    seeds: {first: 2000, count: 6}
+    overrides: {reference.frame: world, reference.compensation_time_constant: 1.0,
+                wind.speed_20ft: 15.4, wind.mean: [10.0, 0.0, 0.0]}

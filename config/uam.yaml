@@ -87,6 +87,7 @@
         damping: [0.05, 0.05, 0.05]
     reference:
       frame: body                                # body (the paper) or world (engine uam: from /odometry)
+      compensation_time_constant: 0.0            # s, world frame: low-pass of the pose (0 = as it is)
     # Realism (docs/decisions.md §18): all off here, as in the paper's simulation; the
     # typical values of a real arm are in config/realistic.yaml.
     sensing:
@@ -163,4 +164,11 @@
       move_time: 5.0                             # T = 5 s
       start: [0.482, 0.160]
       goal: [0.312, 0.384]
+      ik_seed: [0.0, 0.9, 0.9]
+    hover:                                       # not the paper's: station keeping (the benchmark's coupled family)
+      kind: hold                                 # the desired point stays at start
+      duration: 5.0
+      move_time: 5.0                             # unused by a hold
+      start: [0.25, 0.35]                        # Case 1's home point
+      goal: [0.25, 0.35]                         # unused by a hold
       ik_seed: [0.0, 0.9, 0.9]

@@ -6,9 +6,12 @@
 * the vehicle's sensors (uam_sim.realism.VehicleSensors): exact when off; with noise, the
   stated RMS per channel and its own stream (the same noise at a tick whether earlier ticks
   were read or not); the arm's readings are the same with the vehicle's noise on or off;
+* the band-limited compensation's pose filter (PoseFilter): nothing at tau = 0, a still pose
+  kept, a first-order lag of position and attitude with the right velocity and rate, skipped
+  ticks stepped exactly;
 * on the aircraft in light wind, the compensated reference holds the gripper in the world (the
-  body-frame one lets it ride with the vehicle); with a vehicle 1e6 x heavier both frames give
-  the same arm motion;
+  body-frame one lets it ride with the vehicle), the band-limited one part of the way; with a
+  vehicle 1e6 x heavier both frames give the same arm motion;
 * a world-frame reference on a hovering plant is refused, in-process and by uam-case.
 """
 from __future__ import annotations
@@ -130,6 +133,55 @@ def test_the_arms_sensors_do_not_change_with_the_vehicles_noise():
 WIND = {'wind.mean': [5.0, 0.0, 0.0], 'wind.speed_20ft': 7.7}
 
 
+def test_the_pose_filter_passes_a_still_pose_and_nothing_at_zero_time_constant():
+    odo = bm.odometry(*_pose(0.3))
+    assert bm.PoseFilter(0.0, 1e-3)(7, odo) is odo           # tau = 0: the odometry itself
+    f = bm.PoseFilter(0.5, 1e-3)
+    still = bm.odometry([0.1, 0.0, -0.2], _quat([0.2, 1.0, 0.1], 0.3), np.zeros(3), np.zeros(3))
+    for k in range(50):
+        out = f(k, still)
+    np.testing.assert_allclose(out.position, still.position, atol=1e-15)
+    np.testing.assert_allclose(out.quaternion, still.quaternion, atol=1e-15)
+    np.testing.assert_allclose(out.velocity, 0.0, atol=1e-13)
+    np.testing.assert_allclose(out.rate, 0.0, atol=1e-13)
+    for bad in (-1.0, float('nan')):
+        with pytest.raises(ValueError):
+            bm.PoseFilter(bad, 1e-3)
+
+
+def test_the_pose_filter_is_a_first_order_lag_in_position_and_attitude():
+    """A ramp in position (v) and a steady pitch rate (w): after 10 tau the filtered pose lags
+    the true one by v tau and by the angle w tau, and moves with the true velocity and rate
+    (the first-order lag's steady state, to the O(dt / tau) of its discrete step)."""
+    tau, dt, n = 0.2, 1e-3, 2000
+    v, w = np.array([0.3, 0.0, -0.1]), 0.5
+    f = bm.PoseFilter(tau, dt)
+    for k in range(n + 1):
+        t = k * dt
+        out = f(k, bm.odometry(v * t, _quat([0, 1, 0], w * t), v, [0.0, w, 0.0]))
+    t = n * dt
+    np.testing.assert_allclose(v * t - out.position, v * tau, rtol=5e-3)
+    # its velocity, reported in the filtered frame as odometry is: the true one once in W
+    np.testing.assert_allclose(bm.rotation(out.quaternion) @ out.velocity, v, rtol=5e-3)
+    pitch = 2.0 * np.arctan2(out.quaternion[2], out.quaternion[0])
+    assert w * t - pitch == pytest.approx(w * tau, rel=5e-3)
+    np.testing.assert_allclose(out.rate, [0.0, w, 0.0], rtol=5e-3, atol=1e-12)
+
+
+def test_the_pose_filter_steps_over_skipped_ticks_exactly():
+    """A real-time controller that skips ticks passes their numbers: one call over n ticks of a
+    held pose moves the filtered position as n calls do."""
+    a, b = bm.PoseFilter(0.3, 1e-3), bm.PoseFilter(0.3, 1e-3)
+    start = bm.odometry(np.zeros(3), [1.0, 0, 0, 0], np.zeros(3), np.zeros(3))
+    held = bm.odometry([0.2, 0.0, 0.1], [1.0, 0, 0, 0], np.zeros(3), np.zeros(3))
+    a(0, start), b(0, start)
+    for k in range(1, 11):
+        pa = a(k, held).position
+    pb = b(10, held).position
+    np.testing.assert_allclose(pb, pa, rtol=1e-13)
+    assert 0.0 < pb[0] < 0.2
+
+
 def test_the_world_frame_reference_holds_the_gripper_in_the_world():
     """Case 2 in light wind (W_20 = 7.7 m/s, mean 5 m/s), 1 s: the wind pushes the vehicle
     centimetres. With the body-frame reference the gripper rides with it; with the world-frame
@@ -149,6 +201,23 @@ def test_the_world_frame_reference_holds_the_gripper_in_the_world():
     print(f"world-frame gripper error, 1 s in light wind: body {err['body']:.3e} m, world {err['world']:.3e} m")
     assert err['body'] > 5e-3           # the vehicle moved the gripper (the check is not trivial)
     assert err['world'] < 0.1 * err['body']
+
+
+def test_the_band_limited_compensation_takes_out_part_of_the_drift():
+    """The same light wind, 2 s: through the low-pass (tau = 1 s) the arm follows the vehicle's
+    drift late, so the gripper's world-frame error lies between the full compensation's and the
+    body frame's (tau -> infinity: the start pose for ever, the body frame)."""
+    pytest.importorskip('mujoco')
+    from uam_sim.batch import run_metrics
+    from uam_sim.simulate import simulate
+    err = {}
+    for name, ov in (('body', {'reference.frame': 'body'}), ('full', {'reference.frame': 'world'}),
+                     ('lowpass', {'reference.frame': 'world', 'reference.compensation_time_constant': 1.0})):
+        cfg = load_config(overrides=dict(WIND, **ov))
+        m = run_metrics(simulate(cfg, case='case2', controller='pd_leso', engine='uam', duration=2.0), cfg)
+        err[name] = np.hypot(m['world_rmse_x'], m['world_rmse_z'])
+    print('world-frame gripper error, 2 s in light wind: ' + ', '.join(f'{k} {v:.3e} m' for k, v in err.items()))
+    assert err['full'] < err['lowpass'] < err['body']
 
 
 def test_on_a_very_heavy_vehicle_both_frames_give_the_same_arm_motion():

@@ -85,7 +85,7 @@ def test_a_benchmark_runs_and_its_kept_data_gives_its_page_again(tmp_path, ros_e
     spec = tmp_path / "tiny.yaml"
     spec.write_text(textwrap.dedent("""\
         name: tiny
-        description: two controllers, a nominal cell and a delay sweep
+        description: two controllers, a nominal cell, a hover cell and a delay sweep
         profile: tuned
         cases: [case2]
         controllers: [pd_leso]
@@ -93,6 +93,8 @@ def test_a_benchmark_runs_and_its_kept_data_gives_its_page_again(tmp_path, ros_e
         duration: 0.5
         scenarios:
           - name: nominal
+          - name: still
+            cases: [hover]
           - name: delay
             sweep:
               ticks: {'0': {actuation.delay: 0}, '40': {actuation.delay: 40}}
@@ -104,6 +106,8 @@ def test_a_benchmark_runs_and_its_kept_data_gives_its_page_again(tmp_path, ros_e
     assert p.returncode == 0, p.stderr
     page = (out / "leaderboard.md").read_text()
     assert "| STA |" in page and "| PD-LESO |" in page          # --controllers added to the spec's
+    # a scenario's own cases are its tables: hover only, no case 2
+    assert "## still, hover" in page and "## still, case2" not in page and "## nominal, case2" in page
     assert (out / "leaderboard.csv").read_text().startswith("scenario,case,rank,controller")
     assert "<table>" in (out / "leaderboard.html").read_text()
     assert (out / "leaderboard" / "sweeps.png").stat().st_size > 1000

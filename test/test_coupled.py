@@ -402,9 +402,9 @@ def test_uam_case_on_the_whole_aircraft_reports_the_vehicle_and_equals_the_in_pr
 @pytest.mark.ros
 @pytest.mark.slow
 def test_uam_case_with_a_world_frame_reference_and_noisy_odometry_equals_the_in_process_run(procs, tmp_path):
-    """``reference.frame: world`` and the realistic noise on /odometry and /imu, lockstep,
-    separate processes: the controller node maps the plan into the arm's frame at each tick's
-    /odometry; the arm's signals are the in-process run's (the same noise, the same map), the
+    """``reference.frame: world`` (band-limited: tau = 0.5 s) and the realistic noise on
+    /odometry and /imu, lockstep, separate processes: the controller node maps the plan into
+    the arm's frame at each tick's /odometry, low-passed; the arm's signals are the in-process run's (the same noise, the same map), the
     recorded reference is the mapped one, and the recorded odometry is noisy (not the truth)."""
     import sys
 
@@ -413,6 +413,7 @@ def test_uam_case_with_a_world_frame_reference_and_noisy_odometry_equals_the_in_
 
     params = tmp_path / 'world.yaml'
     params.write_text('/**:\n  ros__parameters:\n    reference:\n      frame: world\n'
+                      '      compensation_time_constant: 0.5\n'
                       '    sensing:\n      odometry_position_noise: 5.0e-4\n      odometry_attitude_noise: 2.0e-3\n'
                       '      odometry_velocity_noise: 5.0e-3\n      odometry_rate_noise: 1.1e-3\n'
                       '      imu_gyro_noise: 1.1e-3\n      imu_accel_noise: 1.6e-2\n')

@@ -113,6 +113,34 @@ def test_uam_case_runs_and_writes_the_results(procs, tmp_path):
 
 
 @pytest.mark.cli
+@pytest.mark.ros
+@pytest.mark.slow
+def test_uam_case_holds_the_hover_case_as_simulate_does(procs, tmp_path):
+    """``--case hover`` (not the paper's) through the nodes, composed: the planner and the
+    plant take the hover section, the recorded reference is the start point throughout, and
+    the run is simulate()'s; its figures carry no paper figure number."""
+    from uam_control.config import load_config
+    from uam_control.tools.analyze import load_session
+    from uam_sim.simulate import simulate
+
+    out = tmp_path / 'out'
+    procs.start('uam-case', LAUNCHER + ['--case', 'hover', '--controller', 'pd_leso', '--processes', 'composed',
+                                        '--duration', '0.3', '--out', str(out), '--no-animate'])
+    assert procs.wait('uam-case', RUN_TIMEOUT) == 0, procs.describe()
+    session = load_session(out / 'hover_pd_leso' / 'session.mcap')
+    assert not session.cut_short and session.ticks == 301
+    got = session.result
+    cfg = load_config()
+    ref = simulate(cfg, case='hover', controller='pd_leso', duration=0.3)
+    for f in ref.ARRAY_FIELDS:
+        assert np.max(np.abs(getattr(got, f) - getattr(ref, f))) <= 1e-9, f
+    np.testing.assert_allclose(got.Xd, np.tile(cfg.hover.start, (301, 1)), atol=1e-9)
+    assert np.abs(got.X - got.Xd).max() > 0          # the disturbance moves it: not a still run
+    names = sorted(f.name for f in (out / 'figures').glob('hover_*.png'))
+    assert 'hover_x.png' in names and not any('fig' in n for n in names), names
+
+
+@pytest.mark.cli
 @pytest.mark.parametrize('args, message', [
     (['--case', 'case9'], "invalid choice: 'case9'"),
     (['--duration', '-1'], 'must be > 0'),

@@ -192,8 +192,9 @@ def test_the_published_coupled_study_is_what_its_kept_data_gives():
     assert p.returncode == 0, p.stderr
     assert p.stdout == (REPO / "docs" / "study_coupled.md").read_text()
     rows, _ = study_report.read_kept(REPO / "docs" / "study_coupled")
-    hover = {(r["controller"], r["seed"]): r for r in rows if r["scenario"] == "hover"}
-    air = {(r["controller"], r["seed"]): r for r in rows if r["scenario"] == "aircraft"}
-    assert hover.keys() == air.keys() and len(air) == 60
+    hover = {(r["controller"], r["seed"], r["case"]): r for r in rows if r["scenario"] == "hovering_arm"}
+    air = {(r["controller"], r["seed"], r["case"]): r for r in rows if r["scenario"] == "aircraft"}
+    assert hover.keys() == air.keys() and len(air) == 180
+    assert {k[2] for k in air} == {"hover", "case1", "case2"}
     # the aircraft is another plant: no run of it repeats its hovering twin
     assert all(air[k]["rmse_x"] != hover[k]["rmse_x"] for k in air)

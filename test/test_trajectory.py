@@ -1,4 +1,6 @@
 """Quintic joint trajectory (eq. 36) and the Case 1 / Case 2 plans."""
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -193,6 +195,23 @@ def test_case1_step_plan():
     s = plan.sample(0.0)
     np.testing.assert_array_equal(s["X_d"], c.goal)
     assert s["q_d"].shape == (3,)
+
+
+def test_hover_plan_holds_the_start_point_and_ignores_its_goal():
+    c = CFG.hover
+    plan = plan_case(ARM, c)
+    assert plan.kind == "hold" and plan.duration == c.duration
+    np.testing.assert_allclose(ARM.fk(plan.q_start), c.start, atol=1e-9)
+    np.testing.assert_array_equal(plan.q_goal, plan.q_start)
+    g = plan.sample_grid(0.01)
+    # the reference is where the plant starts, exactly: no error at t = 0
+    np.testing.assert_array_equal(g.X_d, np.tile(ARM.fk(plan.q_start), (g.t.size, 1)))
+    np.testing.assert_array_equal(g.q_d, np.tile(plan.q_start, (g.t.size, 1)))
+    for a in (g.Xd_d, g.Xdd_d, g.qd_d, g.qdd_d):
+        np.testing.assert_array_equal(a, 0.0)
+    # its goal is not solved: an unreachable one changes nothing
+    far = dataclasses.replace(c, goal=(5.0, 5.0))
+    np.testing.assert_array_equal(plan_case(ARM, far).sample_grid(0.01).X_d, g.X_d)
 
 
 def test_plan_rejects_unknown_kind():

@@ -23,12 +23,20 @@ the observers estimate anyway (docs/decisions.md §35). With the vehicle at rest
 (p = -m, R = I) the map is the identity: a world-frame reference on a still base is the
 paper's.
 
+Band-limited compensation (``reference.compensation_time_constant`` tau > 0): the pose the
+map uses is not the odometry's but its first-order low-pass (:class:`PoseFilter`), so the arm
+follows the vehicle's slow drift and lets its fast motion through, as a body-frame reference
+does. Holding the gripper still in W against the attitude loop's own motion feeds the arm's
+reaction back into that loop (docs/decisions.md §35: with tau = 0 most runs fail); below the
+loop's band the arm and the autopilot do not fight.
+
 ROS-free: the plant (uam_sim.plant) builds its odometry with :func:`odometry`, the messages
 (uam_control.ros.messages) carry exactly those numbers, and the in-process loop and the
 controller node call :func:`to_body` on the same arrays, so lockstep equals in-process.
 """
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -91,6 +99,63 @@ def to_body(X_w, Xd_w, Xdd_w, odo: Odometry, mount3) -> tuple[np.ndarray, np.nda
     rd = Rt @ vw - odo.velocity - np.cross(odo.rate, mount3 + r)
     rdd = Rt @ aw
     return r[[0, 2]], rd[[0, 2]], rdd[[0, 2]]
+
+
+class PoseFilter:
+    """The pose of the band-limited compensation (module doc): ``f(k, odo)`` returns the
+    odometry of tick k's low-passed pose, for :func:`to_body`.
+
+    Position p_f and quaternion q_f (normalised after each update, its sign kept on q_f's side)
+    follow p and q through a first-order low-pass of time constant ``tau`` (s), stepped exactly
+    over the ticks since the last call (a real-time controller that skips ticks passes its
+    tick numbers): x_f += (1 - exp(-n dt / tau)) (x - x_f). The filtered frame's velocity is
+    the filter's own derivative, p_f' = (p - p_f) / tau in W (reported in the frame, as the
+    odometry), and its body rate w_f = 2 vec(conj(q_f) (x) q_f') with q_f' = (q - q_f) / tau
+    projected onto the unit sphere. It starts at the first pose it is given. ``tau = 0``: the
+    odometry itself, unchanged (full compensation, the same floats as without a filter).
+    """
+
+    def __init__(self, tau: float, dt: float):
+        tau, dt = float(tau), float(dt)
+        if not (math.isfinite(tau) and tau >= 0.0) or not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f'PoseFilter needs tau >= 0 and dt > 0, got tau = {tau!r}, dt = {dt!r}')
+        self.tau, self.dt = tau, dt
+        self.reset()
+
+    def reset(self) -> None:
+        self._k = None
+        self._p = None
+        self._q = None
+
+    def __call__(self, k: int, odo: Odometry) -> Odometry:
+        if self.tau == 0.0:
+            return odo
+        p = np.asarray(odo.position, dtype=float)
+        q = np.asarray(odo.quaternion, dtype=float)
+        if self._k is None:
+            self._k, self._p, self._q = int(k), p.copy(), q / np.linalg.norm(q)
+        else:
+            n = int(k) - self._k
+            if n > 0:
+                if float(q @ self._q) < 0.0:
+                    q = -q
+                a = -math.expm1(-n * self.dt / self.tau)
+                self._p = self._p + a * (p - self._p)
+                qf = self._q + a * (q - self._q)
+                self._q = qf / np.linalg.norm(qf)
+                self._k = int(k)
+        if float(q @ self._q) < 0.0:
+            q = -q
+        pdot = (p - self._p) / self.tau
+        qdot = (q - self._q) / self.tau
+        qdot = qdot - float(qdot @ self._q) * self._q
+        w, x, y, z = self._q
+        dw, dx, dy, dz = qdot
+        # 2 vec(conj(q_f) (x) q_f')
+        rate = 2.0 * np.array([w * dx - x * dw - y * dz + z * dy,
+                               w * dy + x * dz - y * dw - z * dx,
+                               w * dz - x * dy + y * dx - z * dw])
+        return Odometry(self._p.copy(), self._q.copy(), rotation(self._q).T @ pdot, rate)
 
 
 def from_body(X_b, odo: Odometry, mount3) -> np.ndarray:

@@ -29,7 +29,12 @@ import yaml
 from uam_control import registry
 from uam_control.params import ConfigError, Range, check_text, param, resolve_check
 
-CASES = ("case1", "case2")
+#: The paper's two cases: what ``uam-case --case all``, the in-process report and the study
+#: run by default.
+PAPER_CASES = ("case1", "case2")
+#: Every case: the paper's and ``hover`` (station keeping: the arm holds its start point while
+#: the base is disturbed; the benchmark's coupled family).
+CASES = PAPER_CASES + ("hover",)
 PROFILES = ("tuned", "paper", "fair")
 
 
@@ -183,13 +188,15 @@ def plugin_defaults() -> dict:
 class CaseParams:
     """One scenario. The arm starts at rest at IK(``start``) (seeded at ``ik_seed``).
     ``kind`` step: the desired point jumps to ``goal`` at t = 0 (Case 1). ``kind`` quintic:
-    quintic joint trajectory from IK(``start``) to IK(``goal``) over ``move_time`` (Case 2)."""
+    quintic joint trajectory from IK(``start``) to IK(``goal``) over ``move_time`` (Case 2).
+    ``kind`` hold: the desired point stays at ``start`` (hover: station keeping); ``goal`` and
+    ``move_time`` are not used."""
 
-    kind: str = _f("", "step or quintic", choices=("step", "quintic"))
+    kind: str = _f("", "step, quintic or hold", choices=("step", "quintic", "hold"))
     duration: float = _f("s", "simulated time", check="pos")
-    move_time: float = _f("s", "T of the quintic, eq. (36) (unused by a step)", check="pos")
+    move_time: float = _f("s", "T of the quintic, eq. (36) (unused by a step or a hold)", check="pos")
     start: tuple = _f("m", "initial gripper point [x, z]", check="any", length=2)
-    goal: tuple = _f("m", "goal point [x, z]", check="any", length=2)
+    goal: tuple = _f("m", "goal point [x, z] (unused by a hold)", check="any", length=2)
     ik_seed: tuple = _f("rad", "IK seed and null-space rest posture for the start point", check="any", length=3)
 
 
@@ -239,10 +246,16 @@ class ReferenceParams:
     """Where the arm's reference is held (docs/decisions.md §35). ``body``: in the arm's frame B,
     as the paper (the planned gripper path moves with the vehicle). ``world``: in the world
     frame W (B at t = 0), mapped into B at every tick from the vehicle's odometry (the base
-    motion compensated); needs the odometry, so only the coupled engine (engine uam)."""
+    motion compensated); needs the odometry, so only the coupled engine (engine uam). With
+    ``compensation_time_constant`` > 0 only the slow part of the base's motion is compensated
+    (:class:`uam_control.base_motion.PoseFilter`)."""
 
     frame: str = _f("", "body (the paper) or world (compensated from /odometry; engine uam only)",
                     choices=("body", "world"))
+    compensation_time_constant: float = _f(
+        "s", "world frame: the odometry's pose through a first-order low-pass of this time constant "
+        "(band-limited compensation: the vehicle's slow drift, not its fast motion); 0 = the pose as it is",
+        check="nonneg")
 
 
 @dataclass(frozen=True)
@@ -362,6 +375,7 @@ class Config:
     wind: WindParams = _f("", "wind and turbulence on the airframe (engine uam)")
     case1: CaseParams = _f("", "Case 1, step")
     case2: CaseParams = _f("", "Case 2, harmonic (quintic) trajectory")
+    hover: CaseParams = _f("", "hover: the arm holds its start point (station keeping; not the paper's)")
     case: str = _f("", "the case a node runs", choices=CASES)
 
     def case_params(self, name: str | None = None) -> CaseParams:

@@ -268,6 +268,8 @@ def _settle_window(t: np.ndarray, ys: Sequence[np.ndarray], y0: float, yf: float
 
 
 def _fig_name(case: str, key: str) -> str:
+    if case == "hover":  # not the paper's: no figure numbers
+        return f"{case}_{key}"
     nums = _FIG_NUMBERS.get(case, _FIG_NUMBERS["case1"])
     if key not in nums:  # a case-2-only figure asked for another case
         nums = _FIG_NUMBERS["case2"]
@@ -306,7 +308,7 @@ def _response_figure(items, case: str, i: int) -> Figure:
     handles, labels = ax.get_legend_handles_labels()
     handles.append(Line2D([], [], color="0.3", ls=":", lw=1.0))
     labels.append("$X_r$ (impedance ref., dotted)")
-    if case == "case2":
+    if case in ("case2", "hover"):
         dur = t_ref[-1] - t_ref[0]
         if _add_inset(ax, lines, t_ref[0], t_ref[0] + 0.15 * dur, min_zoom=2.0) is None:
             _add_inset(ax, lines, t_ref[-1] - 0.25 * dur, t_ref[-1], min_zoom=2.0)
@@ -413,8 +415,9 @@ def make_case_figures(results: Mapping[str, Any], case: str) -> dict[str, Figure
         Any subset of ``fontsm_dob``, ``pd_leso``, ``fontsm`` (other names are
         drawn too, with spare colours). Cartesian signals (N, 2) on ``[x, z]``.
     case : str
-        ``'case1'`` (figures 5-10) or ``'case2'`` (figures 11-20); other
-        names get the case 1 set.
+        ``'case1'`` (figures 5-10) or ``'case2'`` (figures 11-20); ``'hover'``
+        gets case 2's set but the joint and path figures, named without a
+        paper figure number (``hover_x``); other names get the case 1 set.
 
     Returns
     -------
@@ -445,7 +448,7 @@ def make_case_figures(results: Mapping[str, Any], case: str) -> dict[str, Figure
         figs[_fig_name(case, "path")] = _path_figure(items, case)
     figs[_fig_name(case, "x")] = _response_figure(items, case, 0)
     figs[_fig_name(case, "z")] = _response_figure(items, case, 1)
-    if case == "case2":
+    if case in ("case2", "hover"):
         figs[_fig_name(case, "std")] = _bar_figure(items, case, "std")
         figs[_fig_name(case, "rmse")] = _bar_figure(items, case, "rmse")
     for i, a in enumerate(_AXES):

@@ -166,7 +166,7 @@ class CartesianPlan:
     Parameters
     ----------
     model : uam_control.arm.ArmModel
-    kind : {'quintic', 'step'}
+    kind : {'quintic', 'step', 'hold'}
     q_start : array_like (3,)
         Initial joint angles of the plant (IK of the case's start point).
     q_goal : array_like (3,)
@@ -192,9 +192,11 @@ class CartesianPlan:
     step: the desired point is the goal from t = 0 on, with zero velocity and acceleration; the
     joint reference (the null-space posture reference) is q_goal, constant. The plant still
     starts at q_start.
+
+    hold: a step that stays where it starts (q_goal = q_start, X_goal = fk(q_start)).
     """
 
-    KINDS = ("quintic", "step")
+    KINDS = ("quintic", "step", "hold")
 
     def __init__(self, model, kind, q_start, q_goal, duration, move_time=None, goal=None):
         if kind not in self.KINDS:
@@ -223,7 +225,7 @@ class CartesianPlan:
     def _evaluate(self, t: np.ndarray) -> PlanSample:
         """t: 1-D array of times -> PlanSample with a leading time axis."""
         K = t.size
-        if self.kind == "step":
+        if self.kind in ("step", "hold"):
             return PlanSample(
                 t=t.copy(),
                 X_d=np.tile(self.X_goal, (K, 1)), Xd_d=np.zeros((K, 2)), Xdd_d=np.zeros((K, 2)),
@@ -276,6 +278,7 @@ def plan_case(model, case_params, name: str | None = None) -> CartesianPlan:
     ``quintic``: the rest-to-rest quintic of eq. (36) from q_start to q_goal over ``move_time``;
     both ends lie within the joint limits and the rest-to-rest profile moves monotonically
     between them, so the whole joint path does. ``step``: the goal point from t = 0.
+    ``hold``: no goal (its ``goal`` is not solved): the start point throughout.
 
     Raises
     ------
@@ -294,6 +297,9 @@ def plan_case(model, case_params, name: str | None = None) -> CartesianPlan:
                 f"{name}.{what} = {[float(x) for x in target]!r}: {exc}") from None
 
     q_start = solve("start", case_params.start, case_params.ik_seed)
+    if case_params.kind == "hold":
+        return CartesianPlan(model, "hold", q_start, q_start, case_params.duration,
+                             move_time=case_params.move_time)
     q_goal = solve("goal", case_params.goal, q_start)
     goal = None if case_params.kind == "quintic" else case_params.goal
     return CartesianPlan(model, case_params.kind, q_start, q_goal, case_params.duration,

@@ -16,14 +16,14 @@ import time
 from pathlib import Path
 
 from uam_control import metrics, plots
-from uam_control.config import CASES, CONTROLLERS, PAPER_CONTROLLERS, ConfigError, load_config
+from uam_control.config import CASES, CONTROLLERS, PAPER_CASES, PAPER_CONTROLLERS, ConfigError, load_config
 from uam_control.kinematics import UnreachableTargetError, workspace_monte_carlo
 from uam_control.trajectory import case_plan
 from uam_control.arm import ArmModel
 from uam_sim.simulate import simulate
 
 
-def run_all(cfg, cases=CASES, controllers=None, log=print):
+def run_all(cfg, cases=PAPER_CASES, controllers=None, log=print):
     """{case: {controller: SimResult}}, with progress on ``log``; ``controllers`` defaults to
     the paper's three (``uam-case --controller paper``)."""
     if controllers is None:
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
     ap.add_argument("--case", default="all", choices=("all",) + CASES)
     ap.add_argument("--params-file", action="append", default=[], help="extra params file (later wins)")
     args = ap.parse_args(argv)
-    cases = CASES if args.case == "all" else (args.case,)
+    cases = PAPER_CASES if args.case == "all" else (args.case,)
     try:
         cfg = load_config(*args.params_file, profile=args.profile)
         for case in cases:  # an unreachable start or goal: one message before any run

@@ -188,6 +188,7 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
         # the plan is the world's; each tick's row of the controller's grid is it mapped into
         # the arm's frame at the vehicle's odometry (uam_control.base_motion, as the node does)
         mount3 = base_motion.mount_vector(cfg.vehicle.arm_mount)
+        pose = base_motion.PoseFilter(cfg.reference.compensation_time_constant, cfg.simulation.dt)
         plan_w, grid = grid, Grid(*(a.copy() for a in grid))
     tick = _tick_entry(ctrl, obs, grid)
     ob = _observer_record(obs)
@@ -206,7 +207,7 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
             if world:
                 odo, _ = plant.vehicle_measure()
                 grid.X_d[k], grid.Xd_d[k], grid.Xdd_d[k] = base_motion.to_body(
-                    plan_w.X_d[k], plan_w.Xd_d[k], plan_w.Xdd_d[k], odo, mount3)
+                    plan_w.X_d[k], plan_w.Xd_d[k], plan_w.Xdd_d[k], pose(k, odo), mount3)
             status = tick(k, ctrl.step_fn, ctrl.P, ctrl.S, uses, ob, meas, grid, inp, out, ob_out)
             if status != 0:
                 break

@@ -49,8 +49,9 @@ STREAM), /plan (trajectory_msgs/JointTrajectory, LATCHED), /disturbance_estimate
 (geometry_msgs/WrenchStamped, STREAM; FONTSM-DOB only), /run_status (std_msgs/String, STATUS),
 /odometry (nav_msgs/Odometry, STREAM; ``reference.frame: world`` only: the plan is then the
 world's, and tick k's reference is it mapped into the arm's frame at tick k's odometry,
-:func:`uam_control.base_motion.to_body`; in real time the newest odometry is held, as an
-estimate; a rejected one is replaced by the last valid one).
+:func:`uam_control.base_motion.to_body`, through ``reference.compensation_time_constant``'s
+low-pass, :class:`uam_control.base_motion.PoseFilter`; in real time the newest odometry is
+held, as an estimate; a rejected one is replaced by the last valid one).
 
 The ros2_control interface (``interface:=ros2_control``, real time only)
 --------------------------------------------------------------------------
@@ -110,6 +111,8 @@ class ControllerNode(RunNode):
         #: tick's /odometry (uam_control.base_motion, as simulate_ticks does)
         self.world = cfg.reference.frame == 'world'
         self.mount3 = base_motion.mount_vector(cfg.vehicle.arm_mount) if self.world else None
+        self.pose = (base_motion.PoseFilter(cfg.reference.compensation_time_constant, cfg.simulation.dt)
+                     if self.world else None)
         self.held_inputs = ('phi_hat',) + (('odom',) if self.world else ())
         self.buf = TickBuffer(('q', 'F_e') + (('phi_hat',) if self.uses_observer else ())
                               + (('odom',) if self.world else ()))
@@ -265,7 +268,8 @@ class ControllerNode(RunNode):
         q, qd, stamp = inp['q']
         r = self.plan.row(k)
         if self.world:
-            X, Xd, Xdd = base_motion.to_body(r['X_d'], r['Xd_d'], r['Xdd_d'], inp['odom'], self.mount3)
+            X, Xd, Xdd = base_motion.to_body(r['X_d'], r['Xd_d'], r['Xdd_d'], self.pose(k, inp['odom']),
+                                             self.mount3)
             ref = self.Reference(X, Xd, Xdd, r['q_d'])
         else:
             ref = self.Reference(r['X_d'], r['Xd_d'], r['Xdd_d'], r['q_d'])

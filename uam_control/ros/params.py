@@ -18,9 +18,9 @@ _UNITS = {name: (unit, desc) for name, unit, desc in describe_parameters()}
 
 #: Config sections each node declares as ROS parameters.
 NODE_SECTIONS = {
-    'plant': ('case', 'case1', 'case2', 'arm', 'transmission', 'target', 'disturbance', 'simulation',
+    'plant': ('case', 'case1', 'case2', 'hover', 'arm', 'transmission', 'target', 'disturbance', 'simulation',
               'sensing', 'actuation', 'model_error', 'vehicle', 'flight_controller', 'wind'),
-    'planner': ('case', 'case1', 'case2', 'arm', 'simulation'),
+    'planner': ('case', 'case1', 'case2', 'hover', 'arm', 'simulation'),
     'observer': ('arm', 'transmission', 'simulation', 'controller.dob'),
     'controller': ('arm', 'transmission', 'simulation', 'impedance', 'controller', 'reference', 'vehicle'),
 }

@@ -31,7 +31,7 @@ rejected (common.py, "Bad messages"): no /reference is sent for it.
 
 Parameters
 ----------
-case, case1.*, case2.*, arm.*, simulation.* (Config sections; ``profile`` picks the
+case, case1.*, case2.*, hover.*, arm.*, simulation.* (Config sections; ``profile`` picks the
 shipped defaults). duration (double, s, default 0 = the case's duration): the run's, as the
 plant's. mode, lockstep_timeout, startup_timeout (see common.py).
 """

@@ -25,7 +25,8 @@ case 2, the comparison with the paper (``OUT/reduction.{md,json}``), and prints 
 tables. SIGINT or SIGTERM ends everything the same way (exit 130); the recording is then
 finished, marked cut short.
 
-Without arguments: both cases, all three controllers, separate processes, lockstep.
+Without arguments: the paper's two cases, all three controllers, separate processes, lockstep
+(``--case hover``: station keeping, not the paper's).
 ROS isolation: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` unless set, and a
 ``ROS_DOMAIN_ID`` of its own unless set (or given with ``--domain-id``).
 
@@ -47,7 +48,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from uam_control import realtime
-from uam_control.config import CASES, CONTROLLERS, PAPER_CONTROLLERS, PROFILES, ConfigError
+from uam_control.config import CASES, CONTROLLERS, PAPER_CASES, PAPER_CONTROLLERS, PROFILES, ConfigError
 from uam_control.ros.interface import INTERFACES, MODES
 from uam_control.tools.run import RunError
 from uam_control.tools.run.commands import (NODE_MODULES, RECORDER_MODULE, WATCH_NAMESPACE,
@@ -99,7 +100,7 @@ def run_case(*, case: str, controller: str, mode: str = 'lockstep', processes: s
 
     Parameters
     ----------
-    case : 'case1' or 'case2'
+    case : 'case1', 'case2' or 'hover'
     controller : 'fontsm_dob', 'fontsm' or 'pd_leso'
     mode : 'lockstep' (deterministic, the numbers of simulate()) or 'realtime' (1/dt wall clock)
     processes : 'separate' (one process per node) or 'composed' (one process)
@@ -257,7 +258,8 @@ def build_parser() -> argparse.ArgumentParser:
                                        '--mode lockstep --processes separate. --controller paper '
                                        'is the paper\'s three (' + ', '.join(PAPER_CONTROLLERS) + '); '
                                        'all is every registered controller, plugins included.')
-    p.add_argument('--case', choices=CASES + ('all',), default='all')
+    p.add_argument('--case', choices=CASES + ('all',), default='all',
+                   help="one case, or all: the paper's two (" + ', '.join(PAPER_CASES) + ')')
     p.add_argument('--controller', choices=CONTROLLERS + ('paper', 'all'), default='paper',
                    help='one controller, the paper\'s three (paper, the default) or every registered one '
                         '(all: the benchmark\'s baselines and installed plugins too)')
@@ -308,7 +310,7 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     # SIGTERM like Ctrl-C: the nodes are ended before the launcher goes
     signal.signal(signal.SIGTERM, _terminate)
-    cases = CASES if args.case == 'all' else (args.case,)
+    cases = PAPER_CASES if args.case == 'all' else (args.case,)
     controllers = {'all': CONTROLLERS, 'paper': PAPER_CONTROLLERS}.get(args.controller, (args.controller,))
     for f in args.params_file:
         if not Path(f).is_file():

@@ -96,7 +96,7 @@ joints, command_joints, motor_joints, joint_states_topic, wrench_topic, command_
 
 Parameters
 ----------
-case, case1.*, case2.*, arm.*, transmission.*, target.*, disturbance.*, simulation.*,
+case, case1.*, case2.*, hover.*, arm.*, transmission.*, target.*, disturbance.*, simulation.*,
 sensing.*, actuation.*, model_error.*, vehicle.*, flight_controller.*, wind.*
     The Config sections of the plant (config/uam.yaml; ``profile`` picks the shipped
     defaults, see :func:`uam_control.ros.common.declare_config`).

@@ -232,11 +232,12 @@ def leaderboard(st: Study, rows: Sequence[Mapping], info: Mapping, cost: Mapping
     """Everything the leaderboard states, from the kept rows, the run info and the cost."""
     rows = study_report.kept_rows(rows)
     scen = [{"name": sc.name, "group": sc.group, "axes": dict(sc.axes)} for sc in st.scenarios]
-    plain = [sc.name for sc in st.scenarios if sc.group not in st.sweeps]
+    plain = [sc for sc in st.scenarios if sc.group not in st.sweeps]
     by_cell = _cells(rows)
     tables = []
-    for name in plain:
-        for case in st.cases:
+    for sc in plain:
+        name = sc.name
+        for case in sc.cases or st.cases:   # a scenario may name its own cases
             cell = [r for c in by_cell.get((name, case), {}).values() for r in c]
             if cell:
                 tables.append({"scenario": name, "case": case, "rows": ranked(cell, st.controllers)})

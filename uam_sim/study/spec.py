@@ -23,7 +23,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import yaml
 
 from uam_control import registry
-from uam_control.config import CASES, CONTROLLERS, PROFILES, ConfigError, load_config
+from uam_control.config import CASES, CONTROLLERS, PAPER_CASES, PROFILES, ConfigError, load_config
 
 
 class StudyError(ValueError):
@@ -192,7 +192,7 @@ def parse_study(data: Any, source: str = "spec", *, base_dir: Path | None = None
             raise StudyError(f"profile = {profile!r}: must be {', '.join(PROFILES)} or an "
                              "existing params file")
         profile = str(p.resolve())
-    cases = _choices("cases", data.get("cases", list(CASES)), CASES, "case")
+    cases = _choices("cases", data.get("cases", list(PAPER_CASES)), CASES, "case")
     controllers = _choices("controllers", data.get("controllers", list(CONTROLLERS)),
                            CONTROLLERS, "controller")
     seeds = parse_seeds("seeds", data.get("seeds", {"first": 0, "count": 1}))
