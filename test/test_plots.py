@@ -163,3 +163,24 @@ def test_workspace_and_disturbance(tmp_path):
         plots.plot_workspace(np.zeros((5, 3)), tmp_path / "bad.png")
     with pytest.raises(ValueError, match="NaN"):
         plots.plot_workspace(np.full((5, 2), np.nan), tmp_path / "bad.png")
+
+
+def test_hover_figures_have_no_paper_number_and_plain_tick_labels():
+    """The hover case (not the paper's): its files carry no paper figure number, it has the
+    error bars but no joint or path figure, and its response axes print micrometre motions
+    about the start point as plain values (no matplotlib offset)."""
+    runs = {}
+    for i, c in enumerate(CONTROLLERS):
+        r = _run(c, "case1", k=i + 1)
+        still = np.tile([0.25, 0.35], (len(r.t), 1))
+        runs[c] = SimResult(**{**{f: getattr(r, f) for f in SimResult.ARRAY_FIELDS},
+                               "case": "hover", "controller": c, "meta": {"case": "hover"},
+                               "Xd": still, "Xr": still, "X": still + 1e-5 * r.u})
+    figs = plots.make_case_figures(runs, "hover")
+    assert set(figs) == {"hover_x", "hover_z", "hover_std", "hover_rmse", "hover_ux", "hover_uz",
+                         "hover_fex", "hover_fez"}
+    for name in ("hover_x", "hover_z"):
+        fig = figs[name]
+        fig.canvas.draw()
+        for ax in [fig.axes[0], *fig.axes[0].child_axes]:
+            assert ax.yaxis.get_major_formatter().get_useOffset() is False, name

@@ -316,6 +316,9 @@ def _response_figure(items, case: str, i: int) -> Figure:
         y0, yf = float(np.asarray(first.X)[0, i]), float(xd[-1])
         a, b = _settle_window(t_ref, [np.asarray(r.X)[:, i] for _, r in items], y0, yf)
         _add_inset(ax, lines, a, b, min_zoom=2.0, around=(yf, 0.1 * abs(yf - y0)))
+    if case == "hover":  # micrometres about the start point: plain tick labels, no offset
+        for a in [ax, *ax.child_axes]:   # the inset too
+            a.ticklabel_format(axis="y", useOffset=False)
     _legend(fig, ax, handles, labels)
     return fig
 
