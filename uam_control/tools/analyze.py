@@ -100,9 +100,9 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from uam_control import mcap_io
+from uam_control.config import CASES
 from uam_control.ros.interface import EXIT_DAMAGED, STATUS_CONFLICT
 
-CASES = ('case1', 'case2', 'hover')
 METRIC_KEYS = ('rmse_x', 'rmse_z', 'std_x', 'std_z')
 
 #: Topics with one message per tick, stamped with the tick (header or clock).
