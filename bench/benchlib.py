@@ -101,8 +101,13 @@ class CpuHogs:
                       for _ in range(self.n)]
         return self
 
-    def __exit__(self, *exc):
+    def stop(self) -> None:
+        """Kill them now (again at the block's end: a no-op)."""
         for p in self.procs:
             p.kill()
             p.wait()
+        self.procs = []
+
+    def __exit__(self, *exc):
+        self.stop()
         return False

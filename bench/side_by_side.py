@@ -5,7 +5,7 @@
 
 Reads what the bench scripts wrote into that folder, run against the code before the change
 (``bench_simulate.py --baseline``, ``simulate_pairs.py``, ``bench_core_stack.py --baseline``,
-``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; ``soak.py``, one tree; any number of files of each,
+``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; ``bench_analyze.py``; ``soak.py``, one tree; any number of files of each,
 in name order) and writes one
 markdown page: per file the machine, commit, load and date it was measured at, and the
 figures of both codes side by side. Nothing is typed in by hand; ``--check`` exits 1 when
@@ -226,7 +226,10 @@ def soak_section(name: str, d: dict) -> list[str]:
     out = _opening(f'`{name}`: soak.py, {d["minutes"]:g} min real time, {way}', d,
                    f'`uam-case --mode realtime --processes {d["processes"]}` (case 2, FONTSM-DOB, '
                    f'recorded), `uam-case` exit {d["launcher_exit"]} after {d["wall_s"]:.0f} s (the run, '
-                   'then its analysis from the recording). '
+                   + (f'which ended at {d["run_ended_s"]:.0f} s, ' if d.get('run_ended_s') else '')
+                   + 'then its analysis from the recording' + (
+                       ', the hogs stopped' if d.get('run_ended_s') and d['hogs'] else '') + ').'
+                   + (f' **The run failed**: {d["failure"]}.' if d.get('failure') else '') + ' '
                    'Resident memory (VmRSS) of each process from /proc every '
                    f'{d["sample_every_s"]:g} s; growth: the least-squares slope after the first '
                    'minute; CPU: its share of one core over the run.',
@@ -275,6 +278,25 @@ def soak_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def analyze_section(name: str, d: dict) -> list[str]:
+    rec = d['recording']
+    what = (f'a {rec["seconds"]:g} s real-time composed session recorded for it' if rec['seconds']
+            else f'`{rec["given"]}`')
+    out = _opening(f'`{name}`: bench_analyze.py, {d["repeats"]} loads per tree', d,
+                   f'`uam_control.tools.analyze.load_session` of {what} ({rec["messages"]} '
+                   f'messages, {rec["ticks"]} ticks, {rec["bytes"] / 2**20:.0f} MB), each load in a '
+                   'process of its own, the trees in turn. Wall time of the load (median and '
+                   'fastest), messages per second (fastest), peak resident memory of the '
+                   'process. The same bits from every load (a hash of the rebuilt arrays, '
+                   f'metrics and run figures): **{"yes" if d["same_bits"] else "no"}**.',
+                   ['tree', 'load, s (median)', 'load, s (fastest)', 'messages per s',
+                    'peak RSS, MB'])
+    for tree, s in d['summary'].items():
+        out.append(f'| {tree} | {s["wall_s_median"]:.2f} | {s["wall_s_min"]:.2f} | '
+                   f'{s["messages_per_s"]:,.0f} | {s["maxrss_mb"]:.0f} |')
+    return out + ['']
+
+
 def render(folder: Path) -> str:
     title = folder.name
     lines = [f'# Side by side: {title}', '',
@@ -298,6 +320,8 @@ def render(folder: Path) -> str:
             lines += plugin_cost_section(path.name, d)
         elif bench == 'startup':
             lines += startup_section(path.name, d)
+        elif bench == 'analyze':
+            lines += analyze_section(path.name, d)
         elif bench == 'soak':
             lines += soak_section(path.name, d)
         elif 'side_by_side' in d:

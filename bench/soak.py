@@ -140,7 +140,8 @@ def main(argv=None) -> int:
     samples: dict[str, list] = {}
     pids: dict[str, int] = {}
     t_start = time.monotonic()
-    with open(err_path, 'wb') as ferr, CpuHogs(args.hogs):
+    run_ended = None          # when every process of the run had exited (the analysis follows)
+    with open(err_path, 'wb') as ferr, CpuHogs(args.hogs) as hogs:
         floor = None if args.no_floor else floor_reference(env, args.out)
         t_start = time.monotonic()
         proc = subprocess.Popen(launcher, env=env, stdout=subprocess.DEVNULL, stderr=ferr,
@@ -155,12 +156,21 @@ def main(argv=None) -> int:
                     for name, pid in re.findall(r'started (\w+) \(pid (\d+)\)', text):
                         pids.setdefault(name, int(pid))
                 now = time.monotonic()
-                if now >= next_sample:
+                if now >= next_sample and run_ended is None:
                     next_sample += args.every
+                    alive = 0
                     for name, pid in pids.items():
                         s = proc_sample(pid)
                         if s is not None:
+                            alive += 1
                             samples.setdefault(name, []).append((now - t_start, *s))
+                    if len(pids) == expected and not alive:
+                        # the run is over and the launcher analyses its recording: that is
+                        # not measured, and the hogs would only slow it down
+                        run_ended = now - t_start
+                        hogs.stop()
+                        print(f'soak: the run ended after {run_ended:.0f} s; hogs stopped, '
+                              f'the launcher analyses the recording', flush=True)
                     if now - last_print >= 60 and samples:
                         last_print = now
                         rss = ', '.join(f'{n} {v[-1][1] / 2**20:.0f} MB' for n, v in samples.items())
@@ -176,6 +186,12 @@ def main(argv=None) -> int:
     wall = time.monotonic() - t_start
     rc = proc.returncode
     print(f'soak: uam-case exited {rc} after {wall:.0f} s', flush=True)
+    # why a run failed: uam-case's own line for it
+    failure = next((line.split('FAILED: ', 1)[1].strip() for line in
+                    err_path.read_text(errors='replace').splitlines()
+                    if line.startswith('uam-case: FAILED: ')), None) if rc else None
+    if failure:
+        print(f'soak: the run failed: {failure}', flush=True)
 
     rows = {}
     print(f'\n{"process":11s} {"RSS start":>10s} {"RSS end":>9s} {"RSS max":>9s} '
@@ -231,7 +247,7 @@ def main(argv=None) -> int:
         'rt': args.rt, 'hogs': args.hogs, 'scheduling': (json.loads(metrics_file.read_text())
                                                          .get('scheduling') if metrics_file.is_file()
                                                          else None),
-        'launcher_exit': rc, 'wall_s': wall, 'per_process': rows, 'run': run,
+        'launcher_exit': rc, 'failure': failure, 'wall_s': wall, 'run_ended_s': run_ended, 'per_process': rows, 'run': run,
         'fractional': frac, 'sample_every_s': args.every, 'floor': floor,
         'raw': {n: v for n, v in samples.items()}}, indent=1))
     print(f'wrote {args.json}')

@@ -30,7 +30,8 @@ TEST_DIR = Path(__file__).resolve().parent
 REPO = TEST_DIR.parent
 PACKAGES = ('uam_control', 'uam_sim')
 
-# The helper module test/rosproc.py, and nothing else, comes from test/.
+# The helper modules test/rosproc.py (processes) and sessions.py (recordings rewritten), and
+# nothing else, come from test/ (intruder.py is a program the tests start).
 if str(TEST_DIR) not in sys.path:
     sys.path.insert(0, str(TEST_DIR))
 

@@ -230,6 +230,34 @@ def test_a_folder_is_analysed_as_the_sessions_in_it(recorded, tmp_path, capsys):
 @pytest.mark.cli
 @pytest.mark.slow
 @pytest.mark.ros
+def test_a_session_of_an_older_version_takes_the_parameters_added_since_at_their_defaults(
+        recorded, tmp_path):
+    """A session recorded before a parameter and a case section existed (its record lacks
+    them): analysed with this version's defaults, the same bits as the run itself, and said
+    so. A parameter it has with a value not valid still fails the analysis."""
+    from sessions import rewrite
+    from uam_control.tools.analyze import AnalysisError, load_session
+    _, path, _, _ = recorded
+    full = load_session(path)
+    session = mcap_io.read_session(path)
+    del session['parameters']['reference']['compensation_time_constant']
+    del session['parameters']['hover']
+    old = load_session(rewrite(path, tmp_path / 'old.mcap', session=session))
+    for f in full.result.ARRAY_FIELDS:
+        assert np.array_equal(getattr(old.result, f), getattr(full.result, f)), f
+    assert old.metrics == full.metrics and not old.cut_short
+    said = [w for w in old.warnings if 'analysed with their defaults' in w]
+    assert len(said) == 1 and said[0].endswith('lacks 2 parameters of this version, analysed '
+                                               'with their defaults: reference.compensation_'
+                                               'time_constant, hover'), old.warnings
+    session['parameters']['simulation']['dt'] = -1.0
+    with pytest.raises(AnalysisError, match='simulation.dt = -1.0'):
+        load_session(rewrite(path, tmp_path / 'bad.mcap', session=session))
+
+
+@pytest.mark.cli
+@pytest.mark.slow
+@pytest.mark.ros
 def test_a_truncated_session_is_analysed_and_reported_cut_short(recorded, tmp_path, capsys):
     """The file of a recorder killed mid-chunk (here: the session, rewritten in small chunks,
     cut at 85 %): analysed over its complete ticks, said to be cut short; the ticks it has

@@ -25,6 +25,8 @@ import pytest
 from uam_control import animation as an
 from uam_control import mcap_io
 
+from sessions import rewrite as _rewrite
+
 LAUNCHER = [sys.executable, '-m', 'uam_control.tools.launcher']
 CASE, CTRL, DURATION = 'case2', 'fontsm_dob', 0.4
 RUN_TIMEOUT = 180.0
@@ -252,24 +254,6 @@ def recorded(tmp_path_factory):
     finally:
         group.close()
     return out, out / f'{CASE}_{CTRL}' / 'session.mcap', stderr
-
-
-def _rewrite(src, dst, *, session=None, drop=()):
-    """A copy of a recording with another session record or without some topics."""
-    info = mcap_io.scan(src)
-    end = mcap_io.decode_values(info.metadata.get(mcap_io.END_RECORD, {}))
-    w = mcap_io.SessionWriter(dst, session=info.session if session is None else session)
-    ids = {}
-    for m in mcap_io.RecordingReader(src).messages():
-        if m.topic in drop:
-            continue
-        if m.topic not in ids:
-            ids[m.topic] = w.add_topic(m.topic, m.type)
-        w.write(ids[m.topic], m.log_time, m.data, m.publish_time, m.sequence)
-    w.close(cut_short=bool(end.get('cut_short')),
-            end_info={k: v for k, v in end.items()
-                      if k not in ('cut_short', 'message_count', 'topic_count')})
-    return dst
 
 
 def _recorded_by_tick(path, dt):

@@ -191,6 +191,18 @@ def test_cpu_lists():
 
 
 @pytest.mark.unit
+def test_rt_in_separate_processes_on_fewer_cpus_than_the_loop_warns():
+    from uam_control.tools.launcher import rt_cpu_warning
+    assert rt_cpu_warning(0, 'separate', '0') is None              # no --rt
+    assert rt_cpu_warning(50, 'composed', '0') is None             # one loop process
+    said = rt_cpu_warning(50, 'separate', '0')
+    assert said.startswith('--rt with separate processes: 4 loop processes at SCHED_FIFO on 1 CPU.')
+    assert '--processes composed' in said
+    n = len(os.sched_getaffinity(0))
+    assert (rt_cpu_warning(50, 'separate', None) is None) == (n >= 4)
+
+
+@pytest.mark.unit
 def test_in_force_reads_this_process_back():
     from uam_control import realtime
     rec = realtime.in_force()

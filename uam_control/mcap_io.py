@@ -627,6 +627,9 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
     raise ValueError(f'unknown compression {compression!r}')
 
 
+_MESSAGE_HEAD = struct.Struct('<HIQQ')      # channel_id, sequence, log_time, publish_time
+
+
 def _chunk_records(data: bytes) -> list[tuple[int, Any]]:
     """(offset, record) of the Message, Schema and Channel records of a chunk's records."""
     out = []
@@ -638,6 +641,14 @@ def _chunk_records(data: bytes) -> list[tuple[int, Any]]:
         end = o + 9 + length
         if end > n:
             raise ValueError(f'a record at byte {o} runs past the chunk ({length} bytes)')
+        if op == Opcode.MESSAGE and length >= 22:
+            # (Message.read's fields, without a stream per record: a 30-minute session has
+            # 18 million of them)
+            cid, seq, log_time, publish_time = _MESSAGE_HEAD.unpack_from(data, o + 9)
+            out.append((o, Message(channel_id=cid, sequence=seq, log_time=log_time,
+                                   publish_time=publish_time, data=data[o + 31:end])))
+            o = end
+            continue
         s = ReadDataStream(io.BytesIO(data[o + 9:end]))
         if op == Opcode.MESSAGE:
             out.append((o, Message.read(s, length)))
@@ -932,7 +943,8 @@ class RecordingReader:
                 last, last_index = {}, i
                 for offset, rec in got:
                     if isinstance(rec, Message):
-                        yield from define(rec.channel_id)
+                        if rec.channel_id not in channels:
+                            yield from define(rec.channel_id)
                         last.setdefault(rec.channel_id, []).append((rec.log_time, offset))
                     elif isinstance(rec, Channel):
                         channels[rec.id] = rec
@@ -1065,6 +1077,11 @@ class RecordingReader:
 
     @staticmethod
     def _read_record(op: int, body: bytes, length: int):
+        if op == Opcode.MESSAGE_INDEX and len(body) >= 6:
+            # (MessageIndex.read's fields in one call: a chunk has one per topic)
+            cid, n = struct.unpack_from('<HI', body, 0)
+            if n % 16 == 0 and 6 + n == len(body):
+                return MessageIndex(cid, list(struct.iter_unpack('<QQ', body[6:])))
         s = ReadDataStream(io.BytesIO(body))
         readers = {Opcode.HEADER: Header.read, Opcode.METADATA: Metadata.read,
                    Opcode.MESSAGE_INDEX: MessageIndex.read, Opcode.DATA_END: DataEnd.read,
@@ -1174,7 +1191,21 @@ def scan(path: str | os.PathLike, on_message=None, on_damage=None) -> RecordingI
     reader.on_damage = on_damage
     info = RecordingInfo(Path(path), False, None, None)
     in_summary = False
+    counts = info.message_counts
     for rec in reader.records():
+        if type(rec) is Message:            # (most records: first)
+            if in_summary:
+                continue
+            ch = info.channels.get(rec.channel_id)
+            topic = ch.topic if ch else f'<channel {rec.channel_id}>'
+            counts[topic] = counts.get(topic, 0) + 1
+            if info.start_time is None or rec.log_time < info.start_time:
+                info.start_time = rec.log_time
+            if info.end_time is None or rec.log_time > info.end_time:
+                info.end_time = rec.log_time
+            if on_message is not None and ch is not None:
+                on_message(ch, info.schemas.get(ch.schema_id), rec)
+            continue
         name = type(rec).__name__
         if name == 'Header':
             info.header_profile, info.header_library = rec.profile, rec.library
@@ -1188,16 +1219,6 @@ def scan(path: str | os.PathLike, on_message=None, on_damage=None) -> RecordingI
             info.statistics = rec
         elif name == 'DataEnd':
             in_summary = True
-        elif isinstance(rec, Message) and not in_summary:
-            ch = info.channels.get(rec.channel_id)
-            topic = ch.topic if ch else f'<channel {rec.channel_id}>'
-            info.message_counts[topic] = info.message_counts.get(topic, 0) + 1
-            if info.start_time is None or rec.log_time < info.start_time:
-                info.start_time = rec.log_time
-            if info.end_time is None or rec.log_time > info.end_time:
-                info.end_time = rec.log_time
-            if on_message is not None and ch is not None:
-                on_message(ch, info.schemas.get(ch.schema_id), rec)
     info.complete = reader.complete
     info.truncated_at = reader.truncated_at
     info.error = reader.error

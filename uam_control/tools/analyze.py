@@ -87,10 +87,11 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import contextlib
 import csv
+import gc
 import json
 import os
-import struct
 import sys
 import time
 from dataclasses import dataclass, field
@@ -99,7 +100,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from uam_control import mcap_io
+from uam_control import cdr, mcap_io
 from uam_control.config import CASES
 from uam_control.ros.interface import EXIT_DAMAGED, STATUS_CONFLICT
 
@@ -181,19 +182,14 @@ class SessionAnalysis:
 
 # ----------------------------------------------------------------------------- reading
 
-def _stamp_ns(data: bytes) -> int:
-    """The first field of a stamped message or a Clock: builtin_interfaces/Time (ns)."""
-    endian = '<' if data[1] & 1 else '>'
-    sec, nsec = struct.unpack_from(endian + 'iI', data, 4)
-    return sec * 1_000_000_000 + nsec
-
-
 class _Collector:
     """Per topic and tick, the values a SimResult needs (first message of each tick)."""
 
     def __init__(self, dt_ns: int, ros2_control: Mapping[str, Any] | None = None):
         from mcap_ros2.decoder import DecoderFactory
         self.factory = DecoderFactory()
+        #: the fields of a message: cdr's fixed-layout readers, else the general decoder
+        self.read = cdr.Readers(self._decode)
         self.dt_ns = dt_ns
         #: a session over the ros2_control interface (its record's ``ros2_control``): its
         #: topics are read as the native ones (the wrench as /contact_wrench), and its joint
@@ -260,9 +256,9 @@ class _Collector:
             if topic in self.values:
                 self._per_tick(topic, channel, schema, rec)
             elif topic == '/plant_status':
-                msg = self._decode(channel, schema, rec.data)
-                cols = msg.layout.dim[1].label.split(',') if len(msg.layout.dim) > 1 else []
-                self.plant_status.append(dict(zip(cols, map(float, msg.data))))
+                labels, data = self.read(channel, schema, rec.data)
+                cols = labels[1].split(',') if len(labels) > 1 else []
+                self.plant_status.append(dict(zip(cols, map(float, data))))
             elif topic == '/run_status':
                 self.run_status.append(self._decode(channel, schema, rec.data).data)
         except Exception as exc:  # noqa: BLE001 - a message we cannot read: say so, go on
@@ -276,12 +272,11 @@ class _Collector:
 
     def _per_tick(self, topic, channel, schema, rec) -> None:
         if topic == '/controller_state':
-            msg = self._decode(channel, schema, rec.data)
-            label = msg.layout.dim[1].label
+            labels, data = self.read(channel, schema, rec.data)
+            label = labels[1]
             cols = self.labels.setdefault(topic, label)
             if label != cols:
                 raise ValueError(f'columns changed: {label!r} after {cols!r}')
-            data = np.asarray(msg.data, dtype=float)
             index = self._columns(label)
             k = int(round(data[index['k'][0]]))
             self._seen(topic, k)
@@ -289,10 +284,10 @@ class _Collector:
             if k in store:
                 self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
                 return
-            self.algorithm = self.algorithm or msg.layout.dim[0].label
+            self.algorithm = self.algorithm or labels[0]
             store[k] = data
             return
-        k = self.tick(topic, _stamp_ns(rec.data))
+        k = self.tick(topic, cdr.stamp_ns(rec.data))
         self._seen(topic, k)
         store = self.values[topic]
         if k in store:
@@ -301,22 +296,15 @@ class _Collector:
         if topic in self.publish:
             self.publish[topic][k] = rec.publish_time
         if topic == '/joint_states' and self.joint_names is not None:
-            msg = self._decode(channel, schema, rec.data)
+            msg = self.read(channel, schema, rec.data)
             store[k] = _by_name(msg, self.joint_names)
             self.values['/motor_states'][k] = _by_name(msg, self.motor_names)
         elif topic in _STAMPED_FLOATS:
-            msg = self._decode(channel, schema, rec.data)
-            store[k] = (list(msg.position), list(msg.velocity), list(msg.effort))
-        elif topic in ('/contact_wrench', '/disturbance', '/ground_truth/contact_wrench'):
-            f = self._decode(channel, schema, rec.data).wrench.force
-            store[k] = (f.x, f.z)
-        elif topic == '/base_accel':
-            a = self._decode(channel, schema, rec.data).accel.linear
-            store[k] = (a.x, a.z)
-        elif topic == '/odometry':
-            pose = self._decode(channel, schema, rec.data).pose.pose
-            p, o = pose.position, pose.orientation
-            store[k] = (p.x, p.y, p.z, o.w, o.x, o.y, o.z)
+            store[k] = self.read(channel, schema, rec.data)[1:]
+        elif topic in ('/contact_wrench', '/disturbance', '/ground_truth/contact_wrench',
+                       '/base_accel', '/odometry'):
+            # (force x, z), (linear acceleration x, z), (position, orientation w x y z)
+            store[k] = self.read(channel, schema, rec.data)
         else:
             store[k] = None      # only its presence counts
 
@@ -334,17 +322,26 @@ class _Collector:
 
 
 def _by_name(msg, names: Sequence[str]) -> tuple[list, list, list]:
-    """(position, velocity, effort) of the joints ``names`` of a JointState, in that order
-    (a joint it lacks: no values, which the analysis reports as a wrong length)."""
-    where = {n: i for i, n in enumerate(msg.name)}
+    """(position, velocity, effort) of the joints ``names`` of a JointState (its fields as
+    cdr.joint_state gives them), in that order (a joint it lacks: no values, which the
+    analysis reports as a wrong length)."""
+    name, position, velocity, effort = msg
+    where = {n: i for i, n in enumerate(name)}
     if not all(n in where for n in names):
         return [], [], []
     idx = [where[n] for n in names]
-    return tuple([f[i] for i in idx] if len(f) == len(msg.name) else []
-                 for f in (list(msg.position), list(msg.velocity), list(msg.effort)))
+    return tuple([f[i] for i in idx] if len(f) == len(name) else []
+                 for f in (position, velocity, effort))
 
 
 def _session_config(path: Path, session: Mapping[str, Any]):
+    """The Config a session ran with (see :func:`_session_config_filled`)."""
+    return _session_config_filled(path, session)[0]
+
+
+def _session_config_filled(path: Path, session: Mapping[str, Any]):
+    """(the Config a session ran with, the names of the parameters it lacked and that took
+    this version's defaults)."""
     from uam_control.config import ConfigError, from_dict
     params = session.get('parameters')
     if not isinstance(params, dict) or not session.get('case'):
@@ -353,9 +350,49 @@ def _session_config(path: Path, session: Mapping[str, Any]):
             f'parameters (record sessions with uam-case, or give the recorder '
             f'session_metadata with them)')
     try:
-        return from_dict(params)
+        return from_dict(params), []
+    except ConfigError as exc:
+        if not str(exc).startswith('missing parameter '):
+            raise AnalysisError(f'{path}: the session parameters are not valid: {exc}') from None
+    # Recorded by an older version, before parameters that were added since: they take this
+    # version's defaults (a parameter is added with the default that keeps what was before).
+    from uam_control.config import load_config, to_dict
+    filled: list[str] = []
+    try:
+        return from_dict(_fill_missing(params, to_dict(load_config()), '', filled)), filled
     except ConfigError as exc:
         raise AnalysisError(f'{path}: the session parameters are not valid: {exc}') from None
+
+
+def _fill_missing(given: Mapping[str, Any], defaults: Mapping[str, Any], prefix: str,
+                  filled: list[str]) -> dict[str, Any]:
+    """``given`` with what it lacks of ``defaults`` added (nested), the names added in
+    ``filled``."""
+    out = dict(given)
+    for key, value in defaults.items():
+        name = f'{prefix}.{key}' if prefix else key
+        if key not in out:
+            out[key] = value
+            filled.append(name)
+        elif isinstance(value, Mapping) and isinstance(out[key], Mapping):
+            out[key] = _fill_missing(out[key], value, name, filled)
+    return out
+
+
+@contextlib.contextmanager
+def _cyclic_gc_paused():
+    """No cyclic garbage collection while a session loads. The load keeps some ten objects
+    per message (20 million messages in a 30-minute session), none in a reference cycle, and
+    each collection of the oldest generation walks them all: with it on, the collector took
+    most of a 30-minute session's load (84 % of the samples py-spy took). Reference counting still frees
+    everything as before; the collector's state is restored after."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
 
 
 def load_session(path: str | os.PathLike) -> SessionAnalysis:
@@ -367,7 +404,8 @@ def load_session(path: str | os.PathLike) -> SessionAnalysis:
     (``damaged``, ``damage``, ``lost``; ``cut_short``).
     """
     try:
-        return _load_session(path)
+        with _cyclic_gc_paused():
+            return _load_session(path)
     except DamagedFile:
         raise
     except AnalysisError as exc:
@@ -405,7 +443,7 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
         raise AnalysisError(f'{path}: not an MCAP file')
     # The session record comes first: read it before the messages (to know dt).
     session = _first_session_record(path)
-    cfg = _session_config(path, session)
+    cfg, filled = _session_config_filled(path, session)
     dt = cfg.simulation.dt
     dt_ns = int(round(dt * 1e9))
     col = _Collector(dt_ns, session.get('ros2_control')
@@ -617,6 +655,10 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
         reasons.append(f'tick {k + 1} lacks {", ".join(lack)}, but {", ".join(beyond)} '
                        f'go on to later ticks (messages lost)')
     warnings = list(col.errors)
+    if filled:
+        by = session.get('git_commit') or session.get('package_version') or 'an older version'
+        warnings.append(f'the session (recorded by {str(by)[:12]}) lacks {_count(len(filled), "parameter")} '
+                        f'of this version, analysed with their defaults: {", ".join(filled)}')
     if col.off_grid:
         warnings.append('stamps off the tick grid: ' + ', '.join(
             f'{t} {n}' for t, n in sorted(col.off_grid.items())))

@@ -302,6 +302,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def rt_cpu_warning(rt_priority: int, processes: str, cpus: str | None) -> str | None:
+    """What to tell a user who asks for SCHED_FIFO with more loop processes than CPUs, or
+    None. A real-time thread keeps its CPU for as long as it has work, from every thread
+    below it: on 2 CPUs the plant (at the top) and the observer took them, and the planner
+    below heard nothing for 5 s and ended the run (bench/soak.py, separate, --rt, beside 2
+    CPU hogs: docs/benchmarks_soak.md)."""
+    if not rt_priority or processes != 'separate':
+        return None
+    n = len(realtime.parse_cpus(cpus, '--cpus') or ()) if cpus else len(os.sched_getaffinity(0))
+    loop = 4                                         # planner, observer, controller, plant
+    if n >= loop:
+        return None
+    return (f'--rt with separate processes: {loop} loop processes at SCHED_FIFO on {n} '
+            f'CPU{"s" if n != 1 else ""}. Each keeps a CPU from those below it while it has work: '
+            f'a node that is starved for --lockstep-timeout ends the run. --processes composed '
+            f'runs the loop in one process.')
+
+
 def _terminate(signum, frame):
     raise KeyboardInterrupt(f'signal {signum}')
 
@@ -320,6 +338,9 @@ def main(argv=None) -> int:
     if animation_problem(args, default=not args.no_plots):
         print(f'uam-case: {animation_problem(args, default=not args.no_plots)}', file=sys.stderr)
         return 2
+    warning = rt_cpu_warning(args.rt, args.processes, args.cpus)
+    if warning:
+        print(f'uam-case: warning: {warning}', file=sys.stderr)
     results = []
     t0 = time.monotonic()
     try:
