@@ -305,9 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
 def rt_cpu_warning(rt_priority: int, processes: str, cpus: str | None) -> str | None:
     """What to tell a user who asks for SCHED_FIFO with more loop processes than CPUs, or
     None. A real-time thread keeps its CPU for as long as it has work, from every thread
-    below it: on 2 CPUs the plant (at the top) and the observer took them, and the planner
-    below heard nothing for 5 s and ended the run (bench/soak.py, separate, --rt, beside 2
-    CPU hogs: docs/benchmarks_soak.md)."""
+    below it: on 2 CPUs the planner, fourth of the five, got no /clock for 5 s and ended the
+    run (bench/soak.py, separate, --rt, beside 2 CPU hogs: docs/benchmarks_soak.md)."""
     if not rt_priority or processes != 'separate':
         return None
     n = len(realtime.parse_cpus(cpus, '--cpus') or ()) if cpus else len(os.sched_getaffinity(0))
