@@ -67,12 +67,17 @@ def record(seconds: float, out: Path) -> Path:
 def load(tree: Path | None, path: Path) -> dict:
     env = dict(local_ros_env())
     # this tree or the extracted one first on the path, never the installed copy of another
-    env["PYTHONPATH"] = str(tree or ROOT)
-    r = subprocess.run([sys.executable, "-c", _CHILD, str(path)], env=env, capture_output=True,
-                       text=True, check=False)
+    # (and the tree as the working directory: ``python -c`` puts that first on sys.path)
+    where = (tree or ROOT).resolve()
+    env["PYTHONPATH"] = str(where)
+    r = subprocess.run([sys.executable, "-c", _CHILD, str(path.resolve())], env=env,
+                       capture_output=True, text=True, check=False, cwd=str(where))
     if r.returncode != 0:
-        raise SystemExit(f"bench_analyze: the load failed in {tree or ROOT}:\n{r.stderr[-2000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])
+        raise SystemExit(f"bench_analyze: the load failed in {where}:\n{r.stderr[-2000:]}")
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    if not Path(out["module"]).resolve().is_relative_to(where):
+        raise SystemExit(f"bench_analyze: the load in {where} ran {out['module']}")
+    return out
 
 
 def main(argv=None) -> int:

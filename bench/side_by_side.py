@@ -236,8 +236,11 @@ def soak_section(name: str, d: dict) -> list[str]:
                    ['process', 'RSS after 1 min, MB', 'RSS end, MB', 'RSS max, MB', 'growth, MB/min',
                     'CPU'])
     for proc, r in d['per_process'].items():
+        slope = r['rss_mb_per_min']
+        # (a run of under a minute and a few samples: no slope, and its first sample)
+        growth = f'{slope:+.3f}' if slope == slope else '- (a run under 1 min)'
         out.append(f'| {proc} | {r["rss_mb_start"]:.1f} | {r["rss_mb_end"]:.1f} | {r["rss_mb_max"]:.1f} | '
-                   f'{r["rss_mb_per_min"]:+.3f} | {100 * r["cpu_share"]:.1f} % |')
+                   f'{growth} | {100 * r["cpu_share"]:.1f} % |')
     # memory over time: every 5 minutes of the wall clock, to the last sample (a run slower
     # than real time, and the launcher's analysis of the recording after it, take longer)
     last = max((x[-1][0] for x in d['raw'].values() if x), default=60.0 * d['minutes'])
@@ -282,7 +285,7 @@ def analyze_section(name: str, d: dict) -> list[str]:
     rec = d['recording']
     what = (f'a {rec["seconds"]:g} s real-time composed session recorded for it' if rec['seconds']
             else f'`{rec["given"]}`')
-    out = _opening(f'`{name}`: bench_analyze.py, {d["repeats"]} loads per tree', d,
+    out = _opening(f'`{name}`: bench_analyze.py, {d["repeats"]} load{"" if d["repeats"] == 1 else "s"} per tree', d,
                    f'`uam_control.tools.analyze.load_session` of {what} ({rec["messages"]} '
                    f'messages, {rec["ticks"]} ticks, {rec["bytes"] / 2**20:.0f} MB), each load in a '
                    'process of its own, the trees in turn. Wall time of the load (median and '
@@ -306,7 +309,9 @@ def render(folder: Path) -> str:
     for path in sorted(folder.glob('*.json')):
         d = json.loads(path.read_text())
         bench = d.get('bench')
-        if 'summary' in d and 'runs' in d and 'kinds' in d.get('args', {}):
+        if bench == 'analyze':
+            lines += analyze_section(path.name, d)
+        elif 'summary' in d and 'runs' in d and 'kinds' in d.get('args', {}):
             lines += shutdown_section(path.name, d)
         elif 'summary' in d and 'runs' in d and 'ways' in d.get('args', {}):
             lines += watch_section(path.name, d)
@@ -320,8 +325,6 @@ def render(folder: Path) -> str:
             lines += plugin_cost_section(path.name, d)
         elif bench == 'startup':
             lines += startup_section(path.name, d)
-        elif bench == 'analyze':
-            lines += analyze_section(path.name, d)
         elif bench == 'soak':
             lines += soak_section(path.name, d)
         elif 'side_by_side' in d:

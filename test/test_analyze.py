@@ -255,6 +255,59 @@ def test_a_session_of_an_older_version_takes_the_parameters_added_since_at_their
         load_session(rewrite(path, tmp_path / 'bad.mcap', session=session))
 
 
+@pytest.mark.slow
+@pytest.mark.ros
+def test_a_tick_recorded_again_counts_once_and_a_short_joint_field_is_named(recorded, tmp_path):
+    """Messages of a tick recorded twice, the second time with other values (a re-send
+    after a change): the first of each tick is the one analysed, the same bits as the run
+    itself, and the copies are counted per topic. A /joint_states message with two
+    positions fails the analysis with the topic's name, not a numpy error."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+    from sessions import rewrite
+    from uam_control.tools.analyze import AnalysisError, load_session
+    _, path, _, _ = recorded
+    full = load_session(path)
+
+    copies = {'/joint_states': 0, '/effort_command': 0}
+
+    def tick(msg):
+        return round((msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9) / 1e-3)
+
+    def again(m):
+        if m.topic not in copies:
+            return None
+        msg = deserialize_message(m.data, JointState)
+        if tick(msg) % 7:
+            return None
+        copies[m.topic] += 1
+        msg.effort = [1e3 + x for x in msg.effort]
+        msg.position = [x - 1.0 for x in msg.position]
+        return [m.data, serialize_message(msg)]
+
+    twice = load_session(rewrite(path, tmp_path / 'twice.mcap', change=again))
+    for f in full.result.ARRAY_FIELDS:
+        assert np.array_equal(getattr(twice.result, f), getattr(full.result, f)), f
+    assert twice.metrics == full.metrics and twice.run == full.run
+    assert copies == {'/joint_states': 43, '/effort_command': 43}     # ticks 0, 7, ... 294
+    assert twice.duplicates == copies, twice.duplicates
+    assert (f"messages of a tick recorded again (re-sent), counted once: /effort_command "
+            f"{copies['/effort_command']}, /joint_states {copies['/joint_states']}"
+            in twice.warnings), twice.warnings
+
+    def short(m):
+        if m.topic != '/joint_states':
+            return None
+        msg = deserialize_message(m.data, JointState)
+        if tick(msg) != 100:
+            return None
+        msg.position = list(msg.position[:2])
+        return serialize_message(msg)
+
+    with pytest.raises(AnalysisError, match='/joint_states position: expected 3 values'):
+        load_session(rewrite(path, tmp_path / 'short.mcap', change=short))
+
+
 @pytest.mark.cli
 @pytest.mark.slow
 @pytest.mark.ros

@@ -86,7 +86,6 @@ Bad input wins over damage.
 from __future__ import annotations
 
 import argparse
-import bisect
 import contextlib
 import csv
 import gc
@@ -94,6 +93,7 @@ import json
 import os
 import sys
 import time
+from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -182,8 +182,126 @@ class SessionAnalysis:
 
 # ----------------------------------------------------------------------------- reading
 
+_NAN3 = (float('nan'),) * 3
+#: per-tick topics whose value is a JointState's (position, velocity, effort), 3 joints
+_JOINT_TOPICS = frozenset(_STAMPED_FLOATS)
+#: per-tick topics read as a fixed number of floats: (force x, z), (linear acceleration
+#: x, z), (position, orientation w x y z)
+_FLOAT_WIDTH = {'/contact_wrench': 2, '/disturbance': 2, '/ground_truth/contact_wrench': 2,
+                '/base_accel': 2, '/odometry': 7}
+#: per-tick topics whose publish time the run figures take
+_PUBLISH_TOPICS = frozenset({'/clock', '/joint_states', '/effort_command'})
+
+
+class _Store:
+    """One per-tick topic as it is read: per message, in file order, its tick, its values
+    (float64, flat), a JointState's field lengths and the publish time, in typed arrays.
+
+    A 30-minute session has 1.8 million ticks. Kept as a dict of tuples per topic they took
+    about 3.9 KB a tick (6.8 GB); here they take the bytes of their floats, some 0.5 KB a
+    tick. :meth:`column` keeps the first message of each tick, as the analysis always has.
+    """
+    __slots__ = ('width', 'ticks', 'rows', 'lens', 'publish', 'derived')
+
+    def __init__(self, width: int, joint: bool = False, publish: bool = False,
+                 derived: bool = False):
+        self.width = width                  # floats a message (None: from the first)
+        self.ticks = array('q')
+        self.rows = array('d')
+        self.lens = array('h') if joint else None       # a JointState's 3 field lengths
+        self.publish = array('q') if publish else None
+        self.derived = derived              # filled from another topic's messages
+
+    def add(self, k: int, row=(), publish: int = 0) -> None:
+        _check_tick(k)
+        if self.width is None:
+            self.width = len(row)
+        elif len(row) != self.width:
+            raise ValueError(f'{len(row)} values where the first message had {self.width}')
+        if isinstance(row, np.ndarray):
+            self.rows.frombytes(np.ascontiguousarray(row, dtype=float).tobytes())
+        else:
+            self.rows.extend(row)
+        self._tick(k, publish)
+
+    def add_joints(self, k: int, fields, publish: int = 0) -> None:
+        """A JointState's (position, velocity, effort): a field of another length than 3
+        keeps its length (which the analysis reports) and no values."""
+        _check_tick(k)
+        lens = [len(f) for f in fields]
+        if len(lens) != 3:
+            raise ValueError(f'{len(lens)} joint fields, not 3')
+        row = [x for f, n in zip(fields, lens) for x in (f if n == 3 else _NAN3)]
+        self.rows.extend(row)
+        self.lens.extend(min(n, 32767) for n in lens)
+        self._tick(k, publish)
+
+    def _tick(self, k: int, publish: int) -> None:
+        if self.publish is not None:
+            self.publish.append(publish)
+        self.ticks.append(k)
+
+    def column(self) -> tuple['_Column', int]:
+        """(the first message of each tick, the messages of a tick already had)."""
+        n = len(self.ticks)
+        ticks = np.frombuffer(self.ticks, dtype=np.int64) if n else np.empty(0, np.int64)
+        keys, first = np.unique(ticks, return_index=True)
+        width = self.width or 0
+        rows = lens = publish = None
+        if width:
+            rows = (np.frombuffer(self.rows, dtype=float) if n else np.empty(0)).reshape(n, width)[first]
+        if self.lens is not None:
+            lens = (np.frombuffer(self.lens, dtype=np.int16) if n else
+                    np.empty(0, np.int16)).reshape(n, 3)[first]
+        if self.publish is not None:
+            publish = (np.frombuffer(self.publish, dtype=np.int64) if n else
+                       np.empty(0, np.int64))[first]
+        return _Column(keys, rows, lens, publish), n - len(keys)
+
+
+def _check_tick(k: int) -> None:
+    """(Before anything of a message is kept: its parts stay in step.)"""
+    if not -(1 << 63) <= k < (1 << 63):
+        raise ValueError(f'tick {k} out of range')
+
+
+@dataclass
+class _Column:
+    """A per-tick topic: its ticks (sorted, each once), the values of each (rows), a
+    JointState's field lengths (lens: position, velocity, effort), the publish times."""
+    keys: np.ndarray
+    rows: np.ndarray | None = None
+    lens: np.ndarray | None = None
+    publish: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def find(self, ticks) -> tuple[np.ndarray, np.ndarray]:
+        """(which of ``ticks`` it has, the row of each: valid where it has it)."""
+        ticks = np.asarray(ticks, dtype=np.int64)
+        if not len(self.keys):
+            return np.zeros(ticks.shape, bool), np.zeros(ticks.shape, np.intp)
+        i = np.minimum(np.searchsorted(self.keys, ticks), len(self.keys) - 1)
+        return self.keys[i] == ticks, i
+
+    def has(self, k: int) -> bool:
+        return bool(self.find([k])[0][0])
+
+    def at(self, ticks) -> np.ndarray:
+        """The rows of ``ticks``, every one of which it has."""
+        have, i = self.find(ticks)
+        assert have.all()
+        return i
+
+    def field(self, i: np.ndarray, which: int) -> tuple[np.ndarray, np.ndarray]:
+        """A JointState field (0 position, 1 velocity, 2 effort) at rows ``i``: (values,
+        whether each has 3)."""
+        return self.rows[i, 3 * which:3 * which + 3], self.lens[i, which] == 3
+
+
 class _Collector:
-    """Per topic and tick, the values a SimResult needs (first message of each tick)."""
+    """Per topic and tick, the values a SimResult needs (:meth:`columns`)."""
 
     def __init__(self, dt_ns: int, ros2_control: Mapping[str, Any] | None = None):
         from mcap_ros2.decoder import DecoderFactory
@@ -201,9 +319,13 @@ class _Collector:
                           ros2_control['joint_states_topic']: '/joint_states'}
             self.joint_names = list(ros2_control['joints'])
             self.motor_names = list(ros2_control['motor_joints'])
-        self.values: dict[str, dict[int, Any]] = {t: {} for t in PER_TICK_TOPICS}
-        self.publish: dict[str, dict[int, int]] = {'/clock': {}, '/joint_states': {},
-                                                   '/effort_command': {}}
+        #: per per-tick topic, what is read of its messages (:meth:`columns`: by tick)
+        self.stores: dict[str, _Store] = {
+            t: _Store(9 if t in _JOINT_TOPICS else
+                      None if t == '/controller_state' else _FLOAT_WIDTH.get(t, 0),
+                      joint=t in _JOINT_TOPICS, publish=t in _PUBLISH_TOPICS,
+                      derived=t == '/motor_states' and bool(ros2_control))
+            for t in PER_TICK_TOPICS}
         self.duplicates: dict[str, int] = {}
         self.off_grid: dict[str, int] = {}
         self.labels: dict[str, str] = {}
@@ -253,7 +375,7 @@ class _Collector:
     def __call__(self, channel, schema, rec) -> None:
         topic = self.alias.get(channel.topic, channel.topic)
         try:
-            if topic in self.values:
+            if topic in self.stores:
                 self._per_tick(topic, channel, schema, rec)
             elif topic == '/plant_status':
                 labels, data = self.read(channel, schema, rec.data)
@@ -271,6 +393,7 @@ class _Collector:
         return self.factory.decoder_for(channel.message_encoding, schema)(data)
 
     def _per_tick(self, topic, channel, schema, rec) -> None:
+        store = self.stores[topic]
         if topic == '/controller_state':
             labels, data = self.read(channel, schema, rec.data)
             label = labels[1]
@@ -280,33 +403,33 @@ class _Collector:
             index = self._columns(label)
             k = int(round(data[index['k'][0]]))
             self._seen(topic, k)
-            store = self.values[topic]
-            if k in store:
-                self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
-                return
             self.algorithm = self.algorithm or labels[0]
-            store[k] = data
+            store.add(k, data)
             return
         k = self.tick(topic, cdr.stamp_ns(rec.data))
         self._seen(topic, k)
-        store = self.values[topic]
-        if k in store:
-            self.duplicates[topic] = self.duplicates.get(topic, 0) + 1
-            return
-        if topic in self.publish:
-            self.publish[topic][k] = rec.publish_time
         if topic == '/joint_states' and self.joint_names is not None:
             msg = self.read(channel, schema, rec.data)
-            store[k] = _by_name(msg, self.joint_names)
-            self.values['/motor_states'][k] = _by_name(msg, self.motor_names)
-        elif topic in _STAMPED_FLOATS:
-            store[k] = self.read(channel, schema, rec.data)[1:]
-        elif topic in ('/contact_wrench', '/disturbance', '/ground_truth/contact_wrench',
-                       '/base_accel', '/odometry'):
-            # (force x, z), (linear acceleration x, z), (position, orientation w x y z)
-            store[k] = self.read(channel, schema, rec.data)
+            joints, motors = _by_name(msg, self.joint_names), _by_name(msg, self.motor_names)
+            store.add_joints(k, joints, rec.publish_time)
+            self.stores['/motor_states'].add_joints(k, motors)
+        elif store.lens is not None:
+            store.add_joints(k, self.read(channel, schema, rec.data)[1:], rec.publish_time)
+        elif store.width:
+            store.add(k, self.read(channel, schema, rec.data), rec.publish_time)
         else:
-            store[k] = None      # only its presence counts
+            store.add(k, (), rec.publish_time)       # only its presence counts
+
+    def columns(self) -> dict[str, _Column]:
+        """The per-tick topics by tick, the first message of each (the messages of a tick
+        already had are counted in ``duplicates``); what was read is freed as it goes."""
+        out = {}
+        for topic in PER_TICK_TOPICS:
+            store = self.stores.pop(topic)
+            out[topic], again = store.column()
+            if again and not store.derived:
+                self.duplicates[topic] = again
+        return out
 
     _col_cache: dict[str, dict[str, list[int]]] = {}
 
@@ -381,10 +504,11 @@ def _fill_missing(given: Mapping[str, Any], defaults: Mapping[str, Any], prefix:
 
 @contextlib.contextmanager
 def _cyclic_gc_paused():
-    """No cyclic garbage collection while a session loads. The load keeps some ten objects
-    per message (20 million messages in a 30-minute session), none in a reference cycle, and
-    each collection of the oldest generation walks them all: with it on, the collector took
-    most of a 30-minute session's load (84 % of the samples py-spy took). Reference counting still frees
+    """No cyclic garbage collection while a session loads. The load kept some ten objects
+    per message (20 million messages in a 30-minute session; the typed arrays of
+    :class:`_Store` keep few now), none in a reference cycle, and each collection of the
+    oldest generation walked them all: with it on, the collector took most of a 30-minute
+    session's load (84 % of the samples py-spy took). Reference counting still frees
     everything as before; the collector's state is restored after."""
     was = gc.isenabled()
     gc.disable()
@@ -457,116 +581,140 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
     end = mcap_io.decode_values(info.metadata.get(mcap_io.END_RECORD, {}))
     mode = session.get('mode', 'lockstep')
     realtime = mode == 'realtime'
-    v = col.values
+    v = col.columns()
 
     # the complete ticks: from the first with every message to the last before a gap
     need = _PLANT if realtime else _REQUIRED
-    truth = all(v[t] for t in _TRUTH)
+    truth = all(len(v[t]) for t in _TRUTH)
     if truth:
         need = need + _TRUTH
-    have = [set(v[t]) for t in need]
-    common = set.intersection(*have) if have else set()
-    if realtime and v['/effort_command']:
+    common = v[need[0]].keys
+    for t in need[1:]:
+        common = np.intersect1d(common, v[t].keys, assume_unique=True)
+    if realtime and len(v['/effort_command']):
         # the command applied at a tick is the newest stamped <= it: none before the first
-        first_cmd = min(v['/effort_command'])
-        common = {j for j in common if j >= first_cmd}
+        common = common[common >= v['/effort_command'].keys[0]]
     elif realtime:
-        common = set()
-    lacking = [t for t in need if not v[t]]
-    if not common:
+        common = common[:0]
+    lacking = [t for t in need if not len(v[t])]
+    if not len(common):
         raise AnalysisError(f'{path}: no complete tick recorded' + (
             f' (no messages on {", ".join(lacking)})' if lacking else ''))
-    k0 = min(common)
-    k = k0
-    while k + 1 in common:
-        k += 1
+    gap = np.flatnonzero(np.diff(common) != 1)
+    k0 = int(common[0])
+    k = int(common[gap[0]] if len(gap) else common[-1])
     ticks = np.arange(k0, k + 1)
     M = len(ticks)
 
-    def stack(topic, pick):
-        return np.array([pick(v[topic][j]) for j in ticks], dtype=float)
+    def joint_field(topic, which, name):
+        c = v[topic]
+        values, whole = c.field(c.at(ticks), which)
+        if not whole.all():
+            raise AnalysisError(f'{path}: {name}: expected 3 values per message')
+        return values
 
-    q = stack('/joint_states', lambda r: r[0])
-    qdot = stack('/joint_states', lambda r: r[1])
-    theta = stack('/motor_states', lambda r: r[0])
-    F_e = stack('/contact_wrench', lambda r: r)
+    def floats(topic):
+        return v[topic].rows[v[topic].at(ticks)]
+
     measured = {}
     joints_topic = '/joint_states'
+    q = joint_field('/joint_states', 0, '/joint_states position')
+    qdot = joint_field('/joint_states', 1, '/joint_states velocity')
+    F_e = floats('/contact_wrench')
     if truth:
         measured = {'q_meas': q, 'qdot_meas': qdot, 'F_e_meas': F_e}
-        q = stack('/ground_truth/joint_states', lambda r: r[0])
-        qdot = stack('/ground_truth/joint_states', lambda r: r[1])
-        theta = stack('/ground_truth/motor_states', lambda r: r[0])
-        F_e = stack('/ground_truth/contact_wrench', lambda r: r)
         joints_topic = '/ground_truth/joint_states'
-    disturbance = stack('/disturbance', lambda r: r)
-    base_accel = stack('/base_accel', lambda r: r)
-    for name, arr, n in (('/joint_states position', q, 3), ('/joint_states velocity', qdot, 3),
-                         ('/motor_states position', theta, 3)):
-        if arr.shape != (M, n):
-            raise AnalysisError(f'{path}: {name}: expected {n} values per message')
+        q = joint_field(joints_topic, 0, '/joint_states position')
+        qdot = joint_field(joints_topic, 1, '/joint_states velocity')
+        theta = joint_field('/ground_truth/motor_states', 0, '/motor_states position')
+        F_e = floats('/ground_truth/contact_wrench')
+    else:
+        theta = joint_field('/motor_states', 0, '/motor_states position')
+    disturbance = floats('/disturbance')
+    base_accel = floats('/base_accel')
 
     fast = FastArm(ArmModel(cfg.arm))
     X = np.empty((M, 2))
     Xdot = np.empty((M, 2))
-    for i in range(M):
-        a, b = q[i].tolist(), qdot[i].tolist()
+    for i, (a, b) in enumerate(zip(q.tolist(), qdot.tolist())):
         Xi, Xdi = fast.terms(a[0], a[1], a[2], b[0], b[1], b[2], 0.0, 0.0)[2:4]
         X[i], Xdot[i] = Xi, Xdi
 
     tau_max = np.array(cfg.transmission.torque_limit)
     cmds = v['/effort_command']
+    # every command's effort, and whether it has 3
+    cmd_effort, cmd_whole = cmds.field(np.arange(len(cmds)), 2)
+    cmd_effort = np.ascontiguousarray(cmd_effort)
+    joints = v[joints_topic]
+
+    def command(m):
+        if not cmd_whole[m]:
+            raise AnalysisError(f'{path}: /effort_command: expected 3 efforts per message')
+        return cmd_effort[m]
+
     tau = np.empty((M, 3))
     tau_applied = np.empty((M, 3))
     safe_ticks = 0
+    if not realtime:
+        cmd_rows = cmds.at(ticks)
     if not realtime and truth:
         # actuators with a delay or a torque-constant error (config actuation): the torque
         # applied over [t_k, t_k+1) is the effort the plant reports at tick k+1; the last
         # tick's is not observable, the one before is held
-        joints = v[joints_topic]
-        for i, j in enumerate(ticks):
-            tau[i] = cmds[j][2]
-            nxt = joints.get(j + 1)
-            tau_applied[i] = nxt[2] if nxt is not None and len(nxt[2]) == 3 else (
+        have_next, nxt = joints.find(ticks + 1)
+        nxt_effort, nxt_whole = joints.field(nxt, 2)
+        nxt_whole &= have_next
+        for i in range(M):
+            tau[i] = command(cmd_rows[i])
+            tau_applied[i] = nxt_effort[i] if nxt_whole[i] else (
                 tau_applied[i - 1] if i > 0 else saturate(tau[i], tau_max))
     elif not realtime:
-        for i, j in enumerate(ticks):
-            tau[i] = cmds[j][2]
+        for i in range(M):
+            tau[i] = command(cmd_rows[i])
             tau_applied[i] = saturate(tau[i], tau_max)
     else:
-        order = sorted(cmds)
-        joints = v[joints_topic]
-        held = -1                    # index in ``order`` of the command identified last
-        for i, j in enumerate(ticks):
-            n = bisect.bisect_right(order, j) - 1
-            newest = np.array(cmds[order[n]][2])
-            if i < M - 1 and len(joints[j + 1][2]) == 3:
-                applied = np.array(joints[j + 1][2])
+        newest_of = np.searchsorted(cmds.keys, ticks, side='right') - 1
+        nxt_effort, nxt_whole = joints.field(joints.at(ticks[1:]), 2)
+        nxt_rows = nxt_effort.tolist()
+        saturated: dict[int, tuple | None] = {}
+
+        def fits(m, applied):
+            s = saturated.get(m, ...)
+            if s is ...:
+                if len(saturated) > 4096:
+                    saturated.clear()
+                s = saturated[m] = (tuple(saturate(cmd_effort[m], tau_max).tolist())
+                                    if cmd_whole[m] else None)
+            return s == applied
+        held = -1                    # the command identified last
+        for i in range(M):
+            n = int(newest_of[i])
+            newest = command(n)
+            if i < M - 1 and nxt_whole[i]:
+                applied = tuple(nxt_rows[i])
                 tau_applied[i] = applied
                 tau[i] = newest
                 if truth:
                     # actuators with errors: which command produced the torque is not
                     # identifiable from the recording; the newest is taken
                     continue
-
-                def fits(m):
-                    return np.array_equal(saturate(np.array(cmds[order[m]][2]), tau_max), applied)
                 # The plant's choice only moves forward; where several commands saturate to
                 # the same torque (beyond the limit tanh is 1.0 in floating point) the one
                 # held is taken if it fits (a late command is held), else the newest that does.
-                if 0 <= held <= n and fits(held):
+                if 0 <= held <= n and fits(held, applied):
                     m = held
                 else:
-                    m = next((m for m in range(n, max(held, n - 50, 0) - 1, -1) if fits(m)), None)
+                    m = next((m for m in range(n, max(held, n - 50, 0) - 1, -1)
+                              if fits(m, applied)), None)
                 if m is not None:
                     held = m
-                    tau[i] = cmds[order[m]][2]
+                    tau[i] = cmd_effort[m]
                 else:
                     # no command's saturation: the plant's own safe torque (its command
                     # watchdog expired, uam_sim.safety); the torque it was is the inverse
                     # of the saturation (exact to rounding below the limit)
                     safe_ticks += 1
-                    ratio = np.clip(applied / tau_max, -1.0, 1.0)
+                    ratio = np.clip(np.array(applied) / tau_max, -1.0, 1.0)
                     with np.errstate(divide='ignore'):
                         tau[i] = tau_max * np.arctanh(ratio)
             else:
@@ -582,14 +730,14 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
     if missing_cols:
         raise AnalysisError(f'{path}: /controller_state has no columns {", ".join(missing_cols)} '
                             f'(columns: {label!r})')
-    have_state = np.array([j in states for j in ticks])
+    have_state, state_row = states.find(ticks)
     if not have_state.any():
         raise AnalysisError(f'{path}: no /controller_state within the complete ticks')
+    # a tick without one holds the one before (the first, until there is one)
     idx = np.where(have_state, np.arange(M), -1)
     idx = np.maximum.accumulate(idx)
     idx[idx < 0] = int(np.argmax(have_state))
-    rows = np.array([states[ticks[i]] if have_state[i] else states[ticks[idx[i]]]
-                     for i in range(M)])
+    rows = states.rows[state_row[idx]]
     ctrl = {name: rows[:, cols[src]] for name, src in _CTRL_COLUMNS.items()}
     q_ref = rows[:, cols['q_d']]
 
@@ -604,11 +752,11 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
             'sim_time': (M - 1) * dt, 'recording': str(path)}
     if realtime:
         meta['safe_torque_ticks'] = safe_ticks
-    odo = col.values.get('/odometry') or {}
-    if odo and all(int(j) in odo for j in ticks):
+    have_pose, pose_row = v['/odometry'].find(ticks)
+    if have_pose.all():
         # the coupled aircraft: the vehicle's position and attitude at every tick, as
         # simulate(engine='uam') gives them in meta['vehicle']
-        pose = np.array([odo[int(j)] for j in ticks], dtype=float)
+        pose = v['/odometry'].rows[pose_row]
         meta['vehicle'] = {'position': pose[:, 0:3], 'quaternion': pose[:, 3:7]}
     result = SimResult(case=case, controller=controller, t=ticks * dt, X=X, Xdot=Xdot,
                        Xd=ctrl['Xd'], Xr=ctrl['Xr'], u=ctrl['u'], tau=tau,
@@ -649,9 +797,9 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
     if k0 > 0:
         reasons.append(f'starts at tick {k0}, not 0')
     # a run that ends (or is cut) mid-tick leaves some topics one tick ahead; more is a gap
-    beyond = [t for t in need if any(j > k + 1 for j in v[t])]
+    beyond = [t for t in need if len(v[t]) and v[t].keys[-1] > k + 1]
     if beyond:
-        lack = [t for t in need if (k + 1) not in v[t]]
+        lack = [t for t in need if not v[t].has(k + 1)]
         reasons.append(f'tick {k + 1} lacks {", ".join(lack)}, but {", ".join(beyond)} '
                        f'go on to later ticks (messages lost)')
     warnings = list(col.errors)
@@ -666,7 +814,7 @@ def _load_session(path: str | os.PathLike) -> SessionAnalysis:
         warnings.append('messages of a tick recorded again (re-sent), counted once: ' + ', '.join(
             f'{t} {n}' for t, n in sorted(col.duplicates.items())))
 
-    run = _run_figures(session, col, ticks, dt, realtime, M)
+    run = _run_figures(session, col, v, ticks, dt, realtime, M)
     # real time: a conflict the run went on with (a publisher not the run's own matched)
     conflicts = [x for x in col.run_status if x.startswith(STATUS_CONFLICT + ' ')]
     run['conflicts'] = conflicts
@@ -763,8 +911,8 @@ def _first_session_record(path: Path) -> dict[str, Any]:
                         f'(recorded by uam-case?)')
 
 
-def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtime: bool,
-                 M: int) -> dict[str, Any]:
+def _run_figures(session, col: _Collector, v: Mapping[str, _Column], ticks: np.ndarray,
+                 dt: float, realtime: bool, M: int) -> dict[str, Any]:
     """Mode, speed and, in real time, the plant's counts and the command latency."""
     out: dict[str, Any] = {'case': session.get('case'), 'controller': session.get('controller'),
                            'mode': session.get('mode'), 'processes': session.get('processes'),
@@ -773,10 +921,11 @@ def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtim
     # the publication of each tick's /joint_states (the measurement a tick's loop starts
     # from; /clock, off the loop, comes after it and only while anyone subscribes), else
     # of its /clock (recordings before issue 12 published /clock first)
-    clock = col.publish['/joint_states'] or col.publish['/clock']
+    clock = v['/joint_states'] if len(v['/joint_states']) else v['/clock']
     first, last = int(ticks[0]), int(ticks[-1])
-    if first in clock and last in clock and last > first:
-        wall = (clock[last] - clock[first]) / 1e9
+    (has_first, has_last), (i_first, i_last) = clock.find([first, last])
+    if has_first and has_last and last > first:
+        wall = (int(clock.publish[i_last]) - int(clock.publish[i_first])) / 1e9
         out['wall_time'] = wall
         out['speed'] = (last - first) * dt / wall if wall > 0 else float('inf')
     if col.plant_status:
@@ -785,9 +934,12 @@ def _run_figures(session, col: _Collector, ticks: np.ndarray, dt: float, realtim
             if key in st:
                 out[key] = int(st[key])
     if realtime:
-        cmd = col.publish['/effort_command']
-        lat = np.array([(cmd[j] - clock[j]) / 1e9 if j in cmd and j in clock else np.nan
-                        for j in ticks[1:]])
+        cmd = v['/effort_command']
+        have_cmd, i_cmd = cmd.find(ticks[1:])
+        have_clock, i_clock = clock.find(ticks[1:])
+        both = have_cmd & have_clock
+        lat = np.full(M - 1, np.nan)
+        lat[both] = (cmd.publish[i_cmd[both]] - clock.publish[i_clock[both]]) / 1e9
         got = lat[np.isfinite(lat)]
         out['within_1ms'] = float(np.mean(np.isfinite(lat) & (lat <= 1e-3))) if lat.size else 1.0
         out['latency_p50'] = float(np.median(got)) if got.size else float('nan')
