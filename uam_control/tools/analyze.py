@@ -120,8 +120,6 @@ _REQUIRED = ('/joint_states', '/motor_states', '/contact_wrench', '/disturbance'
              '/effort_command', '/controller_state')
 #: ... of which the plant's own (the controller's may skip ticks in real time).
 _PLANT = _REQUIRED[:5]
-_STAMPED_FLOATS = ('/joint_states', '/motor_states', '/effort_command', '/ground_truth/joint_states',
-                   '/ground_truth/motor_states')
 _CTRL_COLUMNS = {'Xd': 'X_d', 'Xr': 'X_r', 'u': 'u', 's': 's', 'phi_hat': 'phi_hat'}
 
 
@@ -184,7 +182,8 @@ class SessionAnalysis:
 
 _NAN3 = (float('nan'),) * 3
 #: per-tick topics whose value is a JointState's (position, velocity, effort), 3 joints
-_JOINT_TOPICS = frozenset(_STAMPED_FLOATS)
+_JOINT_TOPICS = frozenset({'/joint_states', '/motor_states', '/effort_command',
+                           '/ground_truth/joint_states', '/ground_truth/motor_states'})
 #: per-tick topics read as a fixed number of floats: (force x, z), (linear acceleration
 #: x, z), (position, orientation w x y z)
 _FLOAT_WIDTH = {'/contact_wrench': 2, '/disturbance': 2, '/ground_truth/contact_wrench': 2,
