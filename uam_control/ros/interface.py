@@ -269,10 +269,13 @@ def end_process(code: int) -> None:
     import sys
 
     import rclpy
-    try:
-        rclpy.get_default_context().destroy()
-    except Exception:  # noqa: BLE001 - the context is gone already
-        pass
+
+    from uam_control.ros.teardown import TEARDOWN_LIMIT, exit_after
+    with exit_after(TEARDOWN_LIMIT, code):   # (the DDS teardown can hang: see there)
+        try:
+            rclpy.get_default_context().destroy()
+        except Exception:  # noqa: BLE001 - the context is gone already
+            pass
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()

@@ -104,6 +104,7 @@ from typing import Any, Mapping, Sequence
 
 from uam_control import mcap_io, realtime
 from uam_control.stop import StopRequest
+from uam_control.ros.teardown import TEARDOWN_LIMIT, exit_after
 
 from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, end_process, stack_topics,  # noqa: F401
                                        write_end_record)
@@ -703,7 +704,8 @@ def main(argv=None) -> int:
             rec = Recorder(node, stop)
         except (ValueError, OSError) as exc:
             print(f'recorder: {exc}', file=sys.stderr)
-            return EXIT_ERROR
+            code = EXIT_ERROR
+            return code
         try:
             rec.apply_scheduling()
             rec.run()
@@ -715,9 +717,12 @@ def main(argv=None) -> int:
         print(f'recorder: failed: {type(exc).__name__}: {exc}', file=sys.stderr)
         code = EXIT_ERROR
     finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        # the file is finished: the DDS teardown, which can hang in the DDS library, is
+        # bounded where this is the program (uam_control.ros.teardown)
+        with exit_after(TEARDOWN_LIMIT, code, enabled=own_process):
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     if own_process:   # the file is finished: no interpreter finalization (see end_process)
         end_process(code)
     return code

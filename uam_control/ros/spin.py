@@ -12,6 +12,7 @@ from uam_control.ros.interface import (END_RECORD_PARAMETER, END_RECORD_VERSION,
                                        write_end_record)
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError
+from uam_control.ros.teardown import TEARDOWN_LIMIT, exit_after
 from uam_control.ros.node import INTERRUPTED_ACK_WAIT, INTERRUPTED_STATUS_WAIT, STOP, CoreBuilder, RunNode
 
 
@@ -388,9 +389,12 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
                                                   scheduling=realtime.in_force(applied)))
             except OSError as exc:
                 print(f'{prog}: cannot write the end record {path!r}: {exc}', file=sys.stderr)
-        for n in nodes:
-            n.destroy_node()
-        rclpy.try_shutdown()
+        # the DDS teardown, bounded where this is the program: it can spin for ever in
+        # the DDS library (uam_control.ros.teardown); all the run's results are out by now
+        with exit_after(TEARDOWN_LIMIT, code, enabled=own_process):
+            for n in nodes:
+                n.destroy_node()
+            rclpy.try_shutdown()
         STOP.restore(saved)
         CoreBuilder.reset()
     if own_process:
