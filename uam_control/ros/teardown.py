@@ -4,9 +4,10 @@ Why: the DDS library of the Jazzy wheels (Fast DDS 2.14) can spin for ever while
 a participant. ``rmw_destroy_node`` of a process's last node deletes the participant, which
 first waits (``DomainParticipant::set_listener``) for a discovery callback in flight to
 end. That wait busy-spins, re-taking the mutex the callback needs to finish, so on two
-CPUs the callback can starve without end (eProsima/Fast-DDS issue 6513 describes the
-spin). It happens when peers remove their endpoints while this process deletes its own:
-at the end of every run, when all the nodes end together. Seen here: a node of the test
+CPUs the callback can starve without end (a report of the spin:
+github.com/eProsima/Fast-DDS/issues/6513). It happens when peers remove their endpoints
+while this process deletes its own: at the end of every run, when all the nodes end
+together. Seen here: a node of the test
 suite up 176 s after its run (CI, in ``Node.destroy_node``); 2 of 59 four-process lockstep
 runs in a loop (then none in 250); and a 4-process rclpy script with no code of this
 project, stuck the same way in 1 of 46 runs: its main thread in ``set_listener``, a receive
@@ -29,8 +30,8 @@ import sys
 from contextlib import contextmanager
 
 #: The longest a process's DDS teardown (its nodes destroyed, rclpy shut down, the context
-#: destroyed) may take before the process is ended with its code. A normal teardown here
-#: takes 10-20 ms (a bare rclpy node) to about a second under load.
+#: destroyed) may take before the process is ended with its code (that of a bare rclpy
+#: node took 7-20 ms here).
 TEARDOWN_LIMIT = 10.0
 
 #: The exit comes this long after the Python stacks are written (at the limit).
