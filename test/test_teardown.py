@@ -43,9 +43,10 @@ def test_a_process_stuck_with_the_gil_held_ends_with_its_code_after_the_limit():
 
 def test_a_block_that_ends_in_time_disarms_the_limit():
     # the process lives on past the limit (a sleep after the block), and ends as it chooses
-    r, took = _run('time.sleep(0.1)', limit=0.6, code=7, after=3, tail='time.sleep(1.5)')
+    # (a limit well above the block's 0.1 s: a loaded machine may be slow to wake it)
+    r, took = _run('time.sleep(0.1)', limit=2.0, code=7, after=3, tail='time.sleep(3.0)')
     assert r.returncode == 3 and 'Timeout' not in r.stderr, (r.returncode, r.stderr)
-    assert took >= 1.6, took
+    assert took >= 3.1, took
 
 
 _PATCHED_PLANNER = textwrap.dedent('''
