@@ -104,10 +104,10 @@ from typing import Any, Mapping, Sequence
 
 from uam_control import mcap_io, realtime
 from uam_control.stop import StopRequest
-from uam_control.ros.teardown import TEARDOWN_LIMIT, exit_after
 
 from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, end_process, stack_topics,  # noqa: F401
                                        write_end_record)
+from uam_control.ros.teardown import TEARDOWN_LIMIT, exit_after
 
 CLOCK_TOPIC = TOPICS['clock']
 RUN_STATUS_TOPIC = TOPICS['run_status']
