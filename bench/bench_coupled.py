@@ -2,6 +2,7 @@
 """The coupled aircraft's speed in-process: simulate(engine='uam') of Case 2, x real time.
 
     .venv/bin/python bench/bench_coupled.py [--controller NAME ...] [--repeat N] [--hover]
+                                            [--json docs/data/coupled/NAME.json]
 
 For each controller (default: every registered one) the best of ``--repeat`` runs (default 2)
 of case 2 (5 s simulated): wall time of the closed loop (``meta['wall_time']``: the plant's
@@ -9,7 +10,8 @@ construction, MuJoCo's compile and the cfunc are before it) and simulated time /
 ``--hover`` adds the hovering MuJoCo engine's figure beside it, measured in the same process.
 The load average is printed with the figures: timing on a machine shared with other work is
 lower than on a quiet one (docs/decisions.md §2d); compare figures from one run only.
-Target of issue 20: >= 10x real time.
+``--json`` keeps every run's wall time with the machine, commit and load (benchlib), which
+``bench/side_by_side.py`` renders into docs/benchmarks_coupled.md. Target: >= 10x real time.
 """
 from __future__ import annotations
 
@@ -20,15 +22,16 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(os.environ.get("UAM_CODE_ROOT", Path(__file__).resolve().parent.parent))))
 
+from benchlib import machine, write_json  # noqa: E402
 from uam_control import registry  # noqa: E402
 from uam_control.config import load_config  # noqa: E402
 from uam_sim.simulate import simulate  # noqa: E402
 
 
-def best(cfg, controller: str, engine: str, repeat: int) -> float:
-    """The shortest closed-loop wall time (s) of ``repeat`` runs of case 2."""
-    return min(simulate(cfg, case="case2", controller=controller, engine=engine).meta["wall_time"]
-               for _ in range(repeat))
+def walls(cfg, controller: str, engine: str, repeat: int) -> list[float]:
+    """The closed-loop wall times (s) of ``repeat`` runs of case 2."""
+    return [simulate(cfg, case="case2", controller=controller, engine=engine).meta["wall_time"]
+            for _ in range(repeat)]
 
 
 def main(argv=None) -> int:
@@ -36,20 +39,37 @@ def main(argv=None) -> int:
     ap.add_argument("--controller", action="append", help="controller (repeatable; default: all registered)")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--hover", action="store_true", help="also the hovering MuJoCo engine")
+    ap.add_argument("--json", type=Path, help="write the figures here (docs/data/coupled/ keeps them)")
     a = ap.parse_args(argv)
+    if a.repeat < 1:
+        ap.error(f"--repeat {a.repeat}: must be at least 1")
     cfg = load_config()
     sim_time = cfg.case2.duration
     names = a.controller or registry.names()
+    for name in names:
+        try:
+            registry.get(name)  # an unknown name fails here, before any run
+        except ValueError as exc:
+            ap.error(str(exc))
+    info = machine()
+    rows = []
     print(f"case 2, {sim_time:g} s simulated; load average at start {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} cores")
     for name in names:
-        w = best(cfg, name, "uam", a.repeat)
+        row = {"controller": name, "uam_s": walls(cfg, name, "uam", a.repeat)}
+        w = min(row["uam_s"])
         line = f"  {name:12s} uam: {w:6.2f} s wall, {sim_time / w:5.2f} x real time"
         if a.hover:
-            h = best(cfg, name, "mujoco", a.repeat)
+            row["mujoco_s"] = walls(cfg, name, "mujoco", a.repeat)
+            h = min(row["mujoco_s"])
             line += f"   (hovering mujoco: {h:6.2f} s, {sim_time / h:5.2f} x)"
+        rows.append(row)
         print(line, flush=True)
     print(f"load average at end {os.getloadavg()[0]:.1f}")
+    if a.json:
+        write_json(a.json, {"bench": "coupled", "machine": info, "loadavg_at_end": list(os.getloadavg()),
+                            "case": "case2", "simulated_s": sim_time, "repeat": a.repeat,
+                            "target_x_real_time": 10.0, "rows": rows})
     return 0
 
 

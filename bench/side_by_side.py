@@ -5,7 +5,7 @@
 
 Reads what the bench scripts wrote into that folder, run against the code before the change
 (``bench_simulate.py --baseline``, ``simulate_pairs.py``, ``bench_core_stack.py --baseline``,
-``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; ``bench_analyze.py``; ``soak.py``, one tree; any number of files of each,
+``bench_stack.py --only targets --against``; ``plugin_cost.py``; ``bench_startup.py``; ``bench_coupled.py``; ``bench_analyze.py``; ``soak.py``, one tree; any number of files of each,
 in name order) and writes one
 markdown page: per file the machine, commit, load and date it was measured at, and the
 figures of both codes side by side. Nothing is typed in by hand; ``--check`` exits 1 when
@@ -187,6 +187,28 @@ def pairs_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def coupled_section(name: str, d: dict) -> list[str]:
+    """bench_coupled.py: one tree, the coupled engine (and the hovering MuJoCo engine beside it)."""
+    sim, hover = d['simulated_s'], any('mujoco_s' in r for r in d['rows'])
+    cols = ['controller', 'coupled (uam): fastest, s', 'x real time', 'every run, s']
+    if hover:
+        cols += ['hovering MuJoCo: fastest, s', 'x real time']
+    out = _opening(f'`{name}`: bench_coupled.py, {d["repeat"]} run(s) per engine and controller', d,
+                   f'One tree. In-process `simulate()` of {d["case"]} ({sim:g} s simulated), the '
+                   'closed loop alone (the plant built before it); the two engines taken in turn, '
+                   'controller by controller, in one process. Load average at the end '
+                   f'{", ".join(f"{x:.2f}" for x in d["loadavg_at_end"])}. Target: '
+                   f'>= {d["target_x_real_time"]:g}x real time on the coupled engine.', cols)
+    for r in d['rows']:
+        u = min(r['uam_s'])
+        row = [r['controller'], f'{u:.3f}', f'{sim / u:.2f}', ', '.join(f'{w:.3f}' for w in r['uam_s'])]
+        if hover:
+            h = min(r['mujoco_s'])
+            row += [f'{h:.3f}', f'{sim / h:.2f}']
+        out.append('| ' + ' | '.join(row) + ' |')
+    return out + ['']
+
+
 def plugin_cost_section(name: str, d: dict) -> list[str]:
     out = _opening(f'`{name}`: plugin_cost.py, {d["pairs"]} pairs per controller', d,
                    'The compiled closed loop of case 2 (5 s) of each built-in two ways, in turn in '
@@ -323,6 +345,8 @@ def render(folder: Path) -> str:
             lines += pairs_section(path.name, d)
         elif bench == 'plugin_cost':
             lines += plugin_cost_section(path.name, d)
+        elif bench == 'coupled':
+            lines += coupled_section(path.name, d)
         elif bench == 'startup':
             lines += startup_section(path.name, d)
         elif bench == 'soak':

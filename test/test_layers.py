@@ -64,3 +64,11 @@ def test_a_node_module_loads_no_kernel(module):
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == '[]', out.stdout[:2000]
+
+
+def test_the_launcher_offers_the_engines_the_plant_has():
+    """uam_control may not import uam_sim (a contract above), so the launcher's --engine choices
+    are a copy of uam_sim.ENGINES: the two must not drift apart."""
+    from uam_control.tools.run.options import ENGINES as offered
+    from uam_sim import ENGINES as built
+    assert offered == built
