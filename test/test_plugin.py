@@ -208,9 +208,10 @@ def test_controller_node_console_script_takes_the_plugin(plugin_py, ros_env, tmp
     procs.start('controller', argv([str(BIN / 'uam-controller')], **{'controller.algorithm': 'admittance'}))
     procs.start('plant', argv(['-m', 'uam_sim.ros.plant_node'], duration=dur, log_npz=npz))
     deadline = time.monotonic() + RUN_TIMEOUT
-    # the loop's three (the planner serves the latched /plan and ends on the plant's 'done';
-    # in one of about 40 separate-process runs here it did not see it and stayed up, an open
-    # finding of the node protocol, not of the plugin: this test is about the controller node)
+    # the loop's three (the planner serves the latched /plan and ends on the plant's 'done'; in
+    # about 1 of 40 separate-process runs here it once stayed up. One cause was found since: the
+    # DDS library's spin while it deletes the participant after 'run complete', now cut off by
+    # the teardown limit (docs/decisions.md §39). This test is about the controller node)
     codes = {n: procs.wait(n, max(0.1, deadline - time.monotonic()))
              for n in ('plant', 'controller')}
     assert codes == dict.fromkeys(codes, 0), procs.describe()
