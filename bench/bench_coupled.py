@@ -8,6 +8,9 @@ For each controller (default: every registered one) the best of ``--repeat`` run
 of case 2 (5 s simulated): wall time of the closed loop (``meta['wall_time']``: the plant's
 construction, MuJoCo's compile and the cfunc are before it) and simulated time / wall time.
 ``--hover`` adds the hovering MuJoCo engine's figure beside it, measured in the same process.
+Then MuJoCo's step alone: a tick's ``mj_step`` (the RK4 sub-steps, the passive callback in
+place) of each engine, timed over ``--steps`` ticks from the start of case 2 with its reset inputs
+held; 1 ms over it is the x real time a loop would reach if everything else took no time.
 The load average is printed with the figures: timing on a machine shared with other work is
 lower than on a quiet one (docs/decisions.md §2d); compare figures from one run only.
 ``--json`` keeps every run's wall time with the machine, commit and load (benchlib), which
@@ -22,10 +25,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(os.environ.get("UAM_CODE_ROOT", Path(__file__).resolve().parent.parent))))
 
+import time  # noqa: E402
+
+import mujoco  # noqa: E402
+
 from benchlib import machine, write_json  # noqa: E402
 from uam_control import registry  # noqa: E402
 from uam_control.config import load_config  # noqa: E402
-from uam_sim.simulate import simulate  # noqa: E402
+from uam_sim.plant import make_plant  # noqa: E402
+from uam_sim.simulate import setup_run, simulate  # noqa: E402
 
 
 def walls(cfg, controller: str, engine: str, repeat: int) -> list[float]:
@@ -34,15 +42,40 @@ def walls(cfg, controller: str, engine: str, repeat: int) -> list[float]:
             for _ in range(repeat)]
 
 
+def mj_step_us(cfg, engine: str, steps: int) -> float:
+    """Microseconds of one tick's ``mj_step`` of ``engine`` (its sub-steps and callback), the
+    shortest of five blocks of ``steps // 5`` ticks from the start of case 2."""
+    run = setup_run(cfg, "case2", "fontsm_dob", None)
+    dyn = make_plant(cfg, run.plan.q_start, engine).dynamics
+    dyn.reset()
+    m, d, sub = dyn.model, dyn.data, dyn.substeps
+    per = max(1, steps // 5)
+    best = float("inf")
+    prev = mujoco.get_mjcb_passive()
+    mujoco.set_mjcb_passive(dyn._cb)      # the engine's callback, as in its own steps
+    try:
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(per):
+                mujoco.mj_step(m, d, sub)
+            best = min(best, (time.perf_counter() - t0) / per)
+    finally:
+        mujoco.set_mjcb_passive(prev)
+    return best * 1e6
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controller", action="append", help="controller (repeatable; default: all registered)")
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--hover", action="store_true", help="also the hovering MuJoCo engine")
+    ap.add_argument("--steps", type=int, default=5000, help="ticks of MuJoCo's step alone (default 5000)")
     ap.add_argument("--json", type=Path, help="write the figures here (docs/data/coupled/ keeps them)")
     a = ap.parse_args(argv)
     if a.repeat < 1:
         ap.error(f"--repeat {a.repeat}: must be at least 1")
+    if a.steps < 5:
+        ap.error(f"--steps {a.steps}: must be at least 5")
     cfg = load_config()
     sim_time = cfg.case2.duration
     names = a.controller or registry.names()
@@ -65,11 +98,17 @@ def main(argv=None) -> int:
             line += f"   (hovering mujoco: {h:6.2f} s, {sim_time / h:5.2f} x)"
         rows.append(row)
         print(line, flush=True)
+    step = {e: mj_step_us(cfg, e, a.steps) for e in (("uam", "mujoco") if a.hover else ("uam",))}
+    dt_us = cfg.simulation.dt * 1e6
+    for e, us in step.items():
+        print(f"  mj_step alone, {e}: {us:6.1f} us a tick, at most {dt_us / us:5.2f} x real time")
     print(f"load average at end {os.getloadavg()[0]:.1f}")
     if a.json:
         write_json(a.json, {"bench": "coupled", "machine": info, "loadavg_at_end": list(os.getloadavg()),
                             "case": "case2", "simulated_s": sim_time, "repeat": a.repeat,
-                            "target_x_real_time": 10.0, "rows": rows})
+                            "target_x_real_time": 10.0, "rows": rows, "dt_us": dt_us,
+                            "substeps": cfg.simulation.substeps, "mj_step_ticks": a.steps,
+                            "mj_step_us": step})
     return 0
 
 

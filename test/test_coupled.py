@@ -432,3 +432,75 @@ def test_uam_case_with_a_world_frame_reference_and_noisy_odometry_equals_the_in_
     # the recording's vehicle pose is the odometry's: noisy, about 0.5 mm from the truth
     dp = got.meta['vehicle']['position'] - ref.meta['vehicle']['position'][:201]
     assert 2e-4 < np.sqrt(np.mean(dp ** 2)) < 1e-3
+
+
+#: every stream of a run switched on: the wind's gusts, the sensors' noise and bias, the drives'
+#: delay and torque-constant error, the model error (the compiled loop reads each of them)
+EVERY_STREAM = {'wind.mean': [3.0, 1.0, 0.0], 'wind.speed_20ft': 6.0, 'sensing.joint_encoder_bits': 14,
+                'sensing.joint_encoder_noise': 1e-4, 'sensing.motor_encoder_bits': 14,
+                'sensing.velocity_cutoff': 100.0, 'sensing.force_noise': [0.01, 0.01],
+                'sensing.force_bias': [0.05, 0.05], 'sensing.accel_noise': [0.01, 0.01],
+                'actuation.delay': 1, 'actuation.torque_constant_error': 0.03, 'model_error.inertial': 0.1,
+                'model_error.compliance': 0.2, 'disturbance.seed': 7}
+
+
+def _same_run(a, b):
+    """Every signal of two results and their vehicle records, bit for bit."""
+    import dataclasses
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray):
+            assert va.shape == vb.shape and np.array_equal(va, vb), f.name
+    assert a.meta['vehicle'].keys() == b.meta['vehicle'].keys()
+    for k, v in a.meta['vehicle'].items():
+        assert v.shape == b.meta['vehicle'][k].shape and np.array_equal(v, b.meta['vehicle'][k]), k
+    assert np.array_equal(a.meta['plan_world'], b.meta['plan_world'])
+
+
+@pytest.mark.closed_loop
+def test_the_compiled_coupled_loop_is_the_python_loop_bit_for_bit():
+    """simulate(engine='uam') runs the coupled engine's ticks in one compiled kernel around
+    MuJoCo's C functions (uam_sim.uam_loop); simulate_ticks runs them from Python. With every
+    random stream on, each registered controller gives the same bits both ways, the vehicle's
+    record included (its speed: bench/bench_coupled.py, not a test)."""
+    from uam_control import registry
+    from uam_sim.simulate import simulate_ticks
+    cfg = load_config(overrides=EVERY_STREAM)
+    for name in registry.names():
+        a = simulate(cfg, case='case2', controller=name, engine='uam', duration=0.3)
+        b = simulate_ticks(cfg, case='case2', controller=name, engine='uam', duration=0.3)
+        assert np.std(a.meta['vehicle']['wind'], axis=0).min() > 0.0     # the gusts are on
+        assert not np.array_equal(a.q_meas, a.q)                          # and the noise
+        _same_run(a, b)
+
+
+@pytest.mark.closed_loop
+def test_a_diverging_coupled_run_stops_at_the_same_tick_in_both_loops():
+    """A grasp spring 3000x stiffer than the config's makes RK4 at 0.25 ms unstable: both loops
+    stop at the same tick with RunDiverged, and their partial records are the same bits."""
+    from uam_sim.simulate import RunDiverged, simulate_ticks
+    cfg = load_config(overrides={'target.grasp_stiffness': 1e7})
+    got = []
+    for run in (simulate, simulate_ticks):
+        with pytest.raises(RunDiverged, match='non-finite plant state') as e:
+            run(cfg, case='case2', controller='pd_leso', engine='uam', duration=0.3)
+        got.append(e.value)
+    assert got[0].tick == got[1].tick > 0
+    _same_run(got[0].result, got[1].result)
+
+
+@pytest.mark.parametrize('engine', ['uam', 'mujoco'])
+def test_a_state_that_mujoco_resets_is_a_failed_step(engine):
+    """MuJoCo resets its data on a bad velocity (warning BADQVEL, not the bad acceleration the
+    steps used to look for): the state it leaves is finite, the model's reference pose. The
+    engine's step reports it as a failure instead of carrying on from there."""
+    cfg = load_config()
+    plant = make_plant(cfg, case_plan(cfg, 'case2').q_start, engine)
+    eng = plant.dynamics
+    x = plant.x.copy()
+    assert eng.step(x, plant.tau_applied, 0.0)          # a good step
+    x[3:6] = 1e30                                         # joint velocities MuJoCo refuses
+    ok = eng.step(x, plant.tau_applied, 0.001)
+    assert eng.data.userdata[0] == 0.0                    # MuJoCo did reset the data
+    assert np.isfinite(eng.data.qpos).all()
+    assert ok is False

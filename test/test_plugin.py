@@ -147,6 +147,32 @@ def test_a_second_process_loads_the_plugins_closed_loop_from_its_own_cache(plugi
     assert got['hits'] >= 1 and got['misses'] == 0, builtin.stdout
 
 
+def test_the_plugin_on_the_whole_aircraft_compiled_gives_the_python_loops_bits(plugin_py, ros_env):
+    """simulate(engine='uam') with the plugin runs the coupled engine's compiled loop (a variant
+    of uam_sim.uam_loop calling the plugin's step through its pointer): the same bits as the
+    Python loop (simulate_ticks), and a second process loads that variant from its cache."""
+    code = '''
+        import dataclasses, json, numpy as np
+        from uam_sim import simulate as sm
+        a = sm.simulate(case="case2", controller="admittance", duration=0.2, engine="uam")
+        b = sm.simulate_ticks(case="case2", controller="admittance", duration=0.2, engine="uam")
+        arrays = [f.name for f in dataclasses.fields(a) if isinstance(getattr(a, f.name), np.ndarray)]
+        differ = [f for f in arrays if not np.array_equal(getattr(a, f), getattr(b, f))]
+        differ += [k for k in a.meta["vehicle"] if not np.array_equal(a.meta["vehicle"][k], b.meta["vehicle"][k])]
+        d = sm.closed_loop_of("admittance", engine="uam")
+        print(json.dumps({"n": len(a.t), "fields": len(arrays), "differ": differ,
+                          "moved": float(np.ptp(a.meta["vehicle"]["position"][:, 2])),
+                          "hits": sum(d._cache_hits.values()), "misses": sum(d._cache_misses.values()),
+                          "index": str(d._cache._cache_file._index_path)}))
+    '''
+    _script(plugin_py, code, ros_env)               # compiles it, or loads it already cached
+    got = _script(plugin_py, code, ros_env)
+    assert got['n'] == 201 and got['fields'] >= 15 and got['differ'] == [], got
+    assert got['moved'] > 0.0                       # the vehicle is free: the arm moves it
+    assert got['hits'] >= 1 and got['misses'] == 0, got
+    assert 'uam_loop__plugin_admittance__' in Path(got['index']).name, got
+
+
 def test_uam_case_lockstep_equals_simulate_and_realtime_runs(plugin_py, ros_env, tmp_path, procs):
     """uam-case --controller admittance: separate processes in lockstep give simulate()'s
     numbers exactly; composed in lockstep too; a short real-time run completes."""

@@ -487,8 +487,8 @@ def test_validation_seeds_must_meet_neither_the_training_nor_the_study_seeds():
 
 
 def test_a_scenario_on_the_whole_aircraft_runs_its_engine_and_keeps_the_old_keys(tmp_path):
-    """A scenario's ``engine: uam`` runs simulate_ticks on the coupled aircraft (its metrics
-    are that run's); a builtin run's spec and cache key are what they were before the engine
+    """A scenario's ``engine: uam`` runs the coupled aircraft (compiled: its metrics are those
+    of the Python loop, simulate_ticks, to the bit); a builtin run's spec and cache key are what they were before the engine
     became a field; a bad engine is refused in one line."""
     from uam_sim.simulate import simulate_ticks
     from uam_sim.batch import run_metrics

@@ -44,6 +44,8 @@ KERNEL_SOURCES = (
     _HERE.parent / "uam_sim" / "world.py",
     _HERE.parent / "uam_sim" / "mujoco_callback.py",
     _HERE.parent / "uam_sim" / "flight.py",      # the coupled engine's autopilot
+    _HERE.parent / "uam_sim" / "uam_callback.py",  # its arm outputs, inlined into its loop
+    _HERE.parent / "uam_sim" / "uam_loop.py",    # the coupled engine's compiled loop
 )
 _ROOT = str(_HERE.parent)
 

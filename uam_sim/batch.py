@@ -51,7 +51,8 @@ class RunSpec:
     overrides : ((dotted key, value), ...), applied last (tuples, so the spec is hashable).
     duration : s, overrides the case duration when given.
     engine : the plant's dynamics (uam_sim.plant.ENGINES): 'builtin' runs the compiled loop;
-        'mujoco' and 'uam' (the whole aircraft) run :func:`uam_sim.simulate.simulate_ticks`.
+        'mujoco' runs :func:`uam_sim.simulate.simulate_ticks`, 'uam' (the whole aircraft)
+        :func:`uam_sim.simulate.simulate_coupled` (compiled around MuJoCo, the same bits).
     """
 
     case: str
@@ -165,10 +166,14 @@ class _Template:
         rs = self.run_setup
         cfg = dataclasses.replace(rs.cfg, disturbance=dataclasses.replace(rs.cfg.disturbance, seed=spec.seed))
         if spec.engine != "builtin":
-            from uam_sim.simulate import RunDiverged, simulate_ticks
+            from uam_sim.simulate import RunDiverged, simulate_coupled, simulate_ticks
             try:
-                res = simulate_ticks(cfg, case=spec.case, controller=spec.controller,
-                                     duration=spec.duration, engine=spec.engine)
+                if spec.engine == "uam":
+                    res = simulate_coupled(cfg, case=spec.case, controller=spec.controller,
+                                           duration=spec.duration)
+                else:
+                    res = simulate_ticks(cfg, case=spec.case, controller=spec.controller,
+                                         duration=spec.duration, engine=spec.engine)
             except (RunDiverged, FloatingPointError) as exc:
                 raise _Failed(f"diverged: {exc}") from None
         else:

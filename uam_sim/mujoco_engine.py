@@ -38,7 +38,7 @@ import numpy as np
 from uam_sim import kernels as kn
 from uam_sim.engine import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, World, finite
 from uam_sim.mjcf import JOINTS, MOTORS, TARGET_JOINTS, make_mjcf
-from uam_sim.mujoco_callback import PO_D, PO_SIZE, compiled_callback, fill_userdata, python_callback
+from uam_sim.mujoco_callback import PO_D, PO_SIZE, TAG, UD_TAG, compiled_callback, fill_userdata, python_callback
 from uam_sim.world import D_SIZE
 
 
@@ -187,7 +187,9 @@ class MujocoEngine:
         xn = np.empty_like(x)
         self._get(d, xn)
         bad = d.warning[mujoco.mjtWarning.mjWARN_BADQACC]
-        if not finite(xn) or bad.number:
+        # MuJoCo resets the data for a bad position, velocity or acceleration (and zeroes its
+        # userdata): the state it leaves is finite, but not this run's
+        if not finite(xn) or bad.number or d.userdata[UD_TAG] != TAG:
             bad.number = 0
             return False
         x[:] = xn

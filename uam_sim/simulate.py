@@ -58,7 +58,8 @@ class RunDiverged(FloatingPointError):
     """A closed-loop run stopped before its end: a singular pose or a non-finite value."""
 
     def __init__(self, reason: str, tick: int, result: SimResult):
-        super().__init__(f"{reason} at tick {tick} (t = {tick * result.dt if len(result.t) > 1 else 0:.3f} s)")
+        dt = result.meta.get("dt") or result.dt     # (a record of one row has no spacing)
+        super().__init__(f"{reason} at tick {tick} (t = {tick * dt:.3f} s)")
         self.reason, self.tick, self.result = reason, tick, result
 
 
@@ -126,9 +127,10 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     progress : callable(k, n), optional
         Called at the start and at the end (the run is one compiled call).
     engine : 'builtin', 'mujoco' or 'uam'
-        The plant's dynamics; 'mujoco' (the hovering arm in MuJoCo) and 'uam' (the whole
-        aircraft: uam_sim.uam_engine; the vehicle's state at every tick in
-        ``meta['vehicle']``) run :func:`simulate_ticks` (a Python loop).
+        The plant's dynamics; 'mujoco' (the hovering arm in MuJoCo) runs :func:`simulate_ticks`
+        (a Python loop), 'uam' (the whole aircraft: uam_sim.uam_engine; the vehicle's state at
+        every tick in ``meta['vehicle']``) :func:`simulate_coupled` (a compiled loop around
+        MuJoCo, the same bits).
 
     Returns
     -------
@@ -142,6 +144,8 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     """
     cfg = cfg or load_config()
     base_motion.check_frame(cfg, engine)
+    if engine == 'uam':
+        return simulate_coupled(cfg, case=case, controller=controller, duration=duration)
     if engine != 'builtin':
         return simulate_ticks(cfg, case=case, controller=controller, duration=duration, engine=engine)
     run = setup_run(cfg, case, controller, duration)
@@ -242,6 +246,59 @@ def simulate_ticks(cfg: Config | None = None, *, case: str | None = None, contro
     return result
 
 
+def simulate_coupled(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
+                     duration: float | None = None) -> SimResult:
+    """:func:`simulate_ticks` on the coupled engine (``engine='uam'``), its ticks in one compiled
+    kernel around MuJoCo's C functions (:func:`uam_sim.uam_loop.uam_loop`): the same result,
+    bit for bit, in about half the time. Where that loop cannot run (a world-frame reference,
+    whose odometry compensation is Python; no compiled passive callback or no MuJoCo C library
+    to call) it is :func:`simulate_ticks` itself.
+
+    Raises
+    ------
+    RunDiverged
+        As :func:`simulate`.
+    """
+    from uam_sim import uam_loop as ul
+    from uam_sim.uam_callback import compiled_callback
+    from uam_sim.uam_engine import VEHICLE_COLUMNS, VEHICLE_SIZE
+    cfg = cfg or load_config()
+    base_motion.check_frame(cfg, 'uam')
+    calls = ul.mujoco_calls()
+    if cfg.reference.frame == 'world' or calls is None or compiled_callback() is None:
+        return simulate_ticks(cfg, case=case, controller=controller, duration=duration, engine='uam')
+    run = setup_run(cfg, case, controller, duration)
+    N, ctrl, obs = run.N, run.ctrl, run.obs
+    plant = make_plant(cfg, run.plan.q_start, 'uam')
+    eng = plant.dynamics
+    rec = np.zeros((N, kn.REC_SIZE))
+    vrec = np.zeros((N, VEHICLE_SIZE))
+    sens = plant.sensors
+    args = (ctrl.step_fn, ctrl.P, ctrl.S, ctrl.uses_observer, calls, ul.engine_record(eng, eng.wind.series(N)),
+            plant.pp, plant.x, np.array(plant.tau_applied, dtype=float), plant.abuf,
+            SensRec(sens.sp, sens.ss, sens.noise(N)), _observer_record(obs), run.grid, _blank_inputs(),
+            new_outputs(), rec, vrec)
+    entry = _entry(ul.uam_loop, ctrl, args, fixed={4: types.NamedTuple(ul.MJ_TYPES, ul.MjCalls)})
+    eng._install()
+    t_wall = time.perf_counter()
+    status, tick = entry(*args)
+    wall = time.perf_counter() - t_wall
+    n = N if status == 0 else tick
+    meta = run.meta(engine='uam', wall_time=wall)
+    cols, at = {}, 0
+    for name, w in VEHICLE_COLUMNS:
+        cols[name] = vrec[:n, at:at + w].copy()
+        at += w
+    meta["vehicle"] = cols
+    meta["reference_frame"] = cfg.reference.frame
+    meta["arm_mount"] = list(cfg.vehicle.arm_mount)
+    meta["plan_world"] = run.grid.X_d[:n].copy()
+    result = result_from_record(rec[:n], run.case, run.algorithm, run.dt, meta)
+    if status != 0:
+        raise RunDiverged(FAILURES[status], tick, result)
+    return result
+
+
 def _blank_inputs():
     return Inputs(*(np.zeros(n) for n in (3, 3, 2, 2, 2, 2, 3, 2)))
 
@@ -255,14 +312,19 @@ def _observer_record(obs: DisturbanceObserver) -> ObsRec:
 _ENTRIES: dict = {}
 
 
-def _entry(dispatcher, ctrl: ImpedanceController, args: tuple, through_pointer: bool = False):
-    """The compiled variant of ``dispatcher`` (closed_loop or robot_tick) for this controller's
-    step and these arguments (:func:`loop_variant`), the step typed as a first-class function
-    of its signature (so that the variant is cached on disk: a Dispatcher-typed argument would
-    not be). ``through_pointer``: a built-in's loop as a plugin's is, calling the step through
-    its function pointer (bench/plugin_cost.py)."""
-    sig = tuple(types.FunctionType(ctrl.signature) if a is ctrl.step_fn else cached_typeof(a)
-                for a in args)
+def _entry(dispatcher, ctrl: ImpedanceController, args: tuple, through_pointer: bool = False,
+           fixed: dict | None = None):
+    """The compiled variant of ``dispatcher`` (closed_loop, robot_tick or uam_loop) for this
+    controller's step and these arguments (:func:`loop_variant`), the step typed as a
+    first-class function of its signature (so that the variant is cached on disk: a
+    Dispatcher-typed argument would not be). ``through_pointer``: a built-in's loop as a
+    plugin's is, calling the step through its function pointer (bench/plugin_cost.py).
+    ``fixed``: the numba types of some arguments, by position (C functions passed as
+    first-class functions: typed from the object, their address would be compiled in)."""
+    fixed = fixed or {}
+    sig = tuple(fixed[i] if i in fixed else
+                types.FunctionType(ctrl.signature) if a is ctrl.step_fn else cached_typeof(a)
+                for i, a in enumerate(args))
     key = (dispatcher, sig, through_pointer)
     e = _ENTRIES.get(key)
     if e is None:
@@ -322,7 +384,8 @@ def loop_variant(dispatcher, tag: str, cache: bool = True, builtin=None):
     if d is None:
         f = dispatcher.py_func
         glb = dict(f.__globals__)
-        if dispatcher is kn.closed_loop:
+        if dispatcher is not kn.robot_tick and "robot_tick" in f.__code__.co_names:
+            # a loop (closed_loop, uam_loop): the tick of this controller in it
             glb["robot_tick"] = loop_variant(kn.robot_tick, tag, cache, builtin)
         elif builtin is not None:
             glb["call_step"] = _builtin_call(builtin)
@@ -352,10 +415,16 @@ def _builtin_call(step):
         _clone(f, dict(f.__globals__, BUILTIN_STEP=step), "builtin"))
 
 
-def closed_loop_of(controller: str, cfg: Config | None = None):
-    """The compiled closed loop (a variant of :func:`uam_sim.kernels.closed_loop`) that
-    :func:`simulate` runs for the registered ``controller`` (its cache statistics, for tests)."""
+def closed_loop_of(controller: str, cfg: Config | None = None, engine: str = 'builtin'):
+    """The compiled closed loop (a variant of :func:`uam_sim.kernels.closed_loop`, or with
+    ``engine='uam'`` of :func:`uam_sim.uam_loop.uam_loop`) that :func:`simulate` runs for the
+    registered ``controller`` (its cache statistics, for tests)."""
     tag, builtin = _variant_of(make_controller(cfg or load_config(), controller))
+    if engine == 'uam':
+        from uam_sim.uam_loop import uam_loop
+        return loop_variant(uam_loop, tag, builtin=builtin)
+    if engine != 'builtin':
+        raise ValueError(f"engine = {engine!r}: only 'builtin' and 'uam' run a compiled loop")
     return loop_variant(kn.closed_loop, tag, builtin=builtin)
 
 

@@ -44,7 +44,8 @@ from uam_sim.engine import SL_PO, SL_Q, SL_QD, SL_TH, SL_THD, SL_VO, World, fini
 from uam_sim.flight import FlightController, allocation
 from uam_sim.mjcf import JOINTS, MOTORS
 from uam_sim.mujoco_engine import _Forces
-from uam_sim.uam_callback import OUT_SIZE, arm_outputs, compiled_callback, fill_userdata, python_callback
+from uam_sim.uam_callback import (OUT_SIZE, TAG, UD_TAG, arm_outputs, compiled_callback, fill_userdata,
+                                  python_callback)
 from uam_sim.uam_mjcf import TARGET_JOINTS, THRUSTERS, VEHICLE, make_uam_mjcf
 from uam_sim.wind import DrydenWind
 from uam_sim.world import D_SIZE
@@ -201,7 +202,7 @@ class UamEngine:
         """The vehicle at every tick stepped so far and the current one: {column: (N, w)}
         (:data:`VEHICLE_COLUMNS`), the first ``n`` rows if given."""
         rows = self._rows + [self._row(self.data)]
-        a = np.array(rows[:n] if n is not None else rows)
+        a = np.array(rows[:n] if n is not None else rows, dtype=float).reshape(-1, VEHICLE_SIZE)
         out, at = {}, 0
         for name, w in VEHICLE_COLUMNS:
             out[name] = a[:, at:at + w]
@@ -270,7 +271,9 @@ class UamEngine:
         xn = np.empty_like(x)
         self._get(d, xn)
         bad = self._badqacc
-        if bad.number or not finite(xn) or not finite(d.qpos[0:7]):
+        # MuJoCo resets the data for a bad position, velocity or acceleration (and zeroes its
+        # userdata): the state it leaves is finite, but not this run's
+        if bad.number or d.userdata[UD_TAG] != TAG or not finite(xn) or not finite(d.qpos[0:7]):
             bad.number = 0
             return False
         x[:] = xn

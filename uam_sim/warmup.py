@@ -51,9 +51,12 @@ def warm(log=print) -> float:
     mj = Plant(cfg, plan.q_start, engine='mujoco', callback='python')
     mj.measure()
     mj.step(mj.tau_applied)
-    # the coupled engine's autopilot (its passive callback is compiled once a process, uncached)
+    # the coupled engine's autopilot and its compiled loop for each controller (its passive
+    # callback is compiled once a process, uncached)
     from uam_sim.flight import FlightController
     FlightController(cfg, 1.0, [1.0, 1.0, 1.0], [0.0, 0.0, 9.81])
+    for alg in CONTROLLERS:
+        simulate(cfg, case="case2", controller=alg, duration=0.01, engine="uam")
     saturate(np.zeros(3), cfg.transmission.torque_limit)
     f = FractionalIntegral(0.5, cfg.simulation.dt, channels=2)
     for _ in range(3):
