@@ -12,7 +12,7 @@ Then MuJoCo's step alone: a tick's ``mj_step`` (the RK4 sub-steps, the passive c
 place) of each engine, timed over ``--steps`` ticks from the start of case 2 with its reset inputs
 held; 1 ms over it is the x real time a loop would reach if everything else took no time.
 The load average is printed with the figures: timing on a machine shared with other work is
-lower than on a quiet one (docs/decisions.md §2d); compare figures from one run only.
+lower than on a quiet one (docs/benchmarks.md); compare figures from one run only.
 ``--json`` keeps every run's wall time with the machine, commit and load (benchlib), which
 ``bench/side_by_side.py`` renders into docs/benchmarks_coupled.md. Target: >= 10x real time.
 """

@@ -107,7 +107,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", type=int, default=16)
     ap.add_argument("--json", type=Path)
     ap.add_argument("--engine", default="builtin", help="the plant: builtin (the compiled loop), mujoco or uam "
-                    "(the whole aircraft: simulate_ticks; 'closed loop' is then its tick loop)")
+                    "(the whole aircraft); with mujoco and uam 'closed loop' is the run's "
+                    "meta['wall_time'], its tick loop")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS), help="comma-separated")
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated")
     args = ap.parse_args(argv)
