@@ -4,13 +4,13 @@
     .venv/bin/python bench/bench_coupled.py [--controller NAME ...] [--repeat N] [--hover]
                                             [--json docs/data/coupled/NAME.json]
 
-For each controller (default: every registered one) the best of ``--repeat`` runs (default 2)
-of case 2 (5 s simulated): wall time of the closed loop (``meta['wall_time']``: the plant's
+For each controller (default: every registered one) the best of ``--repeat`` runs (default 2,
+taken round robin over the controllers and engines) of case 2 (5 s simulated): wall time of the closed loop (``meta['wall_time']``: the plant's
 construction, MuJoCo's compile and the cfunc are before it) and simulated time / wall time.
 ``--hover`` adds the hovering MuJoCo engine's figure beside it, measured in the same process.
-Then MuJoCo's step alone: a tick's ``mj_step`` (the RK4 sub-steps, the passive callback in
-place) of each engine, timed over ``--steps`` ticks from the start of case 2 with its reset inputs
-held; 1 ms over it is the x real time a loop would reach if everything else took no time.
+And MuJoCo's step alone, in each round: a tick's ``mj_step`` (the RK4 sub-steps, the passive
+callback in place) of each engine, timed over ``--steps`` ticks from the start of case 2 with its
+reset inputs held, the fastest over the rounds; 1 ms over it is the x real time a loop would reach if everything else took no time.
 The load average is printed with the figures: timing on a machine shared with other work is
 lower than on a quiet one (docs/benchmarks.md); compare figures from one run only.
 ``--json`` keeps every run's wall time with the machine, commit and load (benchlib), which
@@ -88,17 +88,28 @@ def main(argv=None) -> int:
     rows = []
     print(f"case 2, {sim_time:g} s simulated; load average at start {os.getloadavg()[0]:.1f} "
           f"on {os.cpu_count()} cores")
+    # round robin (every controller and engine once, then again): this machine runs a process
+    # at one of a few speeds for seconds at a time, which would otherwise fall on all the runs
+    # of one controller
+    engines = ("uam", "mujoco") if a.hover else ("uam",)
+    got = {(n, e): [] for n in names for e in engines}
+    step = dict.fromkeys(engines, float("inf"))
+    for _ in range(a.repeat):
+        for name in names:
+            for e in engines:
+                got[name, e] += walls(cfg, name, e, 1)
+        for e in engines:       # (in each round, the fastest kept)
+            step[e] = min(step[e], mj_step_us(cfg, e, a.steps))
     for name in names:
-        row = {"controller": name, "uam_s": walls(cfg, name, "uam", a.repeat)}
+        row = {"controller": name, "uam_s": got[name, "uam"]}
         w = min(row["uam_s"])
         line = f"  {name:12s} uam: {w:6.2f} s wall, {sim_time / w:5.2f} x real time"
         if a.hover:
-            row["mujoco_s"] = walls(cfg, name, "mujoco", a.repeat)
+            row["mujoco_s"] = got[name, "mujoco"]
             h = min(row["mujoco_s"])
             line += f"   (hovering mujoco: {h:6.2f} s, {sim_time / h:5.2f} x)"
         rows.append(row)
         print(line, flush=True)
-    step = {e: mj_step_us(cfg, e, a.steps) for e in (("uam", "mujoco") if a.hover else ("uam",))}
     dt_us = cfg.simulation.dt * 1e6
     for e, us in step.items():
         print(f"  mj_step alone, {e}: {us:6.1f} us a tick, at most {dt_us / us:5.2f} x real time")

@@ -191,12 +191,13 @@ def coupled_section(name: str, d: dict) -> list[str]:
     """bench_coupled.py: one tree, the coupled engine (and the hovering MuJoCo engine beside it)."""
     sim, hover = d['simulated_s'], any('mujoco_s' in r for r in d['rows'])
     cols = ['controller', 'coupled (uam): fastest, s', 'x real time', 'every run, s']
+    step = d.get('mj_step_us', {})
     if hover:
         cols += ['hovering MuJoCo: fastest, s', 'x real time']
     out = _opening(f'`{name}`: bench_coupled.py, {d["repeat"]} run(s) per engine and controller', d,
                    f'One tree. In-process `simulate()` of {d["case"]} ({sim:g} s simulated), the '
-                   'closed loop alone (the plant built before it); the two engines taken in turn, '
-                   'controller by controller, in one process. Load average at the end '
+                   'closed loop alone (the plant built before it); the runs taken round robin '
+                   '(every controller and engine once, then again), in one process. Load average at the end '
                    f'{", ".join(f"{x:.2f}" for x in d["loadavg_at_end"])}. Target: '
                    f'>= {d["target_x_real_time"]:g}x real time on the coupled engine.', cols)
     for r in d['rows']:
@@ -206,6 +207,12 @@ def coupled_section(name: str, d: dict) -> list[str]:
             h = min(r['mujoco_s'])
             row += [f'{h:.3f}', f'{sim / h:.2f}']
         out.append('| ' + ' | '.join(row) + ' |')
+    if step:
+        out += ['', f'MuJoCo\'s step alone ({d["substeps"]} RK4 sub-steps a tick, the passive callback in '
+                f'place; the fastest block of {d["mj_step_ticks"] // 5} ticks over the rounds): what a loop '
+                'would reach if everything else took no time.', '',
+                '| engine | us a tick | x real time at most |', '|---|---|---|']
+        out += [f'| {e} | {us:.1f} | {d["dt_us"] / us:.2f} |' for e, us in step.items()]
     return out + ['']
 
 
