@@ -181,16 +181,19 @@ def _alive(pid: int | None) -> bool:
 @pytest.mark.ros
 @pytest.mark.slow
 @pytest.mark.parametrize('victim', ['controller', 'plant'])
-def test_killed_node_stops_the_run_within_2_s_naming_it(procs, tmp_path, victim):
-    """SIGKILL to one node mid-run: every other process (the recorder included) has ended
-    within 2 s, the launcher exits 1 naming the node, and the recording is a finished file
-    holding the run up to the fault, which uam-analyze reads."""
+def test_killed_node_stops_the_run_naming_it(procs, tmp_path, victim):
+    """SIGKILL to one node mid-run: the launcher ends every other process (the recorder
+    included): each ends on its signal, not on a time limit of its own (the lockstep timeout
+    is 30 s), within 5 s of the kill, the time any process of a run may take to end on a
+    signal under load (0.36-0.40 s on a quiet machine, 0.8-1.0 s beside two CPU hogs, 3.7 s
+    once with the whole suite beside them); the launcher exits 1 naming the node, and the
+    recording is a finished file holding the run up to the fault, which uam-analyze reads."""
     from uam_control import mcap_io
     from uam_control.tools.analyze import load_session
 
     out = tmp_path / 'out'
     procs.start('uam-case', LAUNCHER + ['--case', 'case1', '--controller', 'fontsm',
-                                        '--duration', '30', '--lockstep-timeout', '2',
+                                        '--duration', '30', '--lockstep-timeout', '30',
                                         '--no-plots', '--out', str(out)])
     run = out / 'case1_fontsm'
     plant_log = run / 'logs' / 'plant.err'
@@ -208,7 +211,11 @@ def test_killed_node_stops_the_run_within_2_s_naming_it(procs, tmp_path, victim)
         time.sleep(0.01)
     assert procs.wait('uam-case', 60) == 1
     print(f'SIGKILL to {victim}: ended after (s) ' + ', '.join(f'{n} {t:.2f}' for n, t in ended.items()))
-    assert max(ended.values()) <= 2.0, ended
+    assert max(ended.values()) <= 5.0, ended
+    for n in others:     # ended by the launcher's SIGINT
+        log = (run / 'logs' / f'{n}.err').read_text()
+        assert ('(SIGINT' if n == 'recorder' else ']: interrupted') in log, (n, log)
+        assert 'timeout' not in log, (n, log)
     err = procs.stderr('uam-case')
     assert f"node '{victim}' was killed by SIGKILL" in err, err
     assert str(run / 'logs') in err

@@ -49,7 +49,7 @@ QOS_MONITOR = qos_profile(QOS['monitor'])
 #: the spin loop ends after the callback in progress, with the context still up.
 STOP = StopRequest()
 #: s an interrupted node waits for its last samples to be acknowledged (a peer killed
-#: mid-run is still matched and never acknowledges; the launcher ends the rest within 2 s)
+#: mid-run is still matched and never acknowledges; the launcher ends the rest at once)
 INTERRUPTED_ACK_WAIT = 0.1
 #: s an interrupted node waits for its ``failed ...: interrupted`` on /run_status to be
 #: acknowledged by its peers (one killed beside it never does)
