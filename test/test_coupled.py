@@ -475,10 +475,11 @@ def test_the_compiled_coupled_loop_is_the_python_loop_bit_for_bit():
 
 
 @pytest.mark.closed_loop
-def test_a_diverging_coupled_run_stops_at_the_same_tick_in_both_loops():
+def test_a_diverging_coupled_run_stops_at_the_same_tick_in_both_loops(tmp_path, monkeypatch):
     """A grasp spring 3000x stiffer than the config's makes RK4 at 0.25 ms unstable: both loops
     stop at the same tick with RunDiverged, and their partial records are the same bits."""
     from uam_sim.simulate import RunDiverged, simulate_ticks
+    monkeypatch.chdir(tmp_path)         # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     cfg = load_config(overrides={'target.grasp_stiffness': 1e7})
     got = []
     for run in (simulate, simulate_ticks):
@@ -490,10 +491,11 @@ def test_a_diverging_coupled_run_stops_at_the_same_tick_in_both_loops():
 
 
 @pytest.mark.parametrize('engine', ['uam', 'mujoco'])
-def test_a_state_that_mujoco_resets_is_a_failed_step(engine):
+def test_a_state_that_mujoco_resets_is_a_failed_step(engine, tmp_path, monkeypatch):
     """MuJoCo resets its data on a bad velocity (warning BADQVEL, not the bad acceleration the
     steps used to look for): the state it leaves is finite, the model's reference pose. The
     engine's step reports it as a failure instead of carrying on from there."""
+    monkeypatch.chdir(tmp_path)         # MuJoCo writes its warnings to MUJOCO_LOG.TXT here
     cfg = load_config()
     plant = make_plant(cfg, case_plan(cfg, 'case2').q_start, engine)
     eng = plant.dynamics
