@@ -261,7 +261,7 @@ def simulate_coupled(cfg: Config | None = None, *, case: str | None = None, cont
     """
     from uam_sim import uam_loop as ul
     from uam_sim.uam_callback import compiled_callback
-    from uam_sim.uam_engine import VEHICLE_COLUMNS, VEHICLE_SIZE
+    from uam_sim.uam_engine import VEHICLE_SIZE, vehicle_columns
     cfg = cfg or load_config()
     base_motion.check_frame(cfg, 'uam')
     calls = ul.mujoco_calls()
@@ -285,11 +285,7 @@ def simulate_coupled(cfg: Config | None = None, *, case: str | None = None, cont
     wall = time.perf_counter() - t_wall
     n = N if status == 0 else tick
     meta = run.meta(engine='uam', wall_time=wall)
-    cols, at = {}, 0
-    for name, w in VEHICLE_COLUMNS:
-        cols[name] = vrec[:n, at:at + w].copy()
-        at += w
-    meta["vehicle"] = cols
+    meta["vehicle"] = vehicle_columns(vrec[:n])
     meta["reference_frame"] = cfg.reference.frame
     meta["arm_mount"] = list(cfg.vehicle.arm_mount)
     meta["plan_world"] = run.grid.X_d[:n].copy()

@@ -56,6 +56,15 @@ VEHICLE_COLUMNS = (("position", 3), ("quaternion", 4), ("velocity", 3), ("body_r
 VEHICLE_SIZE = sum(w for _, w in VEHICLE_COLUMNS)
 
 
+def vehicle_columns(a: np.ndarray) -> dict:
+    """Rows (N, VEHICLE_SIZE) of the vehicle record as {column: (N, w)} (views of ``a``)."""
+    out, at = {}, 0
+    for name, w in VEHICLE_COLUMNS:
+        out[name] = a[:, at:at + w]
+        at += w
+    return out
+
+
 class UamEngine:
     """MuJoCo's dynamics of the whole aircraft of the :class:`uam_sim.engine.World` (module doc).
 
@@ -202,12 +211,7 @@ class UamEngine:
         """The vehicle at every tick stepped so far and the current one: {column: (N, w)}
         (:data:`VEHICLE_COLUMNS`), the first ``n`` rows if given."""
         rows = self._rows + [self._row(self.data)]
-        a = np.array(rows[:n] if n is not None else rows, dtype=float).reshape(-1, VEHICLE_SIZE)
-        out, at = {}, 0
-        for name, w in VEHICLE_COLUMNS:
-            out[name] = a[:, at:at + w]
-            at += w
-        return out
+        return vehicle_columns(np.array(rows[:n] if n is not None else rows, dtype=float).reshape(-1, VEHICLE_SIZE))
 
     def _row(self, d) -> list:
         return (d.qpos[0:7].tolist() + d.qvel[0:6].tolist() + d.act[self._act].tolist() + self._cmd.tolist()
