@@ -30,9 +30,11 @@ import sys
 from contextlib import contextmanager
 
 #: The longest a process's DDS teardown (its nodes destroyed, rclpy shut down, the context
-#: destroyed) may take before the process is ended with its code (that of a bare rclpy
-#: node took 7-20 ms here).
-TEARDOWN_LIMIT = 10.0
+#: destroyed) may take before the process is ended with its code. Measured here: 7-20 ms for
+#: a bare rclpy node; 10-60 ms for the four nodes of a lockstep run ended by SIGINT, quiet
+#: and beside two CPU hogs (100 teardowns). 2 s keeps a process that hangs there, signal
+#: to exit, inside the 5 s every process of a run has to end on a signal under load.
+TEARDOWN_LIMIT = 2.0
 
 #: The exit comes this long after the Python stacks are written (at the limit).
 _DUMP_LEAD = 0.5
