@@ -4,7 +4,8 @@
     .venv/bin/python bench/bench_stack.py [--case case2] [--controller fontsm_dob]
         [--duration 5] [--only lockstep,realtime,startup] [--json results/bench/stack.json]
 
-Variants, each one run of the case (default: the default case, case2 with FONTSM-DOB, 5 s):
+Variants, each one run of the case (default: the default case, case2 with FONTSM-DOB, 5 s;
+``--engine`` picks the plant's dynamics of the lockstep and realtime variants):
 
 * lockstep, separate processes and composed, without recorder (composed also with
   ``--no-intra-process``: every message between its nodes over DDS): the nodes started here
@@ -218,19 +219,21 @@ def plant_window(text: str) -> tuple[float | None, float | None, float | None]:
     return t_tick0, t_run, t_end
 
 
-def node_ros_args(case: str, controller: str, mode: str, duration: float, log_npz: Path) -> list[str]:
+def node_ros_args(case: str, controller: str, mode: str, duration: float, log_npz: Path,
+                  engine: str = "builtin") -> list[str]:
     files = [ROOT / "config" / "uam.yaml", ROOT / "config" / "profile_tuned.yaml"]
     args = []
     for f in files:
         args += ["--params-file", str(f)]
     for k, v in (("use_sim_time", "true"), ("case", case), ("controller.algorithm", controller),
-                 ("mode", mode), ("duration", repr(float(duration))), ("log_npz", str(log_npz))):
+                 ("mode", mode), ("duration", repr(float(duration))), ("log_npz", str(log_npz)),
+                 ("engine", engine)):
         args += ["-p", f"{k}:={v}"]
     return args
 
 
 def run_own(case: str, controller: str, mode: str, processes: str, duration: float,
-            work: Path, timeout: float, dds: bool = False) -> dict:
+            work: Path, timeout: float, dds: bool = False, engine: str = "builtin") -> dict:
     """Start the nodes here (no recorder), wait for the plant, read its log. ``dds``
     (composed only): ``--no-intra-process``, every message between the hosted nodes over DDS."""
     from uam_control import registry
@@ -245,7 +248,7 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
     else:
         names = ["planner"] + (["observer"] if registry.uses_observer(controller) else []) + \
             ["controller", "plant"]
-    args = node_ros_args(case, controller, mode, duration, npz)
+    args = node_ros_args(case, controller, mode, duration, npz, engine)
     procs: dict[str, subprocess.Popen] = {}
     main = "composed" if processes == "composed" else "plant"
     t_launch = time.time()
@@ -266,7 +269,7 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
     _, extras, meta = load_run_log(npz)
     t_tick0, t_run, t_end = plant_window(err)
     row = {"variant": tag, "mode": mode, "processes": processes + (" (all over DDS)" if dds else ""),
-           "recorder": False,
+           "recorder": False, "engine": engine,
            "speed": meta["speed"], "wall_time": meta["wall_time"], "sim_time": meta["sim_time"],
            "ticks": meta["ticks"], "startup_s": (t_run - t_launch) if t_run else None}
     if t_run and t_end:
@@ -287,7 +290,7 @@ def run_own(case: str, controller: str, mode: str, processes: str, duration: flo
 
 
 def run_recorded(case: str, controller: str, mode: str, processes: str, duration: float,
-                 work: Path) -> dict:
+                 work: Path, engine: str = "builtin") -> dict:
     """run_case (what uam-case runs: recorder first, readiness barrier), CPU sampled."""
     from uam_control.tools.launcher import RunError, run_case
     tag = f"{mode}_{processes}_rec"
@@ -298,7 +301,7 @@ def run_recorded(case: str, controller: str, mode: str, processes: str, duration
     with CpuSampler() as cpu:
         try:
             res = run_case(case=case, controller=controller, mode=mode, processes=processes,
-                           out=out, duration=duration, domain_id=domain,
+                           out=out, duration=duration, domain_id=domain, engine=engine,
                            env=ros_env(domain, out / "ros_log"), progress=False)
         except RunError as exc:    # e.g. the recorder lost messages: still measured below
             res, error = None, str(exc)
@@ -306,7 +309,8 @@ def run_recorded(case: str, controller: str, mode: str, processes: str, duration
     main = "composed" if processes == "composed" else "plant"
     err = (run_dir / "logs" / f"{main}.err").read_text(errors="replace")
     t_tick0, t_run, t_end = plant_window(err)
-    row = {"variant": tag, "mode": mode, "processes": processes, "recorder": True, "error": error,
+    row = {"variant": tag, "mode": mode, "processes": processes, "recorder": True,
+           "engine": engine, "error": error,
            "startup_s": (t_run - t_launch) if t_run else None}
     names = sorted(cpu.samples)
     if t_run and t_end:
@@ -677,13 +681,27 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=2, help="runs of each target figure per tree")
     ap.add_argument("--figures", default="", help="comma-separated subset of the target figures: "
                     + ", ".join(SBS_FIGURES))
+    ap.add_argument("--engine", default="builtin",
+                    help="the plant's dynamics in the lockstep and realtime variants: builtin "
+                         "(default), mujoco or uam (the whole aircraft, which adds /odometry and "
+                         "/imu), or several, comma-separated, taken in turn in each round")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="rounds of the lockstep and realtime variants (each engine once a round)")
     ap.add_argument("--keep", action="store_true", help="keep the run folders (printed)")
     ap.add_argument("--json", type=Path, default=ROOT / "results" / "bench" / "stack.json")
     args = ap.parse_args(argv)
     parts = set(args.only.split(","))
+    engines = [e for e in args.engine.split(",") if e]
+    from uam_sim import ENGINES
+    bad = [e for e in engines if e not in ENGINES]
+    if bad or not engines:
+        ap.error(f"--engine {args.engine!r}: each must be one of {', '.join(ENGINES)}")
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     mach = machine()
     print(f"machine: {mach['cpu']}, {mach['cores']} cores, load average {mach['loadavg_at_start']}")
-    print(f"{args.case} {args.controller}, {args.duration:g} s per run")
+    print(f"{args.case} {args.controller}, {args.duration:g} s per run, engine {', '.join(engines)}, "
+          f"{args.rounds} round(s)")
     work = Path(tempfile.mkdtemp(prefix="uam_bench_stack_"))
     timeout = 60.0 + 40.0 * args.duration
     rows, errors = [], []
@@ -711,15 +729,20 @@ def main(argv=None) -> int:
                                [f for f in args.figures.split(",") if f] or None)
             sbs = {"trees": {t: str(p) for t, p in trees.items()}, "results": res,
                    "table": sbs_table(res, trees)}
-        for mode in ("lockstep", "realtime"):
-            if mode not in parts:
-                continue
-            for p in ("separate", "composed"):
-                attempt(f"{mode} {p}", run_own, c, k, mode, p, T, work, timeout)
-                attempt(f"{mode} {p} recorded", run_recorded, c, k, mode, p, T, work)
-            if composed_has_dds_flag():
-                attempt(f"{mode} composed, all over DDS", run_own, c, k, mode, "composed", T, work,
-                        timeout, True)
+        for rnd in range(args.rounds):
+            for e in engines:
+                for mode in ("lockstep", "realtime"):
+                    if mode not in parts:
+                        continue
+                    n0 = len(rows)
+                    for p in ("separate", "composed"):
+                        attempt(f"{mode} {p}", run_own, c, k, mode, p, T, work, timeout, False, e)
+                        attempt(f"{mode} {p} recorded", run_recorded, c, k, mode, p, T, work, e)
+                    if composed_has_dds_flag():
+                        attempt(f"{mode} composed, all over DDS", run_own, c, k, mode, "composed",
+                                T, work, timeout, True, e)
+                    for r in rows[n0:]:
+                        r["round"] = rnd
         if "startup" in parts:
             for p in ("separate", "composed"):
                 attempt(f"start-up {p}", run_startup, c, k, p, work, timeout)
@@ -729,13 +752,13 @@ def main(argv=None) -> int:
         else:
             subprocess.run(["rm", "-rf", str(work)], check=False)
 
-    print(f"\n{'variant':28s} {'x real time':>11s} {'on time':>8s} {'<=1 ms':>7s} {'p50 ms':>7s} "
+    print(f"\n{'variant':28s} {'engine':>7s} {'x real time':>11s} {'on time':>8s} {'<=1 ms':>7s} {'p50 ms':>7s} "
           f"{'p99 ms':>7s} {'max ms':>7s} {'lost':>6s} {'recorder CPU':>12s}")
     for r in rows:
         if r["variant"].startswith("startup"):
             continue
         rc = (r.get("cpu_share") or {}).get("recorder")
-        print(f"{r['variant']:28s} {_fmt(r.get('speed')):>11s} {_fmt(r.get('on_time_share'), '{:.1%}'):>8s} "
+        print(f"{r['variant']:28s} {r.get('engine', '-'):>7s} {_fmt(r.get('speed')):>11s} {_fmt(r.get('on_time_share'), '{:.1%}'):>8s} "
               f"{_fmt(r.get('within_1ms'), '{:.1%}'):>7s} {_fmt(r.get('latency_p50_ms')):>7s} "
               f"{_fmt(r.get('latency_p99_ms')):>7s} {_fmt(r.get('latency_max_ms')):>7s} "
               f"{_fmt(r.get('lost_total'), '{:d}'):>6s} {_fmt(rc, '{:.0%}'):>12s}")
@@ -757,6 +780,7 @@ def main(argv=None) -> int:
               "source timestamps; others: the plant's log):")
         print("\n".join(sbs["table"]))
     write_json(args.json, {"bench": "stack", "machine": mach, "case": c, "controller": k,
+                           "engines": engines, "rounds": args.rounds,
                            "duration": T, "targets": TARGETS, "rows": rows, "errors": errors,
                            "side_by_side": sbs})
     return 1 if errors else 0

@@ -216,6 +216,39 @@ def coupled_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def stack_engines_section(name: str, d: dict) -> list[str]:
+    """bench_stack.py --engine A,B --rounds N: one tree, the node stack on each engine, the
+    engines taken in turn in each round."""
+    engines = d['engines']
+    out = _opening(f'`{name}`: bench_stack.py --only realtime --engine {",".join(engines)}, '
+                   f'{d["rounds"]} round(s)', d,
+                   f'One tree. {d["case"]}, {d["controller"]}, {d["duration"]:g} s a run, real time '
+                   '(1 kHz), each engine once a round, in turn. Recorded runs are timed from the '
+                   'recording (the DDS source timestamps), the others from the plant\'s log; '
+                   '*within 1 ms*: commands back within 1 ms of their state; *CPU*: the share of a '
+                   'core each process took while the run ran. Ranges over the rounds.',
+                   ['variant', 'engine', 'within 1 ms', 'at x real time', 'on time',
+                    'messages lost', 'CPU'])
+    variants = list(dict.fromkeys(r['variant'] for r in d['rows'] if r.get('engine')))
+    for v in variants:
+        for e in engines:
+            rs = [r for r in d['rows'] if r['variant'] == v and r.get('engine') == e]
+            if not rs:
+                continue
+            names = sorted({n for r in rs for n in (r.get('cpu_share') or {})})
+            cpu = ', '.join(f'{n} {_rng([(r.get("cpu_share") or {}).get(n) for r in rs], "{:.2f}")}'
+                            for n in names)
+            lost = [r.get('lost_total') for r in rs]
+            out.append(f'| {v} | {e} | {_rng([r.get("within_1ms") for r in rs], pct=True)} | '
+                       f'{_rng([r.get("speed") for r in rs])} | '
+                       f'{_rng([r.get("on_time_share") for r in rs], pct=True)} | '
+                       f'{_rng(lost, "{:d}") if any(x is not None for x in lost) else "-"} | {cpu} |')
+    failed = [r for r in d['rows'] if r.get('error')]
+    errors = d.get('errors') or []
+    out += ['', f'Runs that failed: {len(errors) + len(failed)}.']
+    return out + ['']
+
+
 def plugin_cost_section(name: str, d: dict) -> list[str]:
     out = _opening(f'`{name}`: plugin_cost.py, {d["pairs"]} pairs per controller', d,
                    'The compiled closed loop of case 2 (5 s) of each built-in two ways, in turn in '
@@ -358,6 +391,8 @@ def render(folder: Path) -> str:
             lines += startup_section(path.name, d)
         elif bench == 'soak':
             lines += soak_section(path.name, d)
+        elif bench == 'stack' and d.get('engines') and not d.get('side_by_side'):
+            lines += stack_engines_section(path.name, d)
         elif 'side_by_side' in d:
             lines += stack_section(path.name, d)
         elif 'results' in d and 'baseline' in d:
