@@ -89,6 +89,7 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, JOINT_NAMES, NODE_S
                                     TickBuffer, declare, declare_config, dt_nanoseconds,
                                     joint_state_msg, labelled_msg,
                                     run_main, tick_stamp, wrench_xz)
+from uam_control.ros.cdr_pack import JointStateCdr, LabelledCdr
 from uam_control.ros.messages import PlanTable, odometry_arrays
 from uam_control.ros.ros2_control import declare_interface
 
@@ -141,6 +142,9 @@ class ControllerNode(RunNode):
         self.pub_cmd = self.create_publisher(JointState, TOPICS['effort_command'], q)
         self.pub_state = self.create_publisher(Float64MultiArray, TOPICS['controller_state'],
                                                QOS_STREAM)
+        #: the command and the state packed to their bytes (uam_control.ros.cdr_pack)
+        self._cdr_cmd = JointStateCdr(JOINT_NAMES, ('effort',))
+        self._cdr_state = LabelledCdr(self.algorithm, CONTROLLER_STATE_FIELDS)
         self.subscribe(JointState, io.joint_states_topic, self._on_joints, q)
         self.subscribe(WrenchStamped, io.wrench_topic, self._on_wrench, q)
         self.subscribe(JointTrajectory, TOPICS['plan'], self._on_plan, QOS_LATCHED)
@@ -295,10 +299,13 @@ class ControllerNode(RunNode):
         zeros = np.zeros(2)
         # what simulate() records as phi_hat: the observer's estimate for FONTSM-DOB
         phi_hat = phi_in if self.uses_observer else info.get('phi_hat', zeros)
-        state = labelled_msg(self.algorithm, CONTROLLER_STATE_FIELDS, {
+        values = {
             'k': k, 't': k * self.dt, 'X_d': ref.X_d, 'X_r': info['X_r'], 'u': info['u'],
             's': info.get('s', zeros), 'phi_hat': phi_hat, 'w_hat': info.get('w_hat', zeros),
-            'q_d': ref.q_d, 'tau': tau})
+            'q_d': ref.q_d, 'tau': tau}
+        # (its bytes where no node of this process takes the message: RunNode.raw_ok)
+        state = self._cdr_state.pack(values) if self.raw_ok(self.pub_state) else \
+            labelled_msg(self.algorithm, CONTROLLER_STATE_FIELDS, values)
         self.pub_state.publish(state)
         self.last_out = sent + ((self.pub_state, state),)
 
@@ -307,7 +314,8 @@ class ControllerNode(RunNode):
         message) pairs sent. Native: /effort_command. ros2_control: the robot's command
         array first, then the same command stamped on /effort_command while anyone
         subscribes (the observer, the recorder: the array has no tick)."""
-        cmd = joint_state_msg(stamp, JOINT_NAMES, effort=tau)
+        cmd = self._cdr_cmd.pack(stamp, tau) if self.raw_ok(self.pub_cmd) else \
+            joint_state_msg(stamp, JOINT_NAMES, effort=tau)
         if self.pub_robot is None:
             self.pub_cmd.publish(cmd)
             return ((self.pub_cmd, cmd),)

@@ -406,6 +406,12 @@ class RunNode(Node):
         return bool(pub.get_subscription_count()) or (
             self.bus is not None and self.bus.has_subscribers(pub.topic_name))
 
+    def raw_ok(self, pub) -> bool:
+        """Whether ``pub``'s messages may go out as their serialized bytes
+        (:mod:`uam_control.ros.cdr_pack`): no node of this process takes them in-process, as
+        message objects (every subscriber is a DDS reader, which gets the same message)."""
+        return self.bus is None or not self.bus.has_subscribers(pub.topic_name)
+
     def reject(self, topic: str, exc: MessageError) -> None:
         """Count a rejected message; log the first of each kind on each topic."""
         key = f'{topic} {exc.kind}'

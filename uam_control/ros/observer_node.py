@@ -48,6 +48,7 @@ from uam_control.ros.common import (JOINT_NAMES, NODE_SECTIONS, TOPICS, MessageE
                                     RunNode, TickBuffer, accel_xz, check_order,
                                     declare_config, dt_nanoseconds, joint_state_arrays,
                                     run_main, stamp_tick, tick_stamp, wrench_msg)
+from uam_control.ros.cdr_pack import WrenchCdr
 from uam_control.ros.ros2_control import declare_interface
 
 
@@ -64,6 +65,7 @@ class ObserverNode(RunNode):
         self.last_k = -1          # last tick computed
         self.last_cmd = -1        # tick of the last command given to the observer
         self.last_msg = None
+        self._cdr = WrenchCdr()
         self.last_phi = None      # the last estimate (held for a tick whose input was rejected)
         self.waiting_for = '/joint_states from the plant'
         #: the topic interface (uam_control.ros.ros2_control): native or ros2_control
@@ -159,7 +161,9 @@ class ObserverNode(RunNode):
             _, phi_hat = self.obs.step(q, qd, inputs.get('Xdd'))
             self.last_k = k
             self.last_phi = phi_hat
-            self.last_msg = wrench_msg(stamp, phi_hat)
+            # (its bytes where no node of this process takes the message: RunNode.raw_ok)
+            self.last_msg = self._cdr.pack(stamp, phi_hat) if self.raw_ok(self.pub) \
+                else wrench_msg(stamp, phi_hat)
             self.pub.publish(self.last_msg)
 
     def _command(self, cmd) -> None:

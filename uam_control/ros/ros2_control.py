@@ -86,6 +86,14 @@ class NativeInterface:
     def plant_joint_state(self, stamp, m, tau_applied) -> JointState:
         return joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'], tau_applied)
 
+    def plant_joint_state_bytes(self, stamp, m, tau_applied) -> bytes:
+        """:meth:`plant_joint_state`, serialized (uam_control.ros.cdr_pack)."""
+        packer = self.__dict__.get('_joints_cdr')
+        if packer is None:
+            from uam_control.ros.cdr_pack import JointStateCdr
+            packer = self._joints_cdr = JointStateCdr(JOINT_NAMES)
+        return packer.pack(stamp, m['q'], m['qd'], tau_applied)
+
 
 class Ros2ControlInterface(NativeInterface):
     """The ros2_control conventions (module docstring). Built by :func:`declare_interface`.
@@ -210,6 +218,16 @@ class Ros2ControlInterface(NativeInterface):
         effort = list(tau_applied)
         msg.effort = _darray(effort + effort, n, 'JointState.effort')
         return msg
+
+    def plant_joint_state_bytes(self, stamp, m, tau_applied) -> bytes:
+        """:meth:`plant_joint_state`, serialized (uam_control.ros.cdr_pack)."""
+        packer = self.__dict__.get('_joints_cdr')
+        if packer is None:
+            from uam_control.ros.cdr_pack import JointStateCdr
+            packer = self._joints_cdr = JointStateCdr(self.plant_names)
+        effort = list(tau_applied)
+        return packer.pack(stamp, list(m['q']) + list(m['theta']),
+                           list(m['qd']) + list(m['thetad']), effort + effort)
 
 
 def _names(node, name: str, value, n: int | None) -> tuple[str, ...]:

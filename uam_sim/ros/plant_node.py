@@ -143,6 +143,7 @@ from uam_control.ros.common import (CONTROLLER_STATE_FIELDS, EXIT_ERROR, JOINT_N
                                     joint_state_arrays, joint_state_msg, labelled_arrays,
                                     labelled_msg, run_main, save_run_log, stamp_tick, tick_stamp,
                                     wrench_msg)
+from uam_control.ros.cdr_pack import AccelCdr, ClockCdr, JointStateCdr, VehicleCdr, WrenchCdr
 from uam_control.ros.messages import vehicle_msgs
 from uam_control.ros.ros2_control import declare_interface
 from uam_sim import ENGINES
@@ -227,6 +228,13 @@ class PlantNode(RunNode):
             self.pub_imu = self.create_publisher(Imu, TOPICS['imu'], q)
         self.pub_status = self.create_publisher(Float64MultiArray, TOPICS['plant_status'],
                                                 QOS_PLANT_STATUS)
+        #: the per-tick messages packed to their serialized bytes, for the topics no node of
+        #: this process takes in-process (RunNode.raw_ok): a few us against tens for a
+        #: message object (uam_control.ros.cdr_pack)
+        self._cdr_clock, self._cdr_wrench, self._cdr_accel = ClockCdr(), WrenchCdr(), AccelCdr()
+        self._cdr_motors = JointStateCdr(MOTOR_NAMES, ('position', 'velocity'))
+        self._cdr_joints = JointStateCdr(JOINT_NAMES)
+        self._cdr_vehicle = VehicleCdr() if engine == 'uam' else None
         if io.ros2_control:
             self.subscribe(Float64MultiArray, io.command_topic, self._on_robot_command, q)
         else:
@@ -328,38 +336,62 @@ class PlantNode(RunNode):
     def _send(self) -> None:
         """Publish the current tick: /joint_states and /contact_wrench (what the loop waits
         for) first, always; /clock and the other measurements and the ground truth only while
-        someone subscribes (a count costs 3 us, a message 20-40 us)."""
-        m, stamp = self._m, self._stamp
-        self.pub_joints.publish(self.io.plant_joint_state(stamp, m, self.plant.tau_applied))
-        self.pub_wrench.publish(wrench_msg(stamp, m['F_e']))
-        if self.wanted(self.pub_clock):
-            clock = ClockMsg()
-            clock.clock = stamp
-            self.pub_clock.publish(clock)
-        if self.wanted(self.pub_accel):
-            self.pub_accel.publish(accel_msg(stamp, m['Xdd']))
-        if self.pub_motors is not None and self.wanted(self.pub_motors):
-            self.pub_motors.publish(joint_state_msg(stamp, MOTOR_NAMES, m['theta'], m['thetad']))
-        if self.wanted(self.pub_dist):
-            self.pub_dist.publish(wrench_msg(stamp, m['disturbance'][:2]))
-        if self.wanted(self.pub_base):
-            self.pub_base.publish(accel_msg(stamp, m['disturbance'][2:]))
+        someone subscribes (a count costs 3 us, a message 20-40 us). A topic that no node of
+        this process takes in-process goes out as its serialized bytes (RunNode.raw_ok)."""
+        m, stamp, raw = self._m, self._stamp, self.raw_ok
+        io, tau = self.io, self.plant.tau_applied
+        pub = self.pub_joints
+        pub.publish(io.plant_joint_state_bytes(stamp, m, tau) if raw(pub)
+                    else io.plant_joint_state(stamp, m, tau))
+        pub = self.pub_wrench
+        pub.publish(self._cdr_wrench.pack(stamp, m['F_e']) if raw(pub)
+                    else wrench_msg(stamp, m['F_e']))
+        pub = self.pub_clock
+        if self.wanted(pub):
+            if raw(pub):
+                pub.publish(self._cdr_clock.pack(stamp))
+            else:
+                clock = ClockMsg()
+                clock.clock = stamp
+                pub.publish(clock)
+        # (the order of the messages of a tick as before the packed bytes)
+        for pub, pack, build, v in (
+                (self.pub_accel, self._cdr_accel.pack, accel_msg, m['Xdd']),
+                (self.pub_motors, None, None, None),
+                (self.pub_dist, self._cdr_wrench.pack, wrench_msg, m['disturbance'][:2]),
+                (self.pub_base, self._cdr_accel.pack, accel_msg, m['disturbance'][2:])):
+            if pub is None or not self.wanted(pub):
+                continue
+            if pack is None:       # the motors
+                pub.publish(self._cdr_motors.pack(stamp, m['theta'], m['thetad']) if raw(pub)
+                            else joint_state_msg(stamp, MOTOR_NAMES, m['theta'], m['thetad']))
+            else:
+                pub.publish(pack(stamp, v) if raw(pub) else build(stamp, v))
         if self.vehicle is not None and (self.wanted(self.pub_odom) or self.wanted(self.pub_imu)):
             odo_arrays, (gyro, force) = self.plant.vehicle_measure()
-            odo, imu = vehicle_msgs(stamp, odo_arrays, gyro, force)
+            if raw(self.pub_odom) and raw(self.pub_imu):
+                odo, imu = self._cdr_vehicle.pack(stamp, odo_arrays, gyro, force)
+            else:
+                odo, imu = vehicle_msgs(stamp, odo_arrays, gyro, force)
             if self.wanted(self.pub_odom):
                 self.pub_odom.publish(odo)
             if self.wanted(self.pub_imu):
                 self.pub_imu.publish(imu)
         if not self.exact_sensors:
-            if self.wanted(self.pub_true_joints):
-                self.pub_true_joints.publish(joint_state_msg(stamp, JOINT_NAMES, m['q_true'], m['qd_true'],
-                                                             self.plant.tau_applied))
-            if self.wanted(self.pub_true_motors):
-                self.pub_true_motors.publish(joint_state_msg(stamp, MOTOR_NAMES, m['theta_true'],
-                                                             m['thetad_true']))
-            if self.wanted(self.pub_true_wrench):
-                self.pub_true_wrench.publish(wrench_msg(stamp, m['F_e_true']))
+            pub = self.pub_true_joints
+            if self.wanted(pub):
+                pub.publish(self._cdr_joints.pack(stamp, m['q_true'], m['qd_true'], tau)
+                            if raw(pub) else
+                            joint_state_msg(stamp, JOINT_NAMES, m['q_true'], m['qd_true'], tau))
+            pub = self.pub_true_motors
+            if self.wanted(pub):
+                pub.publish(self._cdr_motors.pack(stamp, m['theta_true'], m['thetad_true'])
+                            if raw(pub) else
+                            joint_state_msg(stamp, MOTOR_NAMES, m['theta_true'], m['thetad_true']))
+            pub = self.pub_true_wrench
+            if self.wanted(pub):
+                pub.publish(self._cdr_wrench.pack(stamp, m['F_e_true']) if raw(pub)
+                            else wrench_msg(stamp, m['F_e_true']))
         self.t_sent = time.monotonic()
 
     def _publish_status(self) -> None:
