@@ -445,7 +445,8 @@ def recording_figures(path: Path, dt: float) -> dict:
             "ticks": n, "commands": int(len(cmd)), "t_first_tick": js[0] * 1e-9}
 
 
-def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeout: float) -> dict:
+def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeout: float,
+              engine: str = "builtin") -> dict:
     """The nodes of ``tree`` started here (no recorder), the plant writing its log."""
     from uam_control.ros.runlog import load_run_log
     d = work / f"{mode}_{processes}_norec"
@@ -459,7 +460,8 @@ def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeo
     # needs /controller_state, which nothing else here reads). Before them: the plant's log.
     records = (tree / "uam_control" / "ros" / "interface.py").is_file()
     for k, v in (("use_sim_time", "true"), ("case", "case2"), ("controller.algorithm", "fontsm_dob"),
-                 ("mode", mode), ("duration", repr(float(T)))) + (() if records else (("log_npz", str(npz)),)):
+                 ("mode", mode), ("duration", repr(float(T)))) + (() if records else (("log_npz", str(npz)),)) \
+            + ((("engine", engine),) if engine != "builtin" else ()):
         args += ["-p", f"{k}:={v}"]
     procs: dict[str, subprocess.Popen] = {}
     main = names[-1]
@@ -497,7 +499,7 @@ def sbs_nodes(tree: Path, mode: str, processes: str, T: float, work: Path, timeo
 
 
 def sbs_case(tree: Path, mode: str, processes: str, T: float, work: Path, timeout: float,
-             listen: bool = False) -> dict:
+             listen: bool = False, engine: str = "builtin") -> dict:
     """``uam-case`` of ``tree`` as a command (recorder first, readiness barrier, one case),
     figures from its recording; ``listen``: an outside listener on /joint_states
     (bench/listener.py, as ``ros2 topic hz``) running from before the start to the end."""
@@ -506,7 +508,8 @@ def sbs_case(tree: Path, mode: str, processes: str, T: float, work: Path, timeou
     env = tree_env(tree, domain, out / "ros_log")
     argv = [sys.executable, "-m", "uam_control.tools.launcher", "--case", "case2", "--controller",
             "fontsm_dob", "--mode", mode, "--processes", processes, "--duration", repr(float(T)),
-            "--out", str(out), "--domain-id", str(domain), "--no-plots", "--quiet"]
+            "--out", str(out), "--domain-id", str(domain), "--no-plots", "--quiet"] \
+        + (["--engine", engine] if engine != "builtin" else [])
     procs: dict[str, subprocess.Popen] = {}
     hz_file = out / "listener.json"
     out.mkdir(parents=True, exist_ok=True)
@@ -567,7 +570,7 @@ SBS_FIGURES = {
 
 
 def side_by_side(trees: dict, T: float, repeats: int, work: Path, timeout: float,
-                 only: list | None = None) -> dict:
+                 only: list | None = None, engine: str = "builtin") -> dict:
     """Every figure of issue 12's table for each tree, ``repeats`` times, the trees
     alternating within a repeat (first one, then the other; the order flips every repeat) so
     that both see the same load. Returns {figure: {tree: [row, ...]}}."""
@@ -584,9 +587,10 @@ def side_by_side(trees: dict, T: float, repeats: int, work: Path, timeout: float
                 print(f"  [{rep + 1}/{repeats}] {t}: {label} ...", flush=True)
                 try:
                     if runner == "nodes":
-                        row = sbs_nodes(trees[t], mode, processes, T, d, timeout)
+                        row = sbs_nodes(trees[t], mode, processes, T, d, timeout, engine)
                     else:
-                        row = sbs_case(trees[t], mode, processes, T, d, timeout, **extra)
+                        row = sbs_case(trees[t], mode, processes, T, d, timeout, **extra,
+                                       engine=engine)
                 except Exception as exc:  # noqa: BLE001 - report and go on
                     row = {"error": f"{type(exc).__name__}: {exc}"}
                     print(f"    FAILED: {row['error']}", flush=True)
@@ -698,6 +702,8 @@ def main(argv=None) -> int:
         ap.error(f"--engine {args.engine!r}: each must be one of {', '.join(ENGINES)}")
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
+    if "targets" in parts and len(engines) > 1:
+        ap.error("the targets (side by side) take one --engine")
     mach = machine()
     print(f"machine: {mach['cpu']}, {mach['cores']} cores, load average {mach['loadavg_at_start']}")
     print(f"{args.case} {args.controller}, {args.duration:g} s per run, engine {', '.join(engines)}, "
@@ -726,9 +732,9 @@ def main(argv=None) -> int:
             trees["this tree"] = ROOT
             print(f"issue 12 targets, side by side: {', '.join(trees)}; {args.repeats} repeats", flush=True)
             res = side_by_side(trees, T, args.repeats, work, timeout,
-                               [f for f in args.figures.split(",") if f] or None)
+                               [f for f in args.figures.split(",") if f] or None, engines[0])
             sbs = {"trees": {t: str(p) for t, p in trees.items()}, "results": res,
-                   "table": sbs_table(res, trees)}
+                   "table": sbs_table(res, trees), "engine": engines[0]}
         for rnd in range(args.rounds):
             for e in engines:
                 for mode in ("lockstep", "realtime"):

@@ -87,8 +87,10 @@ STACK_FIGURES = {
 def stack_section(name: str, d: dict) -> list[str]:
     sbs = d['side_by_side']
     trees = list(sbs['trees'])
+    engine = sbs.get('engine', 'builtin')
     out = [f'### `{name}`: bench_stack.py --only targets (case {d.get("case")}, '
-           f'{d.get("controller")}, {d.get("duration")} s)', '',
+           f'{d.get("controller")}, {d.get("duration")} s'
+           + (f', engine {engine}' if engine != 'builtin' else '') + ')', '',
            f'Measured {_measured(d)}; ranges over the repeats; recorded runs timed from the '
            'recording\'s DDS source timestamps, the others from the plant.', '',
            '| figure | ' + ' | '.join(trees) + ' |', '|---' * (len(trees) + 1) + '|']
