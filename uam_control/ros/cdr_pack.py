@@ -32,7 +32,7 @@ import struct
 from typing import Sequence
 
 from uam_control.ros.interface import BODY_FRAME
-from uam_control.ros.messages import VEHICLE_FRAME, WORLD_FRAME, _checked
+from uam_control.ros.messages import VEHICLE_FRAME, WORLD_FRAME, _checked, vehicle_numbers
 
 #: the encapsulation header of little-endian plain CDR (XCDR1), options 0
 ENCAPSULATION = b'\x00\x01\x00\x00'
@@ -130,30 +130,29 @@ class Packer:
 
 # ----------------------------------------------------------------------- the messages
 
-class WrenchCdr:
-    """geometry_msgs/WrenchStamped as :func:`~uam_control.ros.messages.wrench_msg` makes it:
-    the force's x and z, the rest zero."""
+class _StampedXzCdr:
+    """A Header and two Vector3 (WrenchStamped: force, torque; AccelStamped: linear,
+    angular) with the first one's x and z given, the rest zero, as the builders make them."""
+
+    WHAT = ''
 
     def __init__(self, frame: str = BODY_FRAME):
         self._packer = Packer(Layout().header(frame).prim('d', count=6))
         self.pads = self._packer.pads
 
-    def pack(self, stamp, force_xz) -> bytes:
-        fx, fz = _checked(force_xz, 2, 'WrenchStamped force [x, z]')
-        return self._packer.pack((stamp.sec, stamp.nanosec, fx, 0.0, fz, 0.0, 0.0, 0.0))
+    def pack(self, stamp, xz) -> bytes:
+        x, z = _checked(xz, 2, self.WHAT)
+        return self._packer.pack((stamp.sec, stamp.nanosec, x, 0.0, z, 0.0, 0.0, 0.0))
 
 
-class AccelCdr:
-    """geometry_msgs/AccelStamped as :func:`~uam_control.ros.messages.accel_msg` makes it:
-    the linear x and z, the rest zero."""
+class WrenchCdr(_StampedXzCdr):
+    """geometry_msgs/WrenchStamped as :func:`~uam_control.ros.messages.wrench_msg` makes it."""
+    WHAT = 'WrenchStamped force [x, z]'
 
-    def __init__(self, frame: str = BODY_FRAME):
-        self._packer = Packer(Layout().header(frame).prim('d', count=6))
-        self.pads = self._packer.pads
 
-    def pack(self, stamp, accel_xz) -> bytes:
-        ax, az = _checked(accel_xz, 2, 'AccelStamped linear [x, z]')
-        return self._packer.pack((stamp.sec, stamp.nanosec, ax, 0.0, az, 0.0, 0.0, 0.0))
+class AccelCdr(_StampedXzCdr):
+    """geometry_msgs/AccelStamped as :func:`~uam_control.ros.messages.accel_msg` makes it."""
+    WHAT = 'AccelStamped linear [x, z]'
 
 
 class ClockCdr:
@@ -218,12 +217,7 @@ class VehicleCdr:
         self.pads = (self._odo.pads, self._imu.pads)
 
     def pack(self, stamp, odo, gyro_b, specific_force_b) -> tuple[bytes, bytes]:
-        p = _checked(odo.position, 3, 'Odometry position')
-        qw, qx, qy, qz = _checked(odo.quaternion, 4, 'Odometry orientation (w x y z)')
-        vb = _checked(odo.velocity, 3, 'Odometry velocity')
-        w = _checked(odo.rate, 3, 'Odometry body rate')
-        g = _checked(gyro_b, 3, 'Imu angular velocity')
-        f = _checked(specific_force_b, 3, 'Imu specific force')
+        p, (qw, qx, qy, qz), vb, w, g, f = vehicle_numbers(odo, gyro_b, specific_force_b)
         sec, nsec = stamp.sec, stamp.nanosec
         q = [qx, qy, qz, qw]         # (geometry_msgs/Quaternion: x, y, z, w)
         return (self._odo.pack([sec, nsec, *p, *q, *vb, *w]),

@@ -173,6 +173,17 @@ def accel_msg(stamp: TimeMsg, accel_xz, frame: str = BODY_FRAME) -> AccelStamped
 WORLD_FRAME, VEHICLE_FRAME = 'world', 'base_link'
 
 
+def vehicle_numbers(odo, gyro_b, specific_force_b) -> tuple[list[float], ...]:
+    """The numbers of :func:`vehicle_msgs`, checked: position, quaternion (w x y z), body
+    velocity, body rate, gyro, specific force; a MessageError names the first bad one."""
+    return (_checked(odo.position, 3, 'Odometry position'),
+            _checked(odo.quaternion, 4, 'Odometry orientation (w x y z)'),
+            _checked(odo.velocity, 3, 'Odometry velocity'),
+            _checked(odo.rate, 3, 'Odometry body rate'),
+            _checked(gyro_b, 3, 'Imu angular velocity'),
+            _checked(specific_force_b, 3, 'Imu specific force'))
+
+
 def vehicle_msgs(stamp: TimeMsg, odo, gyro_b, specific_force_b):
     """(nav_msgs/Odometry, sensor_msgs/Imu) of the vehicle: ``odo`` an
     :class:`uam_control.base_motion.Odometry` (the pose in W, the twist in the body frame: the
@@ -180,12 +191,7 @@ def vehicle_msgs(stamp: TimeMsg, odo, gyro_b, specific_force_b):
     orientation the odometry's."""
     from nav_msgs.msg import Odometry
     from sensor_msgs.msg import Imu
-    p = _checked(odo.position, 3, 'Odometry position')
-    qw, qx, qy, qz = _checked(odo.quaternion, 4, 'Odometry orientation (w x y z)')
-    vb = _checked(odo.velocity, 3, 'Odometry velocity')
-    w = _checked(odo.rate, 3, 'Odometry body rate')
-    g = _checked(gyro_b, 3, 'Imu angular velocity')
-    f = _checked(specific_force_b, 3, 'Imu specific force')
+    p, (qw, qx, qy, qz), vb, w, g, f = vehicle_numbers(odo, gyro_b, specific_force_b)
     msg = Odometry()
     msg.header.stamp = stamp
     msg.header.frame_id = WORLD_FRAME
