@@ -127,6 +127,16 @@ def test_labelled_bytes_are_rclpys(row_label, fields):
         assert same(lab.pack(values), want, lab.pads)
 
 
+def test_reference_bytes_are_rclpys():
+    from trajectory_msgs.msg import JointTrajectory
+    r = cdr.ReferenceCdr()
+    for stamp in _stamps(30):
+        row = {'q_d': _numbers(3), 'X_d': _numbers(2), 'qd_d': _numbers(3), 'Xd_d': _numbers(2),
+               'qdd_d': _numbers(3), 'Xdd_d': _numbers(2)}
+        assert same(r.pack(stamp, row), serialize_message(messages.reference_msg(stamp, row)),
+                    r.pads, JointTrajectory)
+
+
 def test_what_the_builders_refuse_the_packers_refuse():
     stamp = Time(sec=1, nanosec=0)
     for bad in ([math.nan, 0.0], [0.0, math.inf], [1.0], [1.0, 2.0, 3.0], 'ab', None):

@@ -31,7 +31,7 @@ from __future__ import annotations
 import struct
 from typing import Sequence
 
-from uam_control.ros.interface import BODY_FRAME
+from uam_control.ros.interface import BODY_FRAME, REFERENCE_NAMES
 from uam_control.ros.messages import VEHICLE_FRAME, WORLD_FRAME, _checked, vehicle_numbers
 
 #: the encapsulation header of little-endian plain CDR (XCDR1), options 0
@@ -249,3 +249,27 @@ class LabelledCdr:
             data.extend(_checked([v] if n == 1 and np.ndim(v) == 0 else v, n,
                                  f'{self.row_label}.{name}'))
         return self._packer.pack(data)
+
+
+class ReferenceCdr:
+    """trajectory_msgs/JointTrajectory as :func:`~uam_control.ros.messages.reference_msg`
+    makes it: one point over REFERENCE_NAMES (q_d, X_d; their rates; their accelerations; no
+    effort), time_from_start 0."""
+
+    def __init__(self):
+        layout = Layout().header(BODY_FRAME).prim('I', len(REFERENCE_NAMES))
+        for name in REFERENCE_NAMES:
+            layout.string(name)
+        n = len(REFERENCE_NAMES)
+        layout.prim('I', 1)                              # one point
+        layout.doubles(n).doubles(n).doubles(n).doubles(0)
+        layout.prim('i', 0).prim('I', 0)                 # time_from_start
+        self._packer = Packer(layout)
+        self.pads = self._packer.pads
+
+    def pack(self, stamp, row) -> bytes:
+        return self._packer.pack([
+            stamp.sec, stamp.nanosec,
+            *_checked(row['q_d'], 3, 'q_d'), *_checked(row['X_d'], 2, 'X_d'),
+            *_checked(row['qd_d'], 3, 'qd_d'), *_checked(row['Xd_d'], 2, 'Xd_d'),
+            *_checked(row['qdd_d'], 3, 'qdd_d'), *_checked(row['Xdd_d'], 2, 'Xdd_d')])

@@ -47,6 +47,7 @@ from uam_control.config import ConfigError, n_ticks
 from uam_control.ros.common import (NODE_SECTIONS, QOS_LATCHED, TOPICS, RunNode,
                                     check_order, declare, declare_config, dt_nanoseconds,
                                     reference_msg, run_main, stamp_tick, tick_stamp)
+from uam_control.ros.cdr_pack import ReferenceCdr
 from uam_control.ros.messages import MessageError, plan_msg
 from uam_control.ros.node import GRAPH_SCAN_PERIOD
 
@@ -71,6 +72,7 @@ class PlannerNode(RunNode):
         self.last_msg = None
         self.waiting_for = '/clock from the plant'
         self.pub_ref = self.create_publisher(JointTrajectory, TOPICS['reference'], self.qos)
+        self._cdr_ref = ReferenceCdr()
         self.pub_plan = self.create_publisher(JointTrajectory, TOPICS['plan'], QOS_LATCHED)
         #: /clock, subscribed only while anyone subscribes to /reference (in-process, on the
         #: bus, always: a delivery there costs a call); else the plant does not even build it
@@ -210,9 +212,11 @@ class PlannerNode(RunNode):
         # lockstep: every tick has its reference. Ticks whose /clock did not reach this node
         # (its subscription matched by the plant a little after tick 0, under load: seen, 3
         # ticks) get theirs first, in order, from the same table
+        # (its bytes where no node of this process takes it: RunNode.raw_ok)
+        build = self._cdr_ref.pack if self.raw_ok(self.pub_ref) else reference_msg
         for j in missed:
-            self.pub_ref.publish(reference_msg(tick_stamp(j, self.dt_ns), self._row(j)))
-        self.last_msg = reference_msg(msg.clock, self._row(k))
+            self.pub_ref.publish(build(tick_stamp(j, self.dt_ns), self._row(j)))
+        self.last_msg = build(msg.clock, self._row(k))
         self.pub_ref.publish(self.last_msg)
 
 
