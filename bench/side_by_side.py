@@ -251,6 +251,43 @@ def stack_engines_section(name: str, d: dict) -> list[str]:
     return out + ['']
 
 
+def publish_cost_section(name: str, d: dict) -> list[str]:
+    """publish_cost.py: one tree, a message object against its packed bytes."""
+    out = _opening(f'`{name}`: publish_cost.py, the fastest of {d["rounds"]} rounds of {d["n"]}, '
+                   f'{d["hogs"]} CPU hogs beside it', d,
+                   'One tree. Microseconds a message. *build + serialize*: the message object made '
+                   'and serialized (what rclpy does before the DDS write), against *pack*: its '
+                   'bytes packed from the numbers (uam_control.ros.cdr_pack); no DDS. *publish*: '
+                   'an object made beforehand against its bytes, one reliable reader in another '
+                   'process (for the vehicle, the Odometry of the pair).',
+                   ['message', 'build + serialize', 'pack', 'publish object', 'publish bytes'])
+    for k, b in d['kinds'].items():
+        out.append(f'| {k} | {b["build_serialize_us"]:.1f} | {b["pack_us"]:.1f} | '
+                   f'{b["publish_object_us"]:.1f} | {b["publish_bytes_us"]:.1f} |')
+    return out + ['']
+
+
+def teardown_section(name: str, d: dict) -> list[str]:
+    """teardown_times.py: one tree, each node's DDS teardown against its limit."""
+    runs = [r for r in d['runs'] if 'error' not in r]
+    out = _opening(f'`{name}`: teardown_times.py, {len(d["runs"])} runs, {d["hogs"]} CPU hogs '
+                   'beside it', d,
+                   'One tree. Four-node lockstep runs (case 2, FONTSM-DOB), SIGINT to every node '
+                   'mid-run. *teardown*: the block under the time limit (its nodes destroyed, rclpy '
+                   'shut down), per process; *gone*: when the process had ended, after the '
+                   f'signal. The limit is {d["teardown_limit_s"]:g} s.',
+                   ['node', 'teardowns', 'teardown, ms', 'gone after the signal, s', 'exit codes',
+                    'limit fired'])
+    for n in dict.fromkeys(k for r in runs for k in r):
+        rs = [r[n] for r in runs]
+        td = [1e3 * r['teardown_s'][0] for r in rs if r['teardown_s']]
+        out.append(f'| {n} | {len(td)} | {_rng(td, "{:.0f}")} | {_rng([r["gone_s"] for r in rs])} | '
+                   f'{", ".join(str(c) for c in sorted({r["exit"] for r in rs}))} | '
+                   f'{sum(r["limit_fired"] for r in rs)} |')
+    out += ['', f'Runs that failed to start: {len(d["runs"]) - len(runs)}.']
+    return out + ['']
+
+
 def plugin_cost_section(name: str, d: dict) -> list[str]:
     out = _opening(f'`{name}`: plugin_cost.py, {d["pairs"]} pairs per controller', d,
                    'The compiled closed loop of case 2 (5 s) of each built-in two ways, in turn in '
@@ -385,6 +422,10 @@ def render(folder: Path) -> str:
             lines += simulate_section(path.name, d)
         elif bench == 'simulate_pairs':
             lines += pairs_section(path.name, d)
+        elif bench == 'teardown_times':
+            lines += teardown_section(path.name, d)
+        elif bench == 'publish_cost':
+            lines += publish_cost_section(path.name, d)
         elif bench == 'plugin_cost':
             lines += plugin_cost_section(path.name, d)
         elif bench == 'coupled':

@@ -31,8 +31,8 @@ from contextlib import contextmanager
 
 #: The longest a process's DDS teardown (its nodes destroyed, rclpy shut down, the context
 #: destroyed) may take before the process is ended with its code. Measured here: 7-20 ms for
-#: a bare rclpy node; 10-60 ms for the four nodes of a lockstep run ended by SIGINT, quiet
-#: and beside two CPU hogs (100 teardowns). 2 s keeps a process that hangs there, signal
+#: a bare rclpy node; 8-39 ms for the four nodes of a lockstep run ended by SIGINT beside two
+#: CPU hogs (bench/teardown_times.py). 2 s keeps a process that hangs there, signal
 #: to exit, inside the 5 s every process of a run has to end on a signal under load.
 TEARDOWN_LIMIT = 2.0
 
