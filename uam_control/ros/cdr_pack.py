@@ -32,7 +32,8 @@ import struct
 from typing import Sequence
 
 from uam_control.ros.interface import BODY_FRAME, REFERENCE_NAMES
-from uam_control.ros.messages import VEHICLE_FRAME, WORLD_FRAME, _checked, vehicle_numbers
+from uam_control.ros.messages import (VEHICLE_FRAME, WORLD_FRAME, _checked, labelled_numbers,
+                                      reference_numbers, vehicle_numbers)
 
 #: the encapsulation header of little-endian plain CDR (XCDR1), options 0
 ENCAPSULATION = b'\x00\x01\x00\x00'
@@ -242,13 +243,7 @@ class LabelledCdr:
         self.pads = self._packer.pads
 
     def pack(self, values) -> bytes:
-        import numpy as np
-        data = []
-        for name, n in self.fields:
-            v = values[name]
-            data.extend(_checked([v] if n == 1 and np.ndim(v) == 0 else v, n,
-                                 f'{self.row_label}.{name}'))
-        return self._packer.pack(data)
+        return self._packer.pack(labelled_numbers(self.row_label, self.fields, values))
 
 
 class ReferenceCdr:
@@ -268,8 +263,5 @@ class ReferenceCdr:
         self.pads = self._packer.pads
 
     def pack(self, stamp, row) -> bytes:
-        return self._packer.pack([
-            stamp.sec, stamp.nanosec,
-            *_checked(row['q_d'], 3, 'q_d'), *_checked(row['X_d'], 2, 'X_d'),
-            *_checked(row['qd_d'], 3, 'qd_d'), *_checked(row['Xd_d'], 2, 'Xd_d'),
-            *_checked(row['qdd_d'], 3, 'qdd_d'), *_checked(row['Xdd_d'], 2, 'Xdd_d')])
+        p, v, a = reference_numbers(row)
+        return self._packer.pack([stamp.sec, stamp.nanosec, *p, *v, *a])

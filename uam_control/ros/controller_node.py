@@ -303,11 +303,11 @@ class ControllerNode(RunNode):
             'k': k, 't': k * self.dt, 'X_d': ref.X_d, 'X_r': info['X_r'], 'u': info['u'],
             's': info.get('s', zeros), 'phi_hat': phi_hat, 'w_hat': info.get('w_hat', zeros),
             'q_d': ref.q_d, 'tau': tau}
-        # (its bytes where no node of this process takes the message: RunNode.raw_ok)
-        state = self._cdr_state.pack(values) if self.raw_ok(self.pub_state) else \
-            labelled_msg(self.algorithm, CONTROLLER_STATE_FIELDS, values)
-        self.pub_state.publish(state)
+        state = self.publish_packed(self.pub_state, self._cdr_state.pack, self._state_msg, values)
         self.last_out = sent + ((self.pub_state, state),)
+
+    def _state_msg(self, values) -> Float64MultiArray:
+        return labelled_msg(self.algorithm, CONTROLLER_STATE_FIELDS, values)
 
     def _send_command(self, stamp, tau) -> tuple:
         """Publish the command of the tick stamped ``stamp``; return the (publisher,

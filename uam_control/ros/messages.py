@@ -236,14 +236,21 @@ def _duration(t: float) -> DurationMsg:
     return DurationMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
+def reference_numbers(row: Mapping[str, Any]) -> tuple[list[float], list[float], list[float]]:
+    """A plan sample's positions, velocities and accelerations over REFERENCE_NAMES (q, then
+    X), checked; a MessageError names the first bad field."""
+    return (_checked(row['q_d'], 3, 'q_d') + _checked(row['X_d'], 2, 'X_d'),
+            _checked(row['qd_d'], 3, 'qd_d') + _checked(row['Xd_d'], 2, 'Xd_d'),
+            _checked(row['qdd_d'], 3, 'qdd_d') + _checked(row['Xdd_d'], 2, 'Xdd_d'))
+
+
 def reference_point(row: Mapping[str, Any], time_from_start: float = 0.0) -> JointTrajectoryPoint:
     """A JointTrajectoryPoint over REFERENCE_NAMES from one plan sample (q_d, X_d, ...)."""
     pt = JointTrajectoryPoint()
-    pt.positions = array.array('d', _checked(row['q_d'], 3, 'q_d') + _checked(row['X_d'], 2, 'X_d'))
-    pt.velocities = array.array('d', _checked(row['qd_d'], 3, 'qd_d')
-                                + _checked(row['Xd_d'], 2, 'Xd_d'))
-    pt.accelerations = array.array('d', _checked(row['qdd_d'], 3, 'qdd_d')
-                                   + _checked(row['Xdd_d'], 2, 'Xdd_d'))
+    positions, velocities, accelerations = reference_numbers(row)
+    pt.positions = array.array('d', positions)
+    pt.velocities = array.array('d', velocities)
+    pt.accelerations = array.array('d', accelerations)
     pt.time_from_start = _duration(time_from_start)
     return pt
 
@@ -325,14 +332,22 @@ class PlanTable:
                 'q_d': self.q_d[k], 'qd_d': self.qd_d[k], 'qdd_d': self.qdd_d[k]}
 
 
-def labelled_msg(row_label: str, fields: Sequence[tuple[str, int]],
-                 values: Mapping[str, Any]) -> Float64MultiArray:
-    """A 1 x n Float64MultiArray: dim[0] (size 1) is labelled ``row_label``, dim[1] lists the
-    entries, comma-separated (``X_r.x,X_r.z,...``; scalars by name, vectors by component)."""
+def labelled_numbers(row_label: str, fields: Sequence[tuple[str, int]],
+                     values: Mapping[str, Any]) -> list[float]:
+    """The data of :func:`labelled_msg`: each field's values in order (a scalar by itself),
+    checked; a MessageError names the field."""
     data = []
     for name, n in fields:
         v = values[name]
         data.extend(_checked([v] if n == 1 and np.ndim(v) == 0 else v, n, f'{row_label}.{name}'))
+    return data
+
+
+def labelled_msg(row_label: str, fields: Sequence[tuple[str, int]],
+                 values: Mapping[str, Any]) -> Float64MultiArray:
+    """A 1 x n Float64MultiArray: dim[0] (size 1) is labelled ``row_label``, dim[1] lists the
+    entries, comma-separated (``X_r.x,X_r.z,...``; scalars by name, vectors by component)."""
+    data = labelled_numbers(row_label, fields, values)
     msg = Float64MultiArray()
     msg.layout.dim = [MultiArrayDimension(label=row_label, size=1, stride=len(data)),
                       MultiArrayDimension(label=column_labels(fields), size=len(data),

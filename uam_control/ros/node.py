@@ -412,6 +412,13 @@ class RunNode(Node):
         message objects (every subscriber is a DDS reader, which gets the same message)."""
         return self.bus is None or not self.bus.has_subscribers(pub.topic_name)
 
+    def publish_packed(self, pub, pack, build, *args):
+        """Publish on ``pub`` ``pack(*args)``, the message's bytes, where :meth:`raw_ok`, else
+        the object ``build(*args)``; return what was published (a re-send publishes it again)."""
+        msg = pack(*args) if self.raw_ok(pub) else build(*args)
+        pub.publish(msg)
+        return msg
+
     def reject(self, topic: str, exc: MessageError) -> None:
         """Count a rejected message; log the first of each kind on each topic."""
         key = f'{topic} {exc.kind}'

@@ -161,10 +161,8 @@ class ObserverNode(RunNode):
             _, phi_hat = self.obs.step(q, qd, inputs.get('Xdd'))
             self.last_k = k
             self.last_phi = phi_hat
-            # (its bytes where no node of this process takes the message: RunNode.raw_ok)
-            self.last_msg = self._cdr.pack(stamp, phi_hat) if self.raw_ok(self.pub) \
-                else wrench_msg(stamp, phi_hat)
-            self.pub.publish(self.last_msg)
+            self.last_msg = self.publish_packed(self.pub, self._cdr.pack, wrench_msg, stamp,
+                                                phi_hat)
 
     def _command(self, cmd) -> None:
         """Give the observer the command ``cmd`` = (tick, tau), unless it had it already."""

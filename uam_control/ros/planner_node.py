@@ -212,12 +212,11 @@ class PlannerNode(RunNode):
         # lockstep: every tick has its reference. Ticks whose /clock did not reach this node
         # (its subscription matched by the plant a little after tick 0, under load: seen, 3
         # ticks) get theirs first, in order, from the same table
-        # (its bytes where no node of this process takes it: RunNode.raw_ok)
-        build = self._cdr_ref.pack if self.raw_ok(self.pub_ref) else reference_msg
         for j in missed:
-            self.pub_ref.publish(build(tick_stamp(j, self.dt_ns), self._row(j)))
-        self.last_msg = build(msg.clock, self._row(k))
-        self.pub_ref.publish(self.last_msg)
+            self.publish_packed(self.pub_ref, self._cdr_ref.pack, reference_msg,
+                                tick_stamp(j, self.dt_ns), self._row(j))
+        self.last_msg = self.publish_packed(self.pub_ref, self._cdr_ref.pack, reference_msg,
+                                            msg.clock, self._row(k))
 
 
 def main(argv=None) -> int:

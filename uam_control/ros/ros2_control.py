@@ -44,6 +44,8 @@ carries the measurement's own stamp, so nodes that started at different times ag
 """
 from __future__ import annotations
 
+import functools
+
 import array
 from typing import Sequence
 
@@ -69,6 +71,7 @@ class NativeInterface:
     name = 'native'
     ros2_control = False
     joints = JOINT_NAMES
+    plant_names = JOINT_NAMES
     joint_states_topic = TOPICS['joint_states']
     wrench_topic = TOPICS['contact_wrench']
 
@@ -86,13 +89,14 @@ class NativeInterface:
     def plant_joint_state(self, stamp, m, tau_applied) -> JointState:
         return joint_state_msg(stamp, JOINT_NAMES, m['q'], m['qd'], tau_applied)
 
+    @functools.cached_property
+    def _joints_cdr(self):
+        from uam_control.ros.cdr_pack import JointStateCdr
+        return JointStateCdr(self.plant_names)
+
     def plant_joint_state_bytes(self, stamp, m, tau_applied) -> bytes:
         """:meth:`plant_joint_state`, serialized (uam_control.ros.cdr_pack)."""
-        packer = self.__dict__.get('_joints_cdr')
-        if packer is None:
-            from uam_control.ros.cdr_pack import JointStateCdr
-            packer = self._joints_cdr = JointStateCdr(JOINT_NAMES)
-        return packer.pack(stamp, m['q'], m['qd'], tau_applied)
+        return self._joints_cdr.pack(stamp, m['q'], m['qd'], tau_applied)
 
 
 class Ros2ControlInterface(NativeInterface):
@@ -221,12 +225,8 @@ class Ros2ControlInterface(NativeInterface):
 
     def plant_joint_state_bytes(self, stamp, m, tau_applied) -> bytes:
         """:meth:`plant_joint_state`, serialized (uam_control.ros.cdr_pack)."""
-        packer = self.__dict__.get('_joints_cdr')
-        if packer is None:
-            from uam_control.ros.cdr_pack import JointStateCdr
-            packer = self._joints_cdr = JointStateCdr(self.plant_names)
         effort = list(tau_applied)
-        return packer.pack(stamp, list(m['q']) + list(m['theta']),
+        return self._joints_cdr.pack(stamp, list(m['q']) + list(m['theta']),
                            list(m['qd']) + list(m['thetad']), effort + effort)
 
 

@@ -158,6 +158,20 @@ _CTRL_FIELDS = {'Xd': ('X_d', 2), 'Xr': ('X_r', 2), 'u': ('u', 2), 's': ('s', 2)
                 'tau_controller': ('tau', 3)}
 
 
+def clock_msg(stamp) -> ClockMsg:
+    clock = ClockMsg()
+    clock.clock = stamp
+    return clock
+
+
+def arm_state_msg(stamp, q, qd, tau) -> JointState:
+    return joint_state_msg(stamp, JOINT_NAMES, q, qd, tau)
+
+
+def motor_state_msg(stamp, theta, thetad) -> JointState:
+    return joint_state_msg(stamp, MOTOR_NAMES, theta, thetad)
+
+
 class PlantNode(RunNode):
     def __init__(self, **kwargs):
         super().__init__('plant', **kwargs)
@@ -338,38 +352,24 @@ class PlantNode(RunNode):
         for) first, always; /clock and the other measurements and the ground truth only while
         someone subscribes (a count costs 3 us, a message 20-40 us). A topic that no node of
         this process takes in-process goes out as its serialized bytes (RunNode.raw_ok)."""
-        m, stamp, raw = self._m, self._stamp, self.raw_ok
+        m, stamp, send = self._m, self._stamp, self.publish_packed
         io, tau = self.io, self.plant.tau_applied
-        pub = self.pub_joints
-        pub.publish(io.plant_joint_state_bytes(stamp, m, tau) if raw(pub)
-                    else io.plant_joint_state(stamp, m, tau))
-        pub = self.pub_wrench
-        pub.publish(self._cdr_wrench.pack(stamp, m['F_e']) if raw(pub)
-                    else wrench_msg(stamp, m['F_e']))
-        pub = self.pub_clock
-        if self.wanted(pub):
-            if raw(pub):
-                pub.publish(self._cdr_clock.pack(stamp))
-            else:
-                clock = ClockMsg()
-                clock.clock = stamp
-                pub.publish(clock)
-        # (the order of the messages of a tick as before the packed bytes)
-        for pub, pack, build, v in (
-                (self.pub_accel, self._cdr_accel.pack, accel_msg, m['Xdd']),
-                (self.pub_motors, None, None, None),
-                (self.pub_dist, self._cdr_wrench.pack, wrench_msg, m['disturbance'][:2]),
-                (self.pub_base, self._cdr_accel.pack, accel_msg, m['disturbance'][2:])):
-            if pub is None or not self.wanted(pub):
-                continue
-            if pack is None:       # the motors
-                pub.publish(self._cdr_motors.pack(stamp, m['theta'], m['thetad']) if raw(pub)
-                            else joint_state_msg(stamp, MOTOR_NAMES, m['theta'], m['thetad']))
-            else:
-                pub.publish(pack(stamp, v) if raw(pub) else build(stamp, v))
+        send(self.pub_joints, io.plant_joint_state_bytes, io.plant_joint_state, stamp, m, tau)
+        send(self.pub_wrench, self._cdr_wrench.pack, wrench_msg, stamp, m['F_e'])
+        if self.wanted(self.pub_clock):
+            send(self.pub_clock, self._cdr_clock.pack, clock_msg, stamp)
+        if self.wanted(self.pub_accel):
+            send(self.pub_accel, self._cdr_accel.pack, accel_msg, stamp, m['Xdd'])
+        if self.pub_motors is not None and self.wanted(self.pub_motors):
+            send(self.pub_motors, self._cdr_motors.pack, motor_state_msg, stamp, m['theta'],
+                 m['thetad'])
+        if self.wanted(self.pub_dist):
+            send(self.pub_dist, self._cdr_wrench.pack, wrench_msg, stamp, m['disturbance'][:2])
+        if self.wanted(self.pub_base):
+            send(self.pub_base, self._cdr_accel.pack, accel_msg, stamp, m['disturbance'][2:])
         if self.vehicle is not None and (self.wanted(self.pub_odom) or self.wanted(self.pub_imu)):
             odo_arrays, (gyro, force) = self.plant.vehicle_measure()
-            if raw(self.pub_odom) and raw(self.pub_imu):
+            if self.raw_ok(self.pub_odom) and self.raw_ok(self.pub_imu):
                 odo, imu = self._cdr_vehicle.pack(stamp, odo_arrays, gyro, force)
             else:
                 odo, imu = vehicle_msgs(stamp, odo_arrays, gyro, force)
@@ -378,20 +378,14 @@ class PlantNode(RunNode):
             if self.wanted(self.pub_imu):
                 self.pub_imu.publish(imu)
         if not self.exact_sensors:
-            pub = self.pub_true_joints
-            if self.wanted(pub):
-                pub.publish(self._cdr_joints.pack(stamp, m['q_true'], m['qd_true'], tau)
-                            if raw(pub) else
-                            joint_state_msg(stamp, JOINT_NAMES, m['q_true'], m['qd_true'], tau))
-            pub = self.pub_true_motors
-            if self.wanted(pub):
-                pub.publish(self._cdr_motors.pack(stamp, m['theta_true'], m['thetad_true'])
-                            if raw(pub) else
-                            joint_state_msg(stamp, MOTOR_NAMES, m['theta_true'], m['thetad_true']))
-            pub = self.pub_true_wrench
-            if self.wanted(pub):
-                pub.publish(self._cdr_wrench.pack(stamp, m['F_e_true']) if raw(pub)
-                            else wrench_msg(stamp, m['F_e_true']))
+            if self.wanted(self.pub_true_joints):
+                send(self.pub_true_joints, self._cdr_joints.pack, arm_state_msg, stamp,
+                     m['q_true'], m['qd_true'], tau)
+            if self.wanted(self.pub_true_motors):
+                send(self.pub_true_motors, self._cdr_motors.pack, motor_state_msg, stamp,
+                     m['theta_true'], m['thetad_true'])
+            if self.wanted(self.pub_true_wrench):
+                send(self.pub_true_wrench, self._cdr_wrench.pack, wrench_msg, stamp, m['F_e_true'])
         self.t_sent = time.monotonic()
 
     def _publish_status(self) -> None:
