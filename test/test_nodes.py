@@ -428,6 +428,10 @@ def test_planner_latches_the_run_and_one_held_point_past_the_plan():
         node = PlannerNode(parameter_overrides=[Parameter('case', value='case2'),
                                                 Parameter('duration', value=T + 2.0)])
         grid = node.grid
+        # /reference of every tick, past the grid too (a plant told a longer duration)
+        K = int(round(T / dt)) + 1
+        beyond = (K - 1, K, K + 1, K + 2, 3 * K, 5 * K + 17)
+        rows = {k: node._row(k) for k in beyond}
         node.destroy_node()
     finally:
         if started:
@@ -441,6 +445,11 @@ def test_planner_latches_the_run_and_one_held_point_past_the_plan():
         row = table.row(k)
         for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d'):
             assert np.array_equal(row[f], getattr(ref, f)[k]), (k, f)
+    plan = case_plan(cfg, 'case2')
+    for k, row in rows.items():
+        s = plan.sample(k * dt)
+        for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d'):
+            assert np.array_equal(row[f], getattr(s, f)), (k, f)
 
 
 _STAND_IN = '''

@@ -171,6 +171,25 @@ def test_case2_grid_consistent_with_sample(plan2, grid2):
     assert s.X_d.shape == (2, 2) and s.q_d.shape == (2, 3)
 
 
+def test_plans_are_still_after_their_motion(plan2):
+    """Past ``still_after`` every sample is the same numbers bit for bit (the planner samples
+    the plan once there); before it, a quintic still moves."""
+    T = plan2.still_after
+    assert T == CFG.case2.move_time
+    late = plan2.sample(np.array([T + 1e-9, T + 1e-3, T + 7.25, 1e4]))
+    for name in PlanSample.keys():
+        if name != "t":
+            assert np.all(getattr(late, name) == getattr(late, name)[0]), name
+    assert not np.array_equal(plan2.sample(T - 1e-3).X_d, late.X_d[0])
+    for case in ("case1", "hover"):
+        plan = plan_case(ARM, CFG.case_params(case))
+        assert plan.still_after == 0.0
+        a, b = plan.sample(1e-3), plan.sample(123.4)
+        for name in PlanSample.keys():
+            if name != "t":
+                assert np.array_equal(getattr(a, name), getattr(b, name)), (case, name)
+
+
 def test_grid_tick_count():
     plan = plan_case(ARM, CFG.case2)
     assert plan.sample_grid(0.002, 1.0).t.shape == (501,)

@@ -222,6 +222,12 @@ class CartesianPlan:
             self.move_time = None if move_time is None else float(move_time)
             self.joint_trajectory = None
 
+    @property
+    def still_after(self) -> float:
+        """The time (s) after which the reference is the goal at rest, the same numbers bit
+        for bit at every later time: the quintic's move_time; 0 for a step or a hold."""
+        return self.move_time if self.kind == "quintic" else 0.0
+
     def _evaluate(self, t: np.ndarray) -> PlanSample:
         """t: 1-D array of times -> PlanSample with a leading time axis."""
         K = t.size

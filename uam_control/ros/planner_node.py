@@ -7,8 +7,8 @@ latches it on ``/plan``: the controller takes the reference of each tick from it
 planner is off the critical path of a tick. For recording and outside tools, each ``/clock`` t_k from the
 plant is answered with ``/reference`` stamped t_k while anyone subscribes to it
 (message-driven: under sim time a timer would fire once per clock jump, not once per
-period). Beyond the grid (a plant told a longer duration) it samples the plan (held at the
-goal).
+period). Beyond the grid (a plant told a longer duration) it samples the plan, once only
+past the plan's motion (``CartesianPlan.still_after``: held at the goal).
 
 Publishes
 ---------
@@ -68,6 +68,8 @@ class PlannerNode(RunNode):
             raise ConfigError(f'duration = {duration!r}: must be a number >= 0 (s)')
         self.plan = self.grid = None
         self.n_grid = 0
+        #: the reference past the grid and the plan's motion (:meth:`_row`)
+        self._still = None
         self.last_k = -1
         self.last_msg = None
         self.waiting_for = '/clock from the plant'
@@ -188,7 +190,14 @@ class PlannerNode(RunNode):
         if k < self.n_grid:
             g = self.grid
             return {f: getattr(g, f)[k] for f in ('X_d', 'Xd_d', 'Xdd_d', 'q_d', 'qd_d', 'qdd_d')}
-        return self.plan.sample(k * self.dt).as_dict()
+        t = k * self.dt
+        if t <= self.plan.still_after:
+            return self.plan.sample(t).as_dict()
+        # past the grid and the motion: the goal at rest, sampled once (a run longer than its
+        # case, such as a soak, sampled every tick: 7 % of a composed process in a 20 s run)
+        if self._still is None:
+            self._still = self.plan.sample(t).as_dict()
+        return self._still
 
     def _on_clock(self, msg: ClockMsg) -> None:
         if self.exit_code is not None:
