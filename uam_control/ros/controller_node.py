@@ -314,16 +314,14 @@ class ControllerNode(RunNode):
         message) pairs sent. Native: /effort_command. ros2_control: the robot's command
         array first, then the same command stamped on /effort_command while anyone
         subscribes (the observer, the recorder: the array has no tick)."""
-        cmd = self._cdr_cmd.pack(stamp, tau) if self.raw_ok(self.pub_cmd) else \
-            joint_state_msg(stamp, JOINT_NAMES, effort=tau)
         if self.pub_robot is None:
-            self.pub_cmd.publish(cmd)
+            cmd = self.publish_packed(self.pub_cmd, self._cdr_cmd.pack, _command_msg, stamp, tau)
             return ((self.pub_cmd, cmd),)
         robot = self.io.command_msg(tau)
         self.pub_robot.publish(robot)
         if not self.wanted(self.pub_cmd):
             return ((self.pub_robot, robot),)
-        self.pub_cmd.publish(cmd)
+        cmd = self.publish_packed(self.pub_cmd, self._cdr_cmd.pack, _command_msg, stamp, tau)
         return ((self.pub_robot, robot), (self.pub_cmd, cmd))
 
     def interrupted(self) -> bool:
@@ -346,6 +344,11 @@ class ControllerNode(RunNode):
         missing = self.buf.missing(k) + (['ref'] if self.plan is None else [])
         what = ', '.join(self.sources[m] for m in missing) if missing else 'the inputs'
         return f'{what} for tick {k}'
+
+
+def _command_msg(stamp, tau):
+    """/effort_command's message object: the tick's joint torques."""
+    return joint_state_msg(stamp, JOINT_NAMES, effort=tau)
 
 
 def main(argv=None) -> int:

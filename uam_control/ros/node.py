@@ -413,10 +413,21 @@ class RunNode(Node):
         return self.bus is None or not self.bus.has_subscribers(pub.topic_name)
 
     def publish_packed(self, pub, pack, build, *args):
-        """Publish on ``pub`` ``pack(*args)``, the message's bytes, where :meth:`raw_ok`, else
-        the object ``build(*args)``; return what was published (a re-send publishes it again)."""
-        msg = pack(*args) if self.raw_ok(pub) else build(*args)
-        pub.publish(msg)
+        """Publish on ``pub`` ``pack(*args)``, the message's bytes, where :meth:`raw_ok`. Else
+        the object ``build(*args)`` goes to this process's nodes, and to DDS readers (the
+        recorder, a monitor) its bytes, packed only while one is matched: a publication of
+        the object would have rclpy convert it, 20-40 us more a message. Return the object or
+        the bytes (a re-send publishes it again)."""
+        if self.raw_ok(pub):
+            msg = pack(*args)
+            pub.publish(msg)
+            return msg
+        msg = build(*args)
+        split = getattr(pub, 'publish_split', None)
+        if split is None:
+            pub.publish(msg)
+        else:
+            split(msg, pack, args)
         return msg
 
     def reject(self, topic: str, exc: MessageError) -> None:
@@ -466,6 +477,15 @@ class RunNode(Node):
                         _publish(msg)
                     _bus.post(_name, msg)
                     _counts[_name] += 1
+
+                def split(msg, pack, args, _publish=publish, _counts=counts, _name=name,
+                          _bus=bus, _count=count):
+                    # (publish_packed) the object in-process, its bytes to DDS readers
+                    if _count():
+                        _publish(pack(*args))
+                    _bus.post(_name, msg)
+                    _counts[_name] += 1
+                pub.publish_split = split
             else:
                 def counted(msg, _publish=publish, _counts=counts, _name=name):
                     _publish(msg)
