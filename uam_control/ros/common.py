@@ -114,7 +114,8 @@ go through a :class:`LocalBus`, as rclcpp's intra-process communication does: a 
 is handed to the subscription callbacks of the nodes in the process directly (the same
 message object, read-only, no serialization, no DDS), queued and delivered by the spin
 loop in publication order; it is also published on DDS when a subscriber outside the
-process is matched (the recorder, a monitor), so a recording is the same. The subscriptions
+process is matched (the recorder, a monitor), as its packed bytes where the node has a
+packer (``RunNode.publish_packed``), so a recording is the same. The subscriptions
 of composed nodes on the loop topics are local only: a message from another process on
 them is not received. Everything else (/run_status, the readiness barrier, QoS of what goes
 out) is unchanged; a lockstep run gives the same numbers either way (tested).
