@@ -415,9 +415,9 @@ class RunNode(Node):
     def publish_packed(self, pub, pack, build, *args):
         """Publish on ``pub`` ``pack(*args)``, the message's bytes, where :meth:`raw_ok`. Else
         the object ``build(*args)`` goes to this process's nodes, and to DDS readers (the
-        recorder, a monitor) its bytes, packed only while one is matched: a publication of
-        the object would have rclpy convert it, 20-40 us more a message. Return the object or
-        the bytes (a re-send publishes it again)."""
+        recorder, a monitor) its bytes, packed only while one is matched (a publication of
+        the object would have rclpy convert it first). Return the object or the bytes (a
+        re-send publishes it again)."""
         if self.raw_ok(pub):
             msg = pack(*args)
             pub.publish(msg)
@@ -471,21 +471,15 @@ class RunNode(Node):
             if local:
                 count = pub.get_subscription_count
 
-                def counted(msg, _publish=publish, _counts=counts, _name=name, _bus=bus,
-                            _count=count):
-                    if _count():          # a subscriber in another process (the recorder)
-                        _publish(msg)
-                    _bus.post(_name, msg)
-                    _counts[_name] += 1
-
-                def split(msg, pack, args, _publish=publish, _counts=counts, _name=name,
-                          _bus=bus, _count=count):
-                    # (publish_packed) the object in-process, its bytes to DDS readers
+                def counted(msg, pack=None, args=(), _publish=publish, _counts=counts,
+                            _name=name, _bus=bus, _count=count):
+                    # a subscriber in another process (the recorder) gets the message, or
+                    # its bytes ``pack(*args)`` where given (publish_packed)
                     if _count():
-                        _publish(pack(*args))
+                        _publish(msg if pack is None else pack(*args))
                     _bus.post(_name, msg)
                     _counts[_name] += 1
-                pub.publish_split = split
+                pub.publish_split = counted
             else:
                 def counted(msg, _publish=publish, _counts=counts, _name=name):
                     _publish(msg)
