@@ -93,6 +93,10 @@ if CODE_UNDER_TEST == 'missing':
     sys.path.insert(0, str(REPO))
     CODE_UNDER_TEST, CODE_DIR = 'tree-fallback', REPO
 
+# Before numpy: the package sets numpy's CPU dispatch (uam_control/__init__.py), for this
+# process and the ones the tests start, as for any user's.
+import uam_control  # noqa: E402
+
 
 def _session_domain_id() -> str:
     override = os.environ.get('UAM_TEST_DOMAIN_ID')

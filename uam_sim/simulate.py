@@ -106,6 +106,21 @@ def setup_run(cfg: Config, case: str | None = None, controller: str | None = Non
     return RunSetup(cfg, case, algorithm, N, plan, grid, ctrl, obs)
 
 
+_DISPATCH_CHECKED = False
+
+
+def _check_numpy_dispatch() -> None:
+    """Once per process: a warning if numpy runs its AVX-512 kernels (see uam_control)."""
+    global _DISPATCH_CHECKED
+    if not _DISPATCH_CHECKED:
+        _DISPATCH_CHECKED = True
+        import uam_control
+        problem = uam_control.numpy_dispatch_problem()
+        if problem:
+            import warnings
+            warnings.warn(problem, RuntimeWarning, stacklevel=3)
+
+
 def simulate(cfg: Config | None = None, *, case: str | None = None, controller: str | None = None,
              duration: float | None = None,
              progress: Callable[[int, int], None] | None = None, engine: str = 'builtin') -> SimResult:
@@ -142,6 +157,7 @@ def simulate(cfg: Config | None = None, *, case: str | None = None, controller: 
     RunDiverged
         The run stopped early; its ``result`` holds the ticks before the failure.
     """
+    _check_numpy_dispatch()
     cfg = cfg or load_config()
     base_motion.check_frame(cfg, engine)
     if engine == 'uam':

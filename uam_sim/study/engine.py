@@ -279,6 +279,7 @@ class Executor:
                 msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
                 raise StudyError(f"--scheduler {self.scheduler}: cannot connect ({msg})") from None
         self.n_workers = max(1, len(self.client.scheduler_info().get("workers", {})) or 1)
+        _warn_numpy_dispatch(self.client)
 
     def close(self) -> None:
         import logging
@@ -295,6 +296,23 @@ class Executor:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def _warn_numpy_dispatch(client) -> None:
+    """One warning when numpy runs with its AVX-512 kernels on some worker (an existing
+    cluster whose workers imported numpy first): its runs may differ from the published
+    ones (uam_control.numpy_dispatch_problem)."""
+    import warnings
+
+    import uam_control
+    try:
+        said = client.run(uam_control.numpy_dispatch_problem)
+    except Exception:  # noqa: BLE001 - a check, never the study's failure
+        return
+    bad = sorted(addr for addr, text in said.items() if text)
+    if bad:
+        warnings.warn(f"{len(bad)} of {len(said)} workers ({bad[0]}{' ...' if len(bad) > 1 else ''}): "
+                      + said[bad[0]], RuntimeWarning, stacklevel=3)
 
 
 def execute(runs: Sequence[Run], cache: Cache, executor: Executor, *, batch: int | None = None,
