@@ -9,7 +9,7 @@
 ``python intruder.py echo TOPIC --seconds S``
     Listen to TOPIC (sensor_msgs/JointState), best effort, for S s or until SIGINT, as
     ``ros2 topic echo`` from another shell would (node name ``watcher``). Prints
-    ``listening`` once subscribed, then ``received N, ticks A..B, in order B, matched M`` (M
+    ``listening`` once subscribed, ``matched`` when it first matches a publisher, then ``received N, ticks A..B, in order B, matched M`` (M
     the most publishers it matched; A..B the ticks of the stamps, -1 for none).
 
 ``python intruder.py param NODE NAME VALUE [NAME VALUE ...]``
@@ -91,7 +91,10 @@ def echo(args) -> int:
     try:
         while time.monotonic() < t_end:
             rclpy.spin_once(node, timeout_sec=0.02)
-            matched = max(matched, sub.get_publisher_count())
+            count = sub.get_publisher_count()
+            if count and not matched:
+                print('matched', flush=True)
+            matched = max(matched, count)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass     # SIGINT: the end of the watch, as Ctrl-C on ros2 topic echo
     print(f'received {len(ticks)}, ticks {min(ticks, default=-1)}..{max(ticks, default=-1)}, '

@@ -11,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import signal
 import sys
 import tempfile
@@ -653,3 +654,85 @@ def test_recorder_arguments_quote_for_rcl():
     from rclpy.utilities import remove_ros_args
     assert remove_ros_args(['recorder', *args]) == ['recorder']
     assert clock_ns(clock_cdr(1234)) == 1234 * 10**6
+
+
+def _canonical(path, skip=('/rosout', '/parameter_events')) -> dict[str, list]:
+    """topic -> [(sequence, CDR)] of a recording, the CDR re-made by rosbags from the
+    decoded message (rclpy's serializer leaves stray bytes in alignment pads and past the
+    end; the message they carry is what is compared)."""
+    ts = typestore()
+    info = mcap_io.scan(path)
+    out: dict[str, list] = {}
+    for m in mcap_io.RecordingReader(path).messages():
+        if m.topic in skip:
+            continue
+        typ = info.topics[m.topic]
+        out.setdefault(m.topic, []).append(
+            (m.sequence, bytes(ts.serialize_cdr(ts.deserialize_cdr(m.data, typ), typ))))
+    return out
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_composed_runs_tick_bundle_records_what_its_topics_would(procs, tmp_path):
+    """A composed lockstep run recorded twice: per topic (a DDS write per topic and tick)
+    and with ``bundle:=true`` (the process's tick bundle, one write per tick). The two
+    recordings hold the same messages on the same topics, numbered alike, in the same
+    order; the bundles were all read, none carried a topic also subscribed directly. A
+    watcher matched to the recorder's copy of /joint_states before the run has it from the
+    bundles, every tick relayed."""
+    from uam_control.config import config_dir
+    from uam_control.ros.interface import read_end_record
+    files = [config_dir() / 'uam.yaml', config_dir() / 'profile_tuned.yaml']
+    composed = [sys.executable, '-m', 'uam_sim.ros.composed', '--ros-args']
+    for f in files:
+        composed += ['--params-file', str(f)]
+    for k, v in {'use_sim_time': 'true', 'case': 'case2', 'mode': 'lockstep',
+                 'controller.algorithm': 'fontsm_dob', 'duration': '0.2',
+                 'wait_for_recorder': 'true', 'resend_period': '1.0',
+                 'wait_for_nodes': 'planner,observer,controller'}.items():
+        composed += ['-p', f'{k}:={v}']
+    ticks = 201
+    got, ends = {}, {}
+    for mode in ('topics', 'bundle'):
+        out, end = tmp_path / f'{mode}.mcap', tmp_path / f'{mode}.end.json'
+        rec = procs.start(f'rec_{mode}', recorder_argv(
+            out, session=SESSION, use_sim_time=True, expect_done=True, end_record=str(end),
+            exclude=['/parameter_events'], bundle=(mode == 'bundle'), relay='/watch'))
+        procs.wait_for_output(f'rec_{mode}', 'recording to', STARTUP)
+        if mode == 'bundle':
+            watcher = Path(__file__).with_name('intruder.py')
+            procs.start('watcher', [sys.executable, str(watcher), 'echo', '/watch/joint_states',
+                                    '--seconds', str(STARTUP + 60)])
+            procs.wait_for_output('watcher', 'matched', STARTUP, stream='stdout')
+        procs.start(f'composed_{mode}', composed)
+        assert procs.wait(f'composed_{mode}', STARTUP + 60) == 0, procs.describe()
+        time.sleep(0.5)   # the last messages in (the process waited for their acks)
+        rec.send_signal(signal.SIGINT)
+        assert procs.wait(f'rec_{mode}', 30) == 0, procs.describe([f'rec_{mode}'])
+        got[mode], ends[mode] = _canonical(out), read_end_record(end)
+        assert mcap_io.read_session(out)['recorder_bundle'] is (mode == 'bundle')
+    a, b = got['topics'], got['bundle']
+    assert sorted(a) == sorted(b)
+    assert len(a['/joint_states']) == ticks and len(a['/effort_command']) == ticks
+    for topic in a:
+        assert [s for s, _ in b[topic]] == [s for s, _ in a[topic]], topic
+    # all alike but the plant's progress, whose wall-clock columns differ from run to run
+    differ = sorted(t for t in a if b[t] != a[t])
+    assert differ in ([], ['/plant_status']), differ
+    bundle = ends['bundle']['bundle']
+    assert bundle['unreadable'] == 0 and bundle['duplicates_dropped'] == 0, bundle
+    # in lockstep the ticks follow each other in the bus: a bundle each 2 ms of deliveries
+    # (spin_nodes), not one at the end; at most one a tick (and the last)
+    assert 5 <= bundle['bundles'] <= ticks + 1, bundle
+    assert ends['topics']['bundle'] is None
+    procs.procs['watcher'].send_signal(signal.SIGINT)
+    assert procs.wait('watcher', 30) == 0, procs.describe(['watcher'])
+    line = procs.stdout('watcher').strip().splitlines()[-1]
+    n, first, last, order = re.fullmatch(r'received (\d+), ticks (-?\d+)\.\.(-?\d+), '
+                                         r'in order (\w+), matched \d+', line).groups()
+    assert ends['bundle']['relayed']['/joint_states'] == ticks, ends['bundle']['relayed']
+    # best effort, keep_last 10: a burst of ticks in one bundle may overrun the watcher
+    assert 0 < int(n) <= ticks and order == 'True' and int(last) == ticks - 1, line
+    print(f'\nrecorded alike per topic and in {bundle["bundles"]} bundles: '
+          f'{ {t: len(v) for t, v in a.items()} }')

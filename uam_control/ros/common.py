@@ -115,7 +115,11 @@ is handed to the subscription callbacks of the nodes in the process directly (th
 message object, read-only, no serialization, no DDS), queued and delivered by the spin
 loop in publication order; it is also published on DDS when a subscriber outside the
 process is matched (the recorder, a monitor), as its packed bytes where the node has a
-packer (``RunNode.publish_packed``), so a recording is the same. The subscriptions
+packer (``RunNode.publish_packed``), so a recording is the same. A recorder started with
+``bundle:=true`` (``uam-case`` does, composed) takes none of those topics: the process
+collects each publication's bytes as it is made and, once the tick's in-process deliveries
+are done, writes them to it in one message, the tick bundle (:mod:`uam_control.ros.bundle`:
+one DDS write a tick instead of one per topic). The subscriptions
 of composed nodes on the loop topics are local only: a message from another process on
 them is not received. Everything else (/run_status, the readiness barrier, QoS of what goes
 out) is unchanged; a lockstep run gives the same numbers either way (tested).

@@ -65,6 +65,12 @@ STACK_TOPIC_NAMES = frozenset(TOPICS.values())
 TOPIC_PUBLISHER = {v[0]: v[3] for v in TOPIC_TABLE.values() if v[3] != 'any node'}
 
 
+#: The stack's per-tick topics (QoS ``stream``): in a composed run, those the hosted nodes
+#: hand each other in-process, which the recorder takes from the tick bundle
+#: (:mod:`uam_control.ros.bundle`) with ``bundle:=true``.
+STREAM_TOPIC_NAMES = frozenset(v[0] for v in TOPIC_TABLE.values() if v[2] == 'stream')
+
+
 def stack_topics() -> list[str]:
     """``/name:pkg/msg/Type`` of every topic of the stack (the recorder's default list)."""
     return [f'{TOPICS[k]}:{t}' for k, t in TOPIC_TYPES.items()]

@@ -3,6 +3,9 @@ intra-process communication; see :mod:`uam_control.ros.common`, "In-process deli
 from __future__ import annotations
 
 import collections
+import time
+
+from uam_control.ros import bundle as _bundle
 
 
 class LocalBus:
@@ -22,6 +25,15 @@ class LocalBus:
         #: newer message replaces (the newest only, as DDS would keep)
         self.latest_only: dict = {}
         self.delivered = 0
+        #: the tick bundle (:mod:`uam_control.ros.bundle`): its publisher (made by the first
+        #: node of the process, :meth:`attach`), whether a reader is matched to it (looked
+        #: at on every :meth:`flush` and :meth:`refresh`), the entries waiting for the next
+        #: flush, and the bundles written
+        self.bundle_pub = None
+        self.bundle_owner = None
+        self.bundling = False
+        self.outbox: list = []
+        self.bundles = 0
 
     @classmethod
     def activate(cls) -> 'LocalBus':
@@ -31,6 +43,38 @@ class LocalBus:
     @classmethod
     def deactivate(cls) -> None:
         cls.current = None
+
+    def attach(self, node, make_publisher) -> None:
+        """Give the bus its bundle publisher, ``make_publisher()``, made by ``node`` (the
+        first node of the process; its :meth:`RunNode.flush_publishers` waits for the
+        bundle's acknowledgement at the end)."""
+        if self.bundle_pub is None:
+            self.bundle_owner = node
+            self.bundle_pub = make_publisher()
+
+    def stash(self, name: bytes, seq: int, data) -> None:
+        """Keep a publication's CDR bytes (or its message object, serialized at the flush)
+        for the next bundle, with the time now as its publication time."""
+        self.outbox.append((name, seq, time.time_ns(), data))
+
+    def refresh(self) -> bool:
+        """Whether the bundle has a reader now (then publications are stashed)."""
+        pub = self.bundle_pub
+        self.bundling = pub is not None and pub.get_subscription_count() > 0
+        return self.bundling
+
+    def flush(self) -> None:
+        """Write what was stashed as one bundle, if its reader is still there."""
+        out = self.outbox
+        if not out:
+            self.refresh()
+            return
+        self.outbox = []
+        if self.refresh():
+            entries = [e if isinstance(e[3], (bytes, bytearray)) else
+                       (e[0], e[1], e[2], _serialize(e[3])) for e in out]
+            self.bundle_pub.publish(_bundle.pack(entries))
+            self.bundles += 1
 
     def add(self, topic: str, callback, newest_only: bool = False) -> None:
         self.subs.setdefault(topic, []).append((callback, newest_only))
@@ -55,3 +99,8 @@ class LocalBus:
         if self.latest_only.get(entry[0]) is entry:
             del self.latest_only[entry[0]]
         return entry
+
+
+def _serialize(msg) -> bytes:
+    from rclpy.serialization import serialize_message
+    return serialize_message(msg)

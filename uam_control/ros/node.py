@@ -10,13 +10,14 @@ from concurrent.futures import Future
 
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import String
+from std_msgs.msg import String, UInt8MultiArray
 
 from uam_control.ros.interface import (EXIT_ABORTED, EXIT_CONFLICT, EXIT_OK, EXIT_TIMEOUT,
                                        INTERRUPTED_MID_RUN,
                                        PUBLISHER_DEPTH, QOS, STACK_TOPIC_NAMES,
                                        STATUS_CONFLICT, STATUS_DONE, STATUS_FAILED,
                                        STATUS_READY, TOPIC_PUBLISHER, TOPICS, QosSpec)
+from uam_control.ros.bundle import BUNDLE_TOPIC
 from uam_control.ros.localbus import LocalBus
 from uam_control.ros.messages import MessageError, stamp_tick
 from uam_control.ros.params import declare_run_parameters
@@ -255,6 +256,12 @@ class RunNode(Node):
         self._drop_clock_subscription()
         self.status_pub = self.create_publisher(String, TOPICS['run_status'], QOS_STATUS)
         self.create_subscription(String, TOPICS['run_status'], self._on_status, QOS_STATUS)
+        if self.bus is not None:   # composed: the process's tick bundle (uam_control.ros.bundle)
+            self.bus.attach(self, lambda: self.create_publisher(
+                UInt8MultiArray, BUNDLE_TOPIC, QoSProfile(
+                    history=HistoryPolicy.KEEP_LAST, depth=PUBLISHER_DEPTH,
+                    reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE)))
 
     def _drop_clock_subscription(self) -> None:
         """No /clock delivery per tick into the node's TimeSource (``use_sim_time``): its
@@ -402,9 +409,11 @@ class RunNode(Node):
         return self.sync.tick_of(k, last_k, topic)
 
     def wanted(self, pub) -> bool:
-        """Whether anyone subscribes to ``pub``'s topic (on DDS or in this process)."""
+        """Whether anyone subscribes to ``pub``'s topic (on DDS, in this process, or the
+        recorder through the tick bundle: :mod:`uam_control.ros.bundle`)."""
         return bool(pub.get_subscription_count()) or (
-            self.bus is not None and self.bus.has_subscribers(pub.topic_name))
+            self.bus is not None and (self.bus.has_subscribers(pub.topic_name) or (
+                self.bus.bundling and getattr(pub, 'bundled', False))))
 
     def raw_ok(self, pub) -> bool:
         """Whether ``pub``'s messages may go out as their serialized bytes
@@ -472,14 +481,23 @@ class RunNode(Node):
                 count = pub.get_subscription_count
 
                 def counted(msg, pack=None, args=(), _publish=publish, _counts=counts,
-                            _name=name, _bus=bus, _count=count):
-                    # a subscriber in another process (the recorder) gets the message, or
-                    # its bytes ``pack(*args)`` where given (publish_packed)
+                            _name=name, _bus=bus, _count=count, _key=name.encode()):
+                    # a subscriber in another process (a monitor; the recorder unless it
+                    # takes the tick bundle) gets the message, or its bytes ``pack(*args)``
+                    # where given (publish_packed); the bundle's reader gets the bytes at
+                    # the end of the tick (LocalBus.flush)
+                    data = None
                     if _count():
-                        _publish(msg if pack is None else pack(*args))
+                        data = msg if pack is None else pack(*args)
+                        _publish(data)
+                    n = _counts[_name] + 1
+                    if _bus.bundling:
+                        _bus.stash(_key, n, (msg if pack is None else pack(*args))
+                                   if data is None else data)
                     _bus.post(_name, msg)
-                    _counts[_name] += 1
+                    _counts[_name] = n
                 pub.publish_split = counted
+                pub.bundled = True
             else:
                 def counted(msg, _publish=publish, _counts=counts, _name=name):
                     _publish(msg)
@@ -543,6 +561,14 @@ class RunNode(Node):
         if self.run['wait_for_recorder']:
             from uam_control.ros.recorder import missing_recorder
             miss = missing_recorder(self, pubs, self.run['recorder_node'])
+            bus = self.bus
+            if miss and bus is not None and bus.bundle_pub is not None and \
+                    not missing_recorder(self, [bus.bundle_pub], self.run['recorder_node']):
+                # it takes the tick bundle, which carries what this process's nodes
+                # hand each other (the recorder does not subscribe to those topics then)
+                bus.refresh()
+                bundled = {p.topic_name for p in pubs if getattr(p, 'bundled', False)}
+                miss = [t for t in miss if t not in bundled]
             if miss:
                 problems.append(f"the recorder ({self.run['recorder_node']}) does not record "
                                 f"{', '.join(miss)} yet")
@@ -753,7 +779,11 @@ class RunNode(Node):
         (``interrupted``: then the short ``timeout`` is the whole wait)."""
         from rclpy.duration import Duration
         deadline = time.monotonic() + timeout
-        for p in self.stack_publishers():
+        pubs = self.stack_publishers()
+        if self.bus is not None and self.bus.bundle_owner is self:
+            self.bus.flush()
+            pubs.append(self.bus.bundle_pub)
+        for p in pubs:
             while True:   # in slices: a signal (STOP) ends the wait within 0.1 s
                 left = deadline - time.monotonic()
                 if left <= 0 or (STOP.signal is not None and not interrupted):

@@ -18,6 +18,14 @@ What is recorded
   and ``stack_topics`` off unless they are set true explicitly.
 * ``exclude``: regular expressions (``re.fullmatch``) of topic names never recorded.
 
+* ``bundle`` (``uam-case`` sets it for a composed run): the stack's per-tick topics, and
+  the ``bundle_topics`` given, come in the composed process's tick bundle
+  (:mod:`uam_control.ros.bundle`, one DDS message a tick on ``/_uam/bundle``) instead of a
+  subscription each; every message in it goes to its own topic's channel, as if it had
+  come by itself. Those topics are subscribed directly only if no process publishes a
+  bundle when they are discovered (a run that is not composed); a topic subscribed
+  directly keeps what came that way, and its copy in a bundle is dropped (counted).
+
 Subscriptions are raw (the CDR bytes, never deserialized). QoS requested as rosbag2 does:
 reliable if every publisher offers it (else best effort), transient_local if every
 publisher offers it (else volatile), keep_last ``queue_depth`` (5000: five seconds at
@@ -36,7 +44,10 @@ ns since the epoch); with ``use_sim_time:=true`` it is simulation time, the last
 the recorder took before that message (what rosbag2 does; 0 before the first /clock).
 publish_time is the publisher's ``source_timestamp`` (system clock) in both cases;
 sequence is its publication sequence number (low 32 bits). Messages taken together are
-written in reception order.
+written in reception order. A message from a bundle has the bundle's reception time (in
+sim time: the last /clock before it, in the bundle or not), and the publication time and
+number the composed process gave it: when its node published it, in-process, which is when
+the peers of that process had it (the bundle's own DDS write comes at the end of the tick).
 
 How it runs: no executor. The node waits on an rcl wait set of its subscriptions and, on
 each wake-up, takes every ready message of every subscription (``take_message``, bytes
@@ -73,14 +84,17 @@ chunk_size (bytes, 1048576), compression (zstd | lz4 | none, zstd).
 expect_done (bool, false): a session without ``done`` on /run_status is cut short.
 relay (string, '' = off): a namespace such as ``/watch``: every recorded topic is also
 published, as received, on ``<relay><topic>`` (``/watch/joint_states``) whenever a reader
-has matched that copy (looked at every ``discovery_period`` s; latched topics always, so a
-late watcher still gets them). Watchers (``ros2 topic echo``, ``ros2 topic hz``, Foxglove, a
+has matched that copy (looked at every ``discovery_period`` s, and while it has none, on its
+topic's messages every 10 ms; latched topics always, so a late watcher still gets them). Watchers (``ros2 topic echo``, ``ros2 topic hz``, Foxglove, a
 second recorder) read the copy: they never match the loop's own writers, whose cost per
 matched reader falls on the loop's tick, and the copy adds no delivery to the loop (the
 recorder's process pays it, below the loop in priority). Under ``uam-case`` the copies are
 outside the run's partition (its profile names only the stack's topics), so a plain
 ``ros2 topic echo /watch/joint_states`` on the run's domain reads them. The copies are best
 effort, keep_last 10 (latched: reliable, transient_local, 1), and never recorded.
+bundle (bool, false), bundle_topics (string[], none): record from the tick bundle (above);
+the end record and the ``uam_recording`` metadata then count the bundles, those that could
+not be read (each still gives its messages up to the damage) and the copies dropped.
 end_record (string, default none): a JSON file (uam_control.ros.interface.write_end_record)
 with ``state: recording`` once it records, then ``state: ended``, the end reason and counts;
 both with ``scheduling``, what is in force (uam_control.realtime.in_force).
@@ -105,11 +119,14 @@ from typing import Any, Mapping, Sequence
 from uam_control import mcap_io, realtime
 from uam_control.stop import StopRequest
 
-from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, TOPICS, end_process, stack_topics,  # noqa: F401
-                                       write_end_record)
+from uam_control.ros import bundle as tick_bundle
+from uam_control.ros.interface import (EXIT_ERROR, EXIT_OK, STREAM_TOPIC_NAMES, TOPICS,  # noqa: F401
+                                       end_process, stack_topics, write_end_record)
 from uam_control.ros.teardown import TEARDOWN_LIMIT, exit_after
 
 CLOCK_TOPIC = TOPICS['clock']
+#: how often a watchers' copy that has no reader looks for one, on its topic's messages
+RELAY_CHECK_NS = 10_000_000
 RUN_STATUS_TOPIC = TOPICS['run_status']
 BATCH_WAIT = 0.005  # s
 _MAX_TAKE = 100_000  # per subscription per wake-up: a bound, never reached in practice
@@ -139,6 +156,8 @@ def recorder_arguments(output: str | os.PathLike, *, session: Mapping[str, Any] 
             v = str(v).lower()
         elif isinstance(v, str):
             v = _yaml_quote(v)
+        elif isinstance(v, (list, tuple)):
+            v = '[' + ','.join(_yaml_quote(str(x)) for x in v) + ']'
         args += ['-p', f'{k}:={v}']
     return args
 
@@ -231,7 +250,9 @@ class _Topic:
     publishers: int = -1         # publisher count at the last QoS check
     relay: Any = None            # rclpy Publisher of <relay><name> (the watchers' copy)
     relay_live: bool = False     # it has a matched reader (checked every discovery_period)
+    relay_next_check: int = 0    # monotonic ns: while not live, when to look for a reader
     relayed: int = 0
+    bundle: bool = False         # the tick bundle itself (its messages are unpacked)
 
 
 class Recorder:
@@ -268,6 +289,16 @@ class Recorder:
         self.expect_done = bool(p('expect_done', False))
         self.end_record = str(p('end_record', '') or '')
         self.relay = relay_namespace(p('relay', '') or '')
+        self.bundle = bool(p('bundle', False))
+        extra = [t if t.startswith('/') else '/' + t
+                 for t in (p('bundle_topics', Parameter.Type.STRING_ARRAY) or [])]
+        #: the topics taken from the tick bundle, not subscribed to (bundle mode)
+        self.bundled = (STREAM_TOPIC_NAMES | set(extra)) if self.bundle else frozenset()
+        #: topic -> _Topic of what came in bundles (sub None), and the bundles' counts
+        self.from_bundle: dict[str, _Topic] = {}
+        self.bundles = 0
+        self.bundle_errors = 0
+        self.bundle_duplicates = 0
         # real-time scheduling (uam_control.realtime): the run's rt_priority, less the
         # recorder's place below every loop process; applied by apply_scheduling()
         rt = {name: self._declare(name, default, dynamic=True)
@@ -302,6 +333,7 @@ class Recorder:
             'recorder_start_time_ns': time.time_ns(),
             'recorder_node': node.get_fully_qualified_name(),
             'time_source': 'sim' if self.sim_time else 'system',
+            'recorder_bundle': self.bundle,
         })
         self.topics: dict[str, _Topic] = {}
         self.warned: set[str] = set()
@@ -322,11 +354,24 @@ class Recorder:
                 name = '/' + name
             if self._excluded(name):
                 continue
+            if name in self.bundled:
+                # from the tick bundle; subscribed by discovery, as found, only if it has
+                # publishers and no process publishes a bundle (a run not composed)
+                self.untyped.add(name)
+                continue
             if typ:
                 if name not in self.topics:
                     self._subscribe(name, typ, reliable=True, transient_local=False, typed=True)
             else:
                 self.untyped.add(name)
+        if self.bundle:
+            self._subscribe(tick_bundle.BUNDLE_TOPIC, tick_bundle.BUNDLE_TYPE, reliable=True,
+                            transient_local=False, typed=True)
+            self.topics[tick_bundle.BUNDLE_TOPIC].bundle = True
+            # the stack's bundled topics at once, with their watchers' copies: a watcher
+            # that listens before the run has matched them by its first tick
+            for name in sorted(self.bundled & {e.partition(':')[0] for e in stack_topics()}):
+                self._bundled_topic(name)
         # The file last: nothing above leaves a half-made file behind when it fails.
         self.output.parent.mkdir(parents=True, exist_ok=True)
         self.writer = mcap_io.SessionWriter(self.output, session=session,
@@ -399,7 +444,7 @@ class Recorder:
     def discover(self) -> None:
         """Subscribe to new topics; adapt typed ones to the publishers that appeared; relay
         to those of the watchers' copies that have a reader now."""
-        for t in self.topics.values():
+        for t in (*self.topics.values(), *self.from_bundle.values()):
             if t.relay is not None:
                 t.relay_live = t.relay.get_subscription_count() > 0
         for name, types in self.node.get_topic_names_and_types():
@@ -415,6 +460,8 @@ class Recorder:
                 continue
             if not (self.all_topics or name in self.untyped) or self._excluded(name):
                 continue
+            if name in self.bundled and self.node.count_publishers(tick_bundle.BUNDLE_TOPIC):
+                continue  # it comes in the tick bundle
             if '/_' in name and not self.include_hidden:
                 continue  # a hidden topic (a name part that starts with '_')
             if self.node.count_publishers(name) == 0:
@@ -427,6 +474,12 @@ class Recorder:
                 self.log.warning(f'{name} has several types {types}: recording {types[0]}')
             self._subscribe(name, types[0], reliable=reliable, transient_local=latched,
                             typed=False)
+            made = self.from_bundle.get(name)
+            if made is not None and not made.received and name in self.topics:
+                # made in advance for the bundle, which no process publishes: the direct
+                # subscription has the topic (and its watchers' copy)
+                del self.from_bundle[name]
+                self.topics[name].relay = made.relay
 
     def _adapt(self, t: _Topic) -> None:
         """Re-subscribe a topic subscribed before its publishers were known, when they
@@ -506,6 +559,9 @@ class Recorder:
         batch.sort(key=received)
         now = time.time_ns()
         for t, data, info in batch:
+            if t.bundle:
+                self._write_bundle(data, info.get('received_timestamp') or now)
+                continue
             if t.name == RUN_STATUS_TOPIC:
                 text = string_data(data)
                 if text is not None and (text == 'done' or text.startswith('failed')):
@@ -519,26 +575,91 @@ class Recorder:
                 log_time = self.sim_ns
             else:
                 log_time = info.get('received_timestamp') or now
-            if t.channel_id is None:
-                t.channel_id = self._register(t)
-                if t.channel_id is None:
-                    self.unrecordable += 1
-                    continue
-                if self.relay:
-                    self._relay_publisher(t)
-            self.writer.write(t.channel_id, log_time, data,
-                              info.get('source_timestamp') or log_time,
-                              info.get('publication_sequence_number') or 0)
-            t.received += 1
-            if t.relay_live:
-                try:
-                    t.relay.publish(data)
-                    t.relayed += 1
-                except Exception as exc:  # noqa: BLE001 - a watcher never costs the recording
-                    t.relay_live = False
-                    t.relay = None
-                    self.log.warning(f'{self.relay}{t.name}: relay stopped: {exc}')
+            self._record(t, log_time, data, info.get('source_timestamp') or log_time,
+                         info.get('publication_sequence_number') or 0)
         self._dirty_since_flush = True
+
+    def _record(self, t: _Topic, log_time: int, data: bytes, publish_time: int,
+                sequence: int) -> None:
+        """One message of ``t`` into the file (its channel made at the first), and to the
+        watchers' copy."""
+        if t.channel_id is None:
+            t.channel_id = self._register(t)
+            if t.channel_id is None:
+                self.unrecordable += 1
+                return
+            if self.relay and t.relay is None:
+                self._relay_publisher(t)
+        self.writer.write(t.channel_id, log_time, data, publish_time, sequence)
+        t.received += 1
+        if not t.relay_live and t.relay is not None:
+            # a watcher matched since the last discovery: relayed from its next message,
+            # within RELAY_CHECK_NS, not discovery_period (a short run is over by then)
+            now = time.monotonic_ns()
+            if now >= t.relay_next_check:
+                t.relay_next_check = now + RELAY_CHECK_NS
+                t.relay_live = t.relay.get_subscription_count() > 0
+        if t.relay_live:
+            try:
+                t.relay.publish(data)
+                t.relayed += 1
+            except Exception as exc:  # noqa: BLE001 - a watcher never costs the recording
+                t.relay_live = False
+                t.relay = None
+                self.log.warning(f'{self.relay}{t.name}: relay stopped: {exc}')
+
+    def _write_bundle(self, cdr: bytes, received: int) -> None:
+        """The messages of a tick bundle (uam_control.ros.bundle), each to its topic's
+        channel: publish_time and sequence as the composed process took them, log_time the
+        bundle's reception (or, in sim time, the last /clock before the message). A topic
+        also subscribed directly keeps what came that way (the bundle's copy is dropped)."""
+        self.bundles += 1
+        try:
+            for name, seq, t_ns, data in tick_bundle.unpack(cdr):
+                if name in self.topics:
+                    self.bundle_duplicates += 1
+                    continue
+                t = self.from_bundle.get(name)
+                if t is None:
+                    t = self._bundled_topic(name)
+                    if t is None:
+                        self.unrecordable += 1
+                        continue
+                if self.sim_time:
+                    if name == CLOCK_TOPIC:
+                        ns = clock_ns(data)
+                        if ns is not None:
+                            self.sim_ns = ns
+                    log_time = self.sim_ns
+                else:
+                    log_time = received
+                self._record(t, log_time, data, t_ns, seq)
+        except tick_bundle.BundleError as exc:
+            self.bundle_errors += 1
+            if self.bundle_errors == 1:
+                self.log.warning(f'{tick_bundle.BUNDLE_TOPIC}: a bundle that cannot be read '
+                                 f'({exc}); further ones are counted')
+
+    def _bundled_topic(self, name: str) -> _Topic | None:
+        """The record of a topic first seen in a bundle: its type from the stack's table,
+        else from the graph; None (with a warning) if it has none or is excluded."""
+        if self._excluded(name):
+            return None
+        typ = next((e.partition(':')[2] for e in stack_topics() if e.partition(':')[0] == name),
+                   '')
+        if not typ:
+            types, _, _ = self._offers(name)
+            typ = types[0] if types else ''
+        if not typ:
+            if name not in self.warned:
+                self.warned.add(name)
+                self.log.warning(f'not recording {name} from the bundle: its type is unknown')
+            return None
+        t = self.from_bundle[name] = _Topic(name, mcap_io.full_type(typ), None, True, False,
+                                            False)
+        if self.relay:
+            self._relay_publisher(t)
+        return t
 
     def _relay_publisher(self, t: _Topic) -> None:
         """The watchers' copy of ``t``: a publisher of ``<relay><name>`` in the default
@@ -552,7 +673,8 @@ class Recorder:
                          durability=(DurabilityPolicy.TRANSIENT_LOCAL if t.transient_local
                                      else DurabilityPolicy.VOLATILE))
         try:
-            t.relay = self.node.create_publisher(t.sub.msg_type, self.relay + t.name, qos)
+            cls = t.sub.msg_type if t.sub is not None else self._msg_class(t.type)
+            t.relay = self.node.create_publisher(cls, self.relay + t.name, qos)
         except Exception as exc:  # noqa: BLE001
             self.log.warning(f'{self.relay}{t.name}: no relay ({exc})')
             return
@@ -621,13 +743,17 @@ class Recorder:
                 if batch:
                     self._write(batch)
         finally:
-            counts = {t.name: t.received for t in self.topics.values() if t.received}
-            relayed = {t.name: t.relayed for t in self.topics.values() if t.relayed}
+            topics = [*self.topics.values(), *self.from_bundle.values()]
+            counts = {t.name: t.received for t in topics if t.received}
+            relayed = {t.name: t.relayed for t in topics if t.relayed}
             not_done = self.expect_done and self.run_status != 'done'
+            bundle = ({'bundles': self.bundles, 'unreadable': self.bundle_errors,
+                       'duplicates_dropped': self.bundle_duplicates} if self.bundle else None)
             self.writer.close(cut_short=failed or not_done, end_info={
                 'end_reason': reason, 'wall_duration_s': round(time.monotonic() - self.started, 3),
                 'unrecordable_messages': self.unrecordable, 'topic_message_counts': counts,
                 'run_status': self.run_status, 'expect_done': self.expect_done,
+                'bundle': bundle,
                 'last_clock_ns': self.sim_ns if self.sim_time else None})
             if not_done:
                 reason += f', cut short: no done on {RUN_STATUS_TOPIC}' + (
@@ -635,7 +761,7 @@ class Recorder:
             print(f'recorder: {self.writer.message_count} messages on {len(counts)} topics '
                   f'-> {self.output} ({reason})', file=sys.stderr)
             self.write_record('ended', reason=reason, failed=failed, cut_short=failed or not_done,
-                              counts=counts, relayed=relayed)
+                              counts=counts, relayed=relayed, bundle=bundle)
 
     def write_record(self, state: str, **info) -> None:
         """The recorder's run record (``end_record``): ``state`` ``recording`` once it

@@ -68,14 +68,21 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                     if d is not None:
                         timeout = min(timeout, max(0.0, d - time.monotonic()))
         try:
-            if bus is not None and bus.pending:
-                _deliver(bus, budget=0.002)
+            if bus is not None and (bus.pending or bus.outbox):
+                if bus.pending:
+                    _deliver(bus, budget=0.002)
+                # the deliveries are done (real time: the tick's) or took their budget
+                # (lockstep: ticks follow each other in the bus): what the recorder takes
+                # in the tick bundle goes out in one write (uam_control.ros.bundle)
+                bus.flush()
                 if bus.pending:
                     timeout = 0.0
-                elif timed:
-                    # the deliveries took their time (the whole loop of a tick, composed):
-                    # the wait ends at the next deadline, not a full period after this one
-                    timeout = _time_to_deadline(timed, timeout)
+                else:
+                    if timed:
+                        # the deliveries took their time (the whole loop of a tick,
+                        # composed): the wait ends at the next deadline, not a full period
+                        # after this one
+                        timeout = _time_to_deadline(timed, timeout)
             executor.spin_once(timeout_sec=timeout)
         except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
             raise
@@ -94,6 +101,8 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
         now = time.monotonic()
         if now >= next_check:
             next_check = now + poll
+            if bus is not None and not bus.outbox:
+                bus.refresh()    # a bundle reader that came (or went) since the last tick
             for n in nodes:
                 n.check(now)
             codes = [n.exit_code for n in nodes]
@@ -105,6 +114,8 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                     break
             if not rclpy.ok():
                 break
+    if bus is not None:
+        bus.flush()
     for n in nodes:
         if n.exit_code not in (None, EXIT_OK):
             n.flush_status(0.5)

@@ -181,6 +181,13 @@ def recorder_command(plan: RunPlan, session: Mapping[str, Any]) -> list[str]:
     rt = {'rt_priority': int(opts.rt_priority)} if opts.rt_priority else {}
     if opts.rt_priority and not opts.lock_memory:
         rt['rt_lock_memory'] = False
+    # composed: the loop topics come in the process's tick bundle, one DDS write a tick
+    # (uam_control.ros.bundle), the interface's topics with them
+    if 'composed' in plan.processes:
+        rt['bundle'] = True
+        extra = interface_topics(session)
+        if extra:
+            rt['bundle_topics'] = list(extra)
     return node_argv(RECORDER_MODULE, [], opts.python)[:-1] + recorder_arguments(
         opts.recording, session=session, use_sim_time=True, overwrite=True, expect_done=True,
         exclude=['/parameter_events'], end_record=str(end_record_path(opts.log_dir, 'recorder')),

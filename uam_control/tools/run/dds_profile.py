@@ -6,7 +6,8 @@ the environment gives a profile of its own), :func:`fastdds_profile`:
   and an endpoint matched only at the next announcement held tick 0 back by 2-3 s.
   Discovery and transports otherwise stay as ROS_AUTOMATIC_DISCOVERY_RANGE makes them
   (LOCALHOST: checked, no packet on the external interface);
-* every stack topic, its writers and its readers, in a DDS partition of the run's own
+* every stack topic (and a composed process's tick bundle, uam_control.ros.bundle), its
+  writers and its readers, in a DDS partition of the run's own
   (:func:`uam_control.ros.interface.run_partition` of a random token of this launcher
   process, so one process's runs, which never overlap, share it): a publisher or a
   listener without this profile (``ros2 topic pub`` from another shell, another run, a
@@ -27,6 +28,7 @@ import secrets
 from pathlib import Path
 from typing import MutableMapping, Sequence
 
+from uam_control.ros.bundle import BUNDLE_TOPIC
 from uam_control.ros.interface import FASTDDS_PROFILES_VARIABLE, STACK_TOPIC_NAMES, run_partition
 
 #: The heartbeat period of the run's stack writers (see above).
@@ -43,7 +45,7 @@ def fastdds_profile(partition: str | None, extra_topics: Sequence[str] = ()) -> 
     ``extra_topics``: more topics of the run in its partition (the ros2_control interface's)."""
     endpoints = ''
     if partition is not None:
-        for topic in sorted(STACK_TOPIC_NAMES | set(extra_topics)):
+        for topic in sorted(STACK_TOPIC_NAMES | {BUNDLE_TOPIC} | set(extra_topics)):
             for kind in ('data_writer', 'data_reader'):
                 times = WRITER_TIMES if kind == 'data_writer' else ''
                 endpoints += (f'    <{kind} profile_name="{topic}">\n'
