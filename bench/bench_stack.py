@@ -417,8 +417,10 @@ def _stamp_tick(data: bytes, dt_ns: int) -> int:
 
 
 def recording_figures(path: Path, dt: float) -> dict:
-    """Timing of a run from its recording alone: the DDS source timestamps (``publish_time``,
-    system clock) of /joint_states k and /effort_command k, not the stack's own counters.
+    """Timing of a run from its recording alone: the publication times (``publish_time``,
+    system clock: the DDS source timestamps, or in a composed run's tick bundle the
+    in-process publications', uam_control.ros.bundle) of /joint_states k and
+    /effort_command k, not the stack's own counters.
 
     speed: simulated time of ticks 1..N-1 over the wall time between the publications of
     /joint_states 1 and N-1; within_1ms: share of ticks 1..N-1 whose command was published

@@ -92,7 +92,8 @@ def stack_section(name: str, d: dict) -> list[str]:
            f'{d.get("controller")}, {d.get("duration")} s'
            + (f', engine {engine}' if engine != 'builtin' else '') + ')', '',
            f'Measured {_measured(d)}; ranges over the repeats; recorded runs timed from the '
-           'recording\'s DDS source timestamps, the others from the plant.', '',
+           'recording\'s publication times (DDS source timestamps; a composed run\'s tick bundle: '
+           'the in-process publications\'), the others from the plant.', '',
            '| figure | ' + ' | '.join(trees) + ' |', '|---' * (len(trees) + 1) + '|']
     for key, label in STACK_FIGURES.items():
         rows = sbs['results'].get(key)
