@@ -39,6 +39,10 @@ import time
 from io import BytesIO
 from pathlib import Path
 
+# numpy's AVX-512 kernels off, before numpy, as uam_control sets them (docs/decisions.md
+# section 42): the numbers of any tree compared here, old or new, on any x86-64 CPU
+os.environ.setdefault('NPY_DISABLE_CPU_FEATURES', 'X86_V4 AVX512_ICL AVX512_SPR')
+
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent

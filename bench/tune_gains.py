@@ -20,11 +20,16 @@ Run:  python bench/tune_gains.py [--budget 48] [--out config/profile_tuned.yaml]
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import math
 import sys
 import time
 from pathlib import Path
+
+# numpy's AVX-512 kernels off, before numpy, as uam_control sets them (docs/decisions.md
+# section 42): the numbers of any tree compared here, old or new, on any x86-64 CPU
+os.environ.setdefault('NPY_DISABLE_CPU_FEATURES', 'X86_V4 AVX512_ICL AVX512_SPR')
 
 import numpy as np
 from scipy.stats import qmc

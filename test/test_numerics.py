@@ -60,3 +60,19 @@ def test_numpy_imported_first_is_named():
         pytest.skip('this CPU has no AVX-512: numpy has no other kernels to run')
     assert 'AVX-512 kernels are on' in got['problem'] and 'NPY_DISABLE_CPU_FEATURES' in got['problem']
     assert sum(got['differ'].values()) > 0, got     # what the setting is for
+
+
+@pytest.mark.unit
+def test_the_scripts_that_compare_trees_turn_off_the_same_kernels():
+    """bench/check_bit_identical.py and tune_gains.py import numpy before any tree's
+    uam_control (an older tree does not set it): they set the variable themselves, to the
+    package's value."""
+    from pathlib import Path
+
+    import uam_control
+    bench = Path(__file__).resolve().parent.parent / 'bench'
+    for name in ('check_bit_identical.py', 'tune_gains.py'):
+        text = (bench / name).read_text()
+        line = f"os.environ.setdefault('NPY_DISABLE_CPU_FEATURES', '{uam_control.NUMPY_DISABLED_FEATURES}')"
+        assert line in text, name
+        assert text.index(line) < text.index('\nimport numpy'), name
