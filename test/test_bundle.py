@@ -81,3 +81,45 @@ def test_a_topic_name_that_is_not_utf8_is_named():
     cdr = struct.pack('<4sIII', b'\x00\x01\x00\x00', 0, 0, len(data)) + data
     with pytest.raises(bundle.BundleError, match='message 0: topic name not UTF-8'):
         list(bundle.unpack(cdr))
+
+
+class _FakePublisher:
+    def __init__(self, readers: int = 1):
+        self.readers, self.sent = readers, []
+
+    def get_subscription_count(self):
+        return self.readers
+
+    def publish(self, data):
+        self.sent.append(data)
+
+
+@pytest.mark.unit
+def test_the_bus_writes_a_bundle_when_its_oldest_message_is_due(monkeypatch):
+    """LocalBus.flush(due_only=True) writes nothing until the oldest stashed message is
+    BUNDLE_PERIOD_NS old, then all of them in one bundle, in order; a plain flush writes at
+    once; with no reader nothing is written and nothing is kept."""
+    from uam_control.ros import localbus
+    now = [10**18]
+    monkeypatch.setattr(localbus.time, 'time_ns', lambda: now[0])
+    bus = localbus.LocalBus()
+    pub = _FakePublisher()
+    bus.attach(object(), lambda: pub)
+    assert bus.refresh()
+    for k in range(7):
+        bus.stash(b'/joint_states', k + 1, bytes([k]) * 3)
+        now[0] += 1_000_000 - 1 if k < 5 else 1
+        bus.flush(due_only=True)
+        assert pub.sent == [], k
+    now[0] = 10**18 + localbus.BUNDLE_PERIOD_NS
+    bus.flush(due_only=True)
+    assert len(pub.sent) == 1 and bus.outbox == []
+    assert [(n, s, d) for n, s, _, d in bundle.unpack(pub.sent[0])] == [
+        ('/joint_states', k + 1, bytes([k]) * 3) for k in range(7)]
+    bus.stash(b'/clock', 1, b'\x00')
+    bus.flush()
+    assert len(pub.sent) == 2
+    pub.readers = 0
+    bus.stash(b'/clock', 2, b'\x01')
+    bus.flush()
+    assert len(pub.sent) == 2 and bus.outbox == [] and not bus.bundling
