@@ -722,9 +722,9 @@ def test_a_composed_runs_tick_bundle_records_what_its_topics_would(procs, tmp_pa
     assert differ in ([], ['/plant_status']), differ
     bundle = ends['bundle']['bundle']
     assert bundle['unreadable'] == 0 and bundle['duplicates_dropped'] == 0, bundle
-    # a bundle when its oldest message is 5 ms old (LocalBus.BUNDLE_PERIOD_NS), and the last:
-    # more than one (not all at the end), at most one a tick
-    assert 2 <= bundle['bundles'] <= ticks + 1, bundle
+    # in lockstep the ticks follow each other in the bus: a bundle each 2 ms of deliveries
+    # (spin_nodes), not one at the end; at most one a tick (and the last)
+    assert 5 <= bundle['bundles'] <= ticks + 1, bundle
     assert ends['topics']['bundle'] is None
     procs.procs['watcher'].send_signal(signal.SIGINT)
     assert procs.wait('watcher', 30) == 0, procs.describe(['watcher'])

@@ -8,15 +8,14 @@ reader, 13-23 us each here (docs/data/realtime/publish_cost_quiet.json): a fifth
 of the 1 ms period, on the thread that runs the loop (docs/decisions.md section 43).
 
 With ``bundle:=true`` (``uam-case`` sets it for composed runs) the recorder subscribes to
-:data:`BUNDLE_TOPIC` instead of those topics. The process then collects each publication's
-bytes as it is made and writes them in one message when the oldest is 5 ms old
-(:class:`~uam_control.ros.localbus.LocalBus`, ``BUNDLE_PERIOD_NS``), between ticks: in real
-time once a tick's in-process deliveries are done, one write every six ticks; in lockstep,
-where the ticks follow each other in the bus, after a 2 ms slice of deliveries. The recorder
-writes every message to its own topic's channel as if it had come over DDS
-(:class:`~uam_control.ros.recorder.Recorder`), with its publication time and number as the
-process took them. A recording is the same either way but for those times, which are the
-in-process publication's (when the peers got it) instead of the DDS write's.
+:data:`BUNDLE_TOPIC` instead of those topics; the process then collects each publication's
+bytes as it is made, and writes them in one message once the tick's in-process deliveries
+are done (:class:`~uam_control.ros.localbus.LocalBus`; in lockstep, where the ticks follow
+each other in the bus, once every 2 ms of deliveries). The recorder writes every message to
+its own topic's channel as if it had come over DDS (:class:`~uam_control.ros.recorder.
+Recorder`), with its publication time and number as the process took them: a recording is
+the same either way but for those times, which are the in-process publication's (when the
+peers got it) instead of the DDS write's.
 
 The message is a ``std_msgs/msg/UInt8MultiArray`` (no layout) whose data is::
 

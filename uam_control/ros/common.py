@@ -118,9 +118,8 @@ process is matched (the recorder, a monitor), as its packed bytes where the node
 packer (``RunNode.publish_packed``), so a recording is the same. A recorder started with
 ``bundle:=true`` (``uam-case`` does, composed) takes none of those topics: the process
 collects each publication's bytes as it is made and, once the tick's in-process deliveries
-are done, writes what has gathered over 5 ms to it in one message, the tick bundle
-(:mod:`uam_control.ros.bundle`: one DDS write every six ticks instead of one per topic and
-tick). The subscriptions
+are done, writes them to it in one message, the tick bundle (:mod:`uam_control.ros.bundle`:
+one DDS write a tick instead of one per topic). The subscriptions
 of composed nodes on the loop topics are local only: a message from another process on
 them is not received. Everything else (/run_status, the readiness barrier, QoS of what goes
 out) is unchanged; a lockstep run gives the same numbers either way (tested).

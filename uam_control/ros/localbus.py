@@ -8,11 +8,6 @@ import time
 from uam_control.ros import bundle as _bundle
 
 
-#: how long a publication may wait in the outbox for the next bundle (the recorder has it
-#: that much later; the loop pays one write per period instead of one per tick)
-BUNDLE_PERIOD_NS = 5_000_000
-
-
 class LocalBus:
     """In-process delivery between the nodes of one process (see the module docstring).
 
@@ -68,14 +63,11 @@ class LocalBus:
         self.bundling = pub is not None and pub.get_subscription_count() > 0
         return self.bundling
 
-    def flush(self, due_only: bool = False) -> None:
-        """Write what was stashed as one bundle, if its reader is still there; with
-        ``due_only``, only once the oldest of it is :data:`BUNDLE_PERIOD_NS` old."""
+    def flush(self) -> None:
+        """Write what was stashed as one bundle, if its reader is still there."""
         out = self.outbox
         if not out:
             self.refresh()
-            return
-        if due_only and time.time_ns() - out[0][2] < BUNDLE_PERIOD_NS:
             return
         self.outbox = []
         if self.refresh():

@@ -20,7 +20,7 @@ What is recorded
 
 * ``bundle`` (``uam-case`` sets it for a composed run): the stack's per-tick topics, and
   the ``bundle_topics`` given, come in the composed process's tick bundle
-  (:mod:`uam_control.ros.bundle`, one DDS message every 5 ms on ``/_uam/bundle``) instead of a
+  (:mod:`uam_control.ros.bundle`, one DDS message a tick on ``/_uam/bundle``) instead of a
   subscription each; every message in it goes to its own topic's channel, as if it had
   come by itself. Those topics are subscribed directly only if no process publishes a
   bundle when they are discovered (a run that is not composed); a topic subscribed

@@ -73,9 +73,8 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                     _deliver(bus, budget=0.002)
                 # the deliveries are done (real time: the tick's) or took their budget
                 # (lockstep: ticks follow each other in the bus): what the recorder takes
-                # in the tick bundle goes out in one write once 5 ms have gathered
-                # (uam_control.ros.bundle)
-                bus.flush(due_only=True)
+                # in the tick bundle goes out in one write (uam_control.ros.bundle)
+                bus.flush()
                 if bus.pending:
                     timeout = 0.0
                 else:

@@ -16,8 +16,8 @@ The nodes hand their messages to each other in-process (``common.LocalBus``, lik
 intra-process communication: no serialization, no DDS between them) and publish on DDS
 only what a subscriber outside the process (the recorder, a monitor) is matched to; the loop
 topics are then not received from other processes. A recorder with ``bundle:=true`` has
-what the nodes publish in one DDS message every 5 ms, the tick bundle
-(``uam_control.ros.bundle``), written between ticks. ``--no-intra-process`` (before
+what the nodes publish in one DDS message a tick, the tick bundle
+(``uam_control.ros.bundle``), written once the tick's in-process deliveries are done. ``--no-intra-process`` (before
 ``--ros-args``) turns it off: every message over DDS, as between separate processes.
 
 Parameters of its own: ``observer`` (string: auto | on | off, default auto = only when the
