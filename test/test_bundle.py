@@ -81,3 +81,37 @@ def test_a_topic_name_that_is_not_utf8_is_named():
     cdr = struct.pack('<4sIII', b'\x00\x01\x00\x00', 0, 0, len(data)) + data
     with pytest.raises(bundle.BundleError, match='message 0: topic name not UTF-8'):
         list(bundle.unpack(cdr))
+
+
+class _FakePublisher:
+    def __init__(self, readers: int = 1):
+        self.readers, self.sent = readers, []
+
+    def get_subscription_count(self):
+        return self.readers
+
+    def publish(self, data):
+        self.sent.append(data)
+
+
+@pytest.mark.unit
+def test_the_bus_writes_what_it_stashed_as_one_bundle_while_it_has_a_reader():
+    """LocalBus.flush: what was stashed since the last flush, in one bundle, in order; nothing
+    stashed, nothing written; with no reader nothing is written and nothing is kept."""
+    from uam_control.ros import localbus
+    bus = localbus.LocalBus()
+    pub = _FakePublisher()
+    bus.attach(object(), lambda: pub)
+    assert bus.refresh() and bus.bundling
+    for k in range(7):
+        bus.stash(b'/joint_states', k + 1, bytes([k]) * 3)
+    bus.flush()
+    assert len(pub.sent) == 1 and bus.outbox == [] and bus.bundles == 1
+    assert [(n, s, d) for n, s, _, d in bundle.unpack(pub.sent[0])] == [
+        ('/joint_states', k + 1, bytes([k]) * 3) for k in range(7)]
+    bus.flush()
+    assert len(pub.sent) == 1
+    pub.readers = 0
+    bus.stash(b'/clock', 1, b'\x00')
+    bus.flush()
+    assert len(pub.sent) == 1 and bus.outbox == [] and not bus.bundling
