@@ -185,6 +185,13 @@ def endpoint_text(info) -> str:
     return f'{ns}/{info.node_name} (gid {gid_text(info.endpoint_gid)})'
 
 
+def _name(pub) -> str:
+    """``pub``'s topic, as :meth:`RunNode.create_publisher` kept it (rclpy's ``topic_name``
+    is a call into rcl)."""
+    name = getattr(pub, 'uam_topic', None)
+    return name if name is not None else pub.topic_name
+
+
 class RunNode(Node):
     """A node that takes part in one run: /run_status, time limits, an exit code.
 
@@ -411,15 +418,17 @@ class RunNode(Node):
     def wanted(self, pub) -> bool:
         """Whether anyone subscribes to ``pub``'s topic (on DDS, in this process, or the
         recorder through the tick bundle: :mod:`uam_control.ros.bundle`)."""
-        return bool(pub.get_subscription_count()) or (
-            self.bus is not None and (self.bus.has_subscribers(pub.topic_name) or (
-                self.bus.bundling and getattr(pub, 'bundled', False))))
+        bus = self.bus
+        if bus is not None and ((bus.bundling and getattr(pub, 'bundled', False)) or
+                                bus.has_subscribers(_name(pub))):
+            return True   # (asked first: a DDS count is a call into rmw, at every tick)
+        return bool(pub.get_subscription_count())
 
     def raw_ok(self, pub) -> bool:
         """Whether ``pub``'s messages may go out as their serialized bytes
         (:mod:`uam_control.ros.cdr_pack`): no node of this process takes them in-process, as
         message objects (every subscriber is a DDS reader, which gets the same message)."""
-        return self.bus is None or not self.bus.has_subscribers(pub.topic_name)
+        return self.bus is None or not self.bus.has_subscribers(_name(pub))
 
     def publish_packed(self, pub, pack, build, *args):
         """Publish on ``pub`` ``pack(*args)``, the message's bytes, where :meth:`raw_ok`. Else
@@ -469,6 +478,7 @@ class RunNode(Node):
                                      durability=qos_profile.durability)
         pub = super().create_publisher(msg_type, topic, qos_profile, **kwargs)
         name = pub.topic_name
+        pub.uam_topic = name   # rclpy's topic_name asks rcl every time (_name)
         if name in self.stack_topic_names:
             counts = self.publish_counts
             counts.setdefault(name, 0)
