@@ -3,7 +3,7 @@
 Importing the package first sets numpy's CPU dispatch for the process (and every process it
 starts): numpy's AVX-512 kernels of exp, log, power, tan and others round differently, in
 the last bit, from its AVX2 ones and from the C library, and the sliding-mode loop grows a
-last-bit difference into 1e-4 of an RMSE over a 5 s run. With them off, a run gives the same
+last-bit difference past the digits the published runs keep. With them off, a run gives the same
 numbers on every x86-64 CPU with AVX2, AVX-512 or not, as the published data was made
 (docs/decisions.md section 42). ``NPY_DISABLE_CPU_FEATURES`` set beforehand is kept as
 given; :func:`numpy_dispatch_problem` says when the kernels are on anyway.

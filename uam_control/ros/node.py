@@ -496,14 +496,14 @@ class RunNode(Node):
                     # takes the tick bundle) gets the message, or its bytes ``pack(*args)``
                     # where given (publish_packed); the bundle's reader gets the bytes at
                     # the end of the tick (LocalBus.flush)
-                    data = None
-                    if _count():
-                        data = msg if pack is None else pack(*args)
-                        _publish(data)
                     n = _counts[_name] + 1
-                    if _bus.bundling:
-                        _bus.stash(_key, n, (msg if pack is None else pack(*args))
-                                   if data is None else data)
+                    dds = _count()
+                    if dds or _bus.bundling:
+                        data = msg if pack is None else pack(*args)
+                        if dds:
+                            _publish(data)
+                        if _bus.bundling:
+                            _bus.stash(_key, n, data)
                     _bus.post(_name, msg)
                     _counts[_name] = n
                 pub.publish_split = counted

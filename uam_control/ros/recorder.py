@@ -128,6 +128,8 @@ CLOCK_TOPIC = TOPICS['clock']
 #: how often a watchers' copy that has no reader looks for one, on its topic's messages
 RELAY_CHECK_NS = 10_000_000
 RUN_STATUS_TOPIC = TOPICS['run_status']
+#: the stack's topics and their types (``stack_topics``, parsed)
+STACK_TYPES = dict(e.partition(':')[::2] for e in stack_topics())
 BATCH_WAIT = 0.005  # s
 _MAX_TAKE = 100_000  # per subscription per wake-up: a bound, never reached in practice
 
@@ -370,7 +372,7 @@ class Recorder:
             self.topics[tick_bundle.BUNDLE_TOPIC].bundle = True
             # the stack's bundled topics at once, with their watchers' copies: a watcher
             # that listens before the run has matched them by its first tick
-            for name in sorted(self.bundled & {e.partition(':')[0] for e in stack_topics()}):
+            for name in sorted(self.bundled & set(STACK_TYPES)):
                 self._bundled_topic(name)
         # The file last: nothing above leaves a half-made file behind when it fails.
         self.output.parent.mkdir(parents=True, exist_ok=True)
@@ -645,8 +647,7 @@ class Recorder:
         else from the graph; None (with a warning) if it has none or is excluded."""
         if self._excluded(name):
             return None
-        typ = next((e.partition(':')[2] for e in stack_topics() if e.partition(':')[0] == name),
-                   '')
+        typ = STACK_TYPES.get(name, '')
         if not typ:
             types, _, _ = self._offers(name)
             typ = types[0] if types else ''

@@ -77,12 +77,10 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
                 bus.flush()
                 if bus.pending:
                     timeout = 0.0
-                else:
-                    if timed:
-                        # the deliveries took their time (the whole loop of a tick,
-                        # composed): the wait ends at the next deadline, not a full period
-                        # after this one
-                        timeout = _time_to_deadline(timed, timeout)
+                elif timed:
+                    # the deliveries took their time (the whole loop of a tick, composed):
+                    # the wait ends at the next deadline, not a full period after this one
+                    timeout = _time_to_deadline(timed, timeout)
             executor.spin_once(timeout_sec=timeout)
         except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
             raise
