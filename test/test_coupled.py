@@ -475,6 +475,18 @@ def test_the_compiled_coupled_loop_is_the_python_loop_bit_for_bit():
 
 
 @pytest.mark.closed_loop
+def test_the_vehicle_record_of_a_long_run_is_the_compiled_loops():
+    """The Python loop's vehicle record (a buffer that doubles, from 1024 rows) past two
+    doublings: the same rows as the compiled loop's, which writes into one array."""
+    from uam_sim.simulate import simulate_ticks
+    cfg = load_config(overrides=EVERY_STREAM)
+    a = simulate(cfg, case='case2', controller='pd_leso', engine='uam', duration=2.1)
+    b = simulate_ticks(cfg, case='case2', controller='pd_leso', engine='uam', duration=2.1)
+    assert a.meta['vehicle']['position'].shape == (2101, 3)
+    _same_run(a, b)
+
+
+@pytest.mark.closed_loop
 def test_a_diverging_coupled_run_stops_at_the_same_tick_in_both_loops(tmp_path, monkeypatch):
     """A grasp spring 3000x stiffer than the config's makes RK4 at 0.25 ms unstable: both loops
     stop at the same tick with RunDiverged, and their partial records are the same bits."""

@@ -154,7 +154,11 @@ class UamEngine:
             self.alpha0 = wrench[1:] / self.fc_inertia
         self.fc = FlightController(truth, self.fc_mass, self.fc_inertia, self._g)
         self._cmd = np.zeros(4)
-        self._rows: list = []
+        # the vehicle's row of every tick stepped: a float64 buffer that doubles when full
+        # (a list of per-tick lists made 25 Python objects a tick, which the garbage
+        # collector's passes walked: 1.8 million rows in a 30-minute node-stack run)
+        self._rows = np.empty((1024, VEHICLE_SIZE))
+        self._n_rows = 0
         self.reset()
         self._prime()
 
@@ -210,12 +214,26 @@ class UamEngine:
     def vehicle_record(self, n: int | None = None) -> dict:
         """The vehicle at every tick stepped so far and the current one: {column: (N, w)}
         (:data:`VEHICLE_COLUMNS`), the first ``n`` rows if given."""
-        rows = self._rows + [self._row(self.data)]
-        return vehicle_columns(np.array(rows[:n] if n is not None else rows, dtype=float).reshape(-1, VEHICLE_SIZE))
+        rows = np.empty((self._n_rows + 1, VEHICLE_SIZE))
+        rows[:-1] = self._rows[:self._n_rows]
+        self._row(self.data, rows[-1])
+        return vehicle_columns(rows[:n] if n is not None else rows)
 
-    def _row(self, d) -> list:
-        return (d.qpos[0:7].tolist() + d.qvel[0:6].tolist() + d.act[self._act].tolist() + self._cmd.tolist()
-                + self._wind.tolist())
+    def _row(self, d, out) -> None:
+        """The vehicle's row of now (:data:`VEHICLE_COLUMNS`) into ``out`` (VEHICLE_SIZE,)."""
+        out[0:7] = d.qpos[0:7]
+        out[7:13] = d.qvel[0:6]
+        out[13:17] = d.act[self._act]
+        out[17:21] = self._cmd
+        out[21:24] = self._wind
+
+    def _add_row(self, d) -> None:
+        if self._n_rows == len(self._rows):
+            grown = np.empty((2 * len(self._rows), VEHICLE_SIZE))
+            grown[:self._n_rows] = self._rows
+            self._rows = grown
+        self._row(d, self._rows[self._n_rows])
+        self._n_rows += 1
 
     # ------------------------------------------------------------------ the protocol
     def reset(self) -> None:
@@ -232,7 +250,7 @@ class UamEngine:
         self.fc.reset(d.qpos[0:3].copy(), self.thrust0, self.alpha0)
         self._cmd[:] = self.thrust0
         d.ctrl[3:7] = self.thrust0
-        self._rows = []
+        self._n_rows = 0
 
     def _forward(self, t: float, x, ua) -> None:
         d = self.data
@@ -265,7 +283,7 @@ class UamEngine:
         k = int(round(t0 / self.dt))
         self._wind[:] = self.wind.at(k)
         self.fc.step(k, d.qpos[0:3], d.qpos[3:7], d.qvel[0:3], d.qvel[3:6], self._cmd)
-        self._rows.append(self._row(d))
+        self._add_row(d)
         self._put(x, d)
         d.time = t0
         d.ctrl[:3] = ua
