@@ -239,7 +239,8 @@ def write_end_record(path: str | os.PathLike, record: Mapping[str, Any]) -> None
     ``record``: ``{'version', 'process', 'exit_code', 'nodes': [{'node', 'exit_code',
     'ended', 'reason', 'published': {topic: n}, 'rejected': {'topic kind': n},
     'acknowledged': bool}], 'scheduling': {...}}`` (see :func:`uam_control.ros.spin.end_record`;
-    ``scheduling``: the real-time scheduling in force, :func:`uam_control.realtime.in_force`).
+    ``scheduling``: the real-time scheduling in force, :func:`uam_control.realtime.in_force`;
+    ``gc``: ``{'frozen': objects, 'collections': [per generation]}``, ``spin.gc_record``).
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,7 @@
 deadlines, in-process deliveries, exit codes, a clean shutdown on a signal."""
 from __future__ import annotations
 
+import gc
 import time
 from typing import Sequence
 
@@ -125,6 +126,51 @@ def spin_nodes(nodes: Sequence[RunNode], executor=None, poll: float = 0.05,
     return EXIT_OK if all(n.exit_code == EXIT_OK for n in nodes) else EXIT_ERROR
 
 
+def _cores_built(applied: realtime.Applied | None, freeze: bool) -> None:
+    """Once every core of the process is built (the spin thread, before the node is ready):
+    the real-time scheduling applied again, to the threads the builds made, and, in a
+    node's own process, the heap frozen out of the garbage collector's way
+    (:func:`freeze_heap`)."""
+    if applied is not None and (applied.priority or applied.cpus) and not applied.problems:
+        realtime.apply(applied.priority, applied.cpus, lock_memory=applied.lock_memory)
+    if freeze:
+        freeze_heap()
+
+
+_FREEZE = {'seconds': None}
+
+
+def freeze_heap() -> int:
+    """Collect once, move every object the process then holds into the garbage collector's
+    permanent generation (:func:`gc.freeze`) and turn collection on; return how many
+    objects it holds there.
+
+    A node's own process turns collection off at its start (:func:`run_main`) and calls
+    this once its cores are built: what it holds then (the modules, the kernels, the
+    configuration, the DDS entities: some 200,000 objects in a composed process) lives until
+    the process ends. Left in the collector's generations, they cost start-up a pass of the
+    oldest generation over all of them each time enough new ones have survived (five passes
+    of 0.03-0.13 s in a composed process's start) and the run such a pass now and then (a
+    hundred ticks and more), and the middle generation's passes, inside a tick, walk more.
+    Frozen, a pass walks only what was made since. Collection is on for the run: a
+    reference cycle made then is still freed.
+    """
+    t0 = time.perf_counter()
+    gc.collect()
+    gc.freeze()
+    gc.enable()
+    _FREEZE['seconds'] = time.perf_counter() - t0
+    return gc.get_freeze_count()
+
+
+def gc_record() -> dict:
+    """The garbage collector's figures for the end record: the objects frozen and the
+    seconds the collection and freeze took (:func:`freeze_heap`; 0 and None when it did not
+    run), and the passes of each generation."""
+    return {'frozen': gc.get_freeze_count(), 'freeze_s': _FREEZE['seconds'],
+            'collections': [g['collections'] for g in gc.get_stats()]}
+
+
 def _time_to_deadline(timed: Sequence[RunNode], limit: float) -> float:
     """Seconds from now to the earliest deadline of ``timed`` (0 when one is due), at most
     ``limit``."""
@@ -245,8 +291,8 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
     """The structured end of a process's run (see :func:`uam_control.ros.interface.
     write_end_record`): per node its exit code, how and why it ended, what it published on
     the stack's topics and what it rejected; ``scheduling``, the process's real-time
-    scheduling in force (:func:`uam_control.realtime.in_force`). The launcher reads this,
-    not the log text."""
+    scheduling in force (:func:`uam_control.realtime.in_force`); ``gc``, the garbage
+    collector's (:func:`gc_record`). The launcher reads this, not the log text."""
     out = []
     for n in nodes:
         c = n.exit_code
@@ -276,7 +322,7 @@ def end_record(prog: str, nodes: Sequence[RunNode], code: int, interrupted: bool
             'reason': error or next((r['reason'] for r in sorted(
                 out, key=lambda r: r['exit_code'] == EXIT_ABORTED)
                 if r['exit_code'] not in (None, EXIT_OK)), ''),
-            'nodes': out, 'scheduling': scheduling}
+            'nodes': out, 'scheduling': scheduling, 'gc': gc_record()}
 
 
 def _end_record_path(nodes: Sequence[RunNode], argv: Sequence[str]) -> str:
@@ -317,6 +363,11 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     from uam_control.kinematics import UnreachableTargetError
 
     own_process = argv is None
+    if own_process:
+        # start-up makes the process's long-lived heap (rclpy, the kernels, the
+        # configuration): no collector passes over it meanwhile, one collection and the
+        # freeze once the cores are built (freeze_heap)
+        gc.disable()
     argv = sys.argv if argv is None else argv
     parser = argparse.ArgumentParser(
         prog=prog, description=description,
@@ -348,10 +399,7 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
         # the nodes exist (their parameters declared, the DDS participant and its threads
         # made): real-time scheduling of every thread of the process, before the spin loop
         applied = apply_scheduling(nodes)
-        if (applied.priority or applied.cpus) and not applied.problems:
-            # the threads the builds make (and any made meanwhile) get the same
-            CoreBuilder.when_done = lambda a=applied: realtime.apply(a.priority, a.cpus,
-                                                                      lock_memory=a.lock_memory)
+        CoreBuilder.when_done = lambda a=applied: _cores_built(a, freeze=own_process)
         CoreBuilder.start()
         code = spin_nodes(nodes)
         # recorded: up to 5 s for the recorder to acknowledge the last samples (a recorder
@@ -406,6 +454,8 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             rclpy.try_shutdown()
         STOP.restore(saved)
         CoreBuilder.reset()
+        if own_process:
+            gc.enable()        # (a run that ended before its cores were built)
     if own_process:
         end_process(code)
     return code
