@@ -147,13 +147,12 @@ def freeze_heap() -> int:
 
     A node's own process turns collection off at its start (:func:`run_main`) and calls
     this once its cores are built: what it holds then (the modules, the kernels, the
-    configuration, the DDS entities: some 200,000 objects in a composed process) lives until
-    the process ends. Left in the collector's generations, they cost start-up a pass of the
-    oldest generation over all of them each time enough new ones have survived (five passes
-    of 0.03-0.13 s in a composed process's start) and the run such a pass now and then (a
-    hundred ticks and more), and the middle generation's passes, inside a tick, walk more.
-    Frozen, a pass walks only what was made since. Collection is on for the run: a
-    reference cycle made then is still freed.
+    configuration, the DDS entities: the end record's ``gc.frozen`` says how many) lives
+    until the process ends. Left in the collector's generations, they cost start-up a pass
+    of the oldest generation over all of them each time enough new objects have survived,
+    and the run such a pass now and then, tens of ticks long or more. Frozen, a pass walks
+    only what was made since. Collection is on for the run: a reference cycle made then is
+    still freed.
     """
     t0 = time.perf_counter()
     gc.collect()
