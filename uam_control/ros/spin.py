@@ -141,31 +141,27 @@ _FREEZE = {'seconds': None}
 
 
 def freeze_heap() -> int:
-    """Collect once, move every object the process then holds into the garbage collector's
-    permanent generation (:func:`gc.freeze`) and turn collection on; return how many
-    objects it holds there.
+    """Move every object the process holds now into the garbage collector's permanent
+    generation (:func:`gc.freeze`); return how many objects it holds there.
 
-    A node's own process turns collection off at its start (:func:`run_main`) and calls
-    this once its cores are built: what it holds then (the modules, the kernels, the
-    configuration, the DDS entities: the end record's ``gc.frozen`` says how many) lives
-    until the process ends. Left in the collector's generations, they cost start-up a pass
-    of the oldest generation over all of them each time enough new objects have survived,
-    and the run such a pass now and then, tens of ticks long or more. Frozen, a pass walks
-    only what was made since. Collection is on for the run: a reference cycle made then is
-    still freed.
+    A node's own process calls this once its cores are built, before it takes tick 0: what
+    it holds then (the modules, the kernels, the configuration, the DDS entities: the end
+    record's ``gc.frozen`` says how many) lives until the process ends. Left in the
+    collector's oldest generation, they would be walked whole by each of its passes during
+    the run, each of them tens of ticks long or more. Frozen, a pass walks only what was
+    made since. Collection stays on: a reference cycle made during the run is still freed.
+    Start-up is unchanged (the freeze itself moves lists, it walks nothing).
     """
     t0 = time.perf_counter()
-    gc.collect()
     gc.freeze()
-    gc.enable()
     _FREEZE['seconds'] = time.perf_counter() - t0
     return gc.get_freeze_count()
 
 
 def gc_record() -> dict:
     """The garbage collector's figures for the end record: the objects frozen and the
-    seconds the collection and freeze took (:func:`freeze_heap`; 0 and None when it did not
-    run), and the passes of each generation."""
+    seconds the freeze took (:func:`freeze_heap`; 0 and None when it did not run), and the
+    passes of each generation."""
     return {'frozen': gc.get_freeze_count(), 'freeze_s': _FREEZE['seconds'],
             'collections': [g['collections'] for g in gc.get_stats()]}
 
@@ -362,11 +358,6 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
     from uam_control.kinematics import UnreachableTargetError
 
     own_process = argv is None
-    if own_process:
-        # start-up makes the process's long-lived heap (rclpy, the kernels, the
-        # configuration): no collector passes over it meanwhile, one collection and the
-        # freeze once the cores are built (freeze_heap)
-        gc.disable()
     argv = sys.argv if argv is None else argv
     parser = argparse.ArgumentParser(
         prog=prog, description=description,
@@ -453,8 +444,6 @@ def run_main(prog: str, description: str, make_nodes, argv=None, add_arguments=N
             rclpy.try_shutdown()
         STOP.restore(saved)
         CoreBuilder.reset()
-        if own_process:
-            gc.enable()        # (a run that ended before its cores were built)
     if own_process:
         end_process(code)
     return code
