@@ -325,8 +325,12 @@ def startup_section(name: str, d: dict) -> list[str]:
 def soak_section(name: str, d: dict) -> list[str]:
     """One soak (bench/soak.py): memory over time per process, and the run's real-time figures."""
     way = f'{d["processes"]}, {"--rt" if d["rt"] else "no --rt"}, {d["hogs"]} CPU hogs beside it'
+    engine = d.get('engine', 'builtin')    # (files from before the option: the default)
+    if engine != 'builtin':
+        way += f', engine {engine}'
     out = _opening(f'`{name}`: soak.py, {d["minutes"]:g} min real time, {way}', d,
-                   f'`uam-case --mode realtime --processes {d["processes"]}` (case 2, FONTSM-DOB, '
+                   f'`uam-case --mode realtime --processes {d["processes"]}'
+                   + (f' --engine {engine}' if engine != 'builtin' else '') + '` (case 2, FONTSM-DOB, '
                    f'recorded), `uam-case` exit {d["launcher_exit"]} after {d["wall_s"]:.0f} s (the run, '
                    + (f'which ended at {d["run_ended_s"]:.0f} s, ' if d.get('run_ended_s') else '')
                    + 'then its analysis from the recording' + (
@@ -397,7 +401,8 @@ def soak_summary(soaks: list[tuple[str, dict]]) -> list[str]:
         r = d.get('run') or {}
         rec = r.get('from_recording') or {}
         way = f'{d["processes"]}{", --rt" if d["rt"] else ""}, ' + \
-            (f'{d["hogs"]} hogs' if d['hogs'] else 'quiet')
+            (f'{d["hogs"]} hogs' if d['hogs'] else 'quiet') + \
+            (f', engine {d["engine"]}' if d.get('engine', 'builtin') != 'builtin' else '')
         ticks, on = r.get('ticks'), r.get('on_time')
         growth = [v['rss_mb_per_min'] for p, v in d['per_process'].items()
                   if p != 'recorder' and v['rss_mb_per_min'] == v['rss_mb_per_min']]

@@ -2,7 +2,7 @@
 """Soak: a long realtime run of the whole stack, memory and CPU of every process sampled.
 
     python bench/soak.py [--minutes 10] [--every 5] [--processes separate] [--rt] [--hogs N]
-        [--json results/bench/soak.json]
+        [--engine builtin] [--json results/bench/soak.json]
 
 Runs ``uam-case --mode realtime`` (case 2, FONTSM-DOB, every session recorded) for
 ``--minutes`` of simulated = wall time and samples, every ``--every`` s, each process the
@@ -16,7 +16,8 @@ integral) for as many steps as the soak has ticks and reports the memory they ho
 start and at the end (it must not grow: the history is never stored).
 
 ``--rt`` runs it with ``uam-case --rt`` (SCHED_FIFO at the default priority, memory locked);
-``--hogs N`` with N CPU-bound processes beside it (a loaded machine). The matrix of issue 21
+``--hogs N`` with N CPU-bound processes beside it (a loaded machine); ``--engine uam`` on
+the whole aircraft (the coupled engine, which adds /odometry and /imu). The matrix of issue 21
 (separate and composed, with and without ``--rt``, quiet and under 2 hogs, 30 min each) is
 eight calls of this script.
 
@@ -115,6 +116,8 @@ def main(argv=None) -> int:
     ap.add_argument('--json', type=Path, default=ROOT / 'results' / 'bench' / 'soak.json')
     ap.add_argument('--rt', action='store_true', help='uam-case --rt (SCHED_FIFO, mlockall)')
     ap.add_argument('--hogs', type=int, default=0, help='CPU-bound processes beside the run')
+    ap.add_argument('--engine', default='builtin',
+                    help="the plant's dynamics (uam-case --engine): builtin, mujoco or uam")
     ap.add_argument('--skip-fractional', action='store_true')
     ap.add_argument('--no-floor', action='store_true',
                     help='skip the floor: bench/floor_chain.py realtime (5 s) before the soak')
@@ -131,8 +134,8 @@ def main(argv=None) -> int:
     launcher = [sys.executable, '-m', 'uam_control.tools.launcher', '--case', 'case2',
                 '--controller', 'fontsm_dob', '--mode', 'realtime', '--processes',
                 args.processes, '--duration', f'{duration:g}', '--no-plots',
-                '--out', str(args.out)] + (['--rt'] if args.rt else [])
-    print(f'soak: {args.minutes:g} min realtime, {args.processes} processes'
+                '--engine', args.engine, '--out', str(args.out)] + (['--rt'] if args.rt else [])
+    print(f'soak: {args.minutes:g} min realtime, {args.processes} processes, engine {args.engine}'
           f'{", --rt" if args.rt else ""}, {args.hogs} CPU hogs beside it, sampling every '
           f'{args.every:g} s (ROS_DOMAIN_ID={env["ROS_DOMAIN_ID"]})', flush=True)
     err_path = args.out / 'launcher.err'
@@ -244,6 +247,7 @@ def main(argv=None) -> int:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps({
         'bench': 'soak', 'machine': info, 'minutes': args.minutes, 'processes': args.processes,
+        'engine': args.engine,
         'rt': args.rt, 'hogs': args.hogs, 'scheduling': (json.loads(metrics_file.read_text())
                                                          .get('scheduling') if metrics_file.is_file()
                                                          else None),
