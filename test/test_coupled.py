@@ -486,6 +486,25 @@ def test_the_vehicle_record_of_a_long_run_is_the_compiled_loops():
     _same_run(a, b)
 
 
+def test_an_engine_without_its_record_steps_the_same_and_keeps_no_rows():
+    """The plant node's coupled engine keeps no vehicle record (``record=False``: a run of
+    hours would hold it whole); its steps are those of an engine that keeps one."""
+    from uam_sim.plant import make_plant
+    from uam_control.trajectory import case_plan
+    cfg = load_config()
+    q0 = case_plan(cfg, 'case2').q_start
+    kept, bare = make_plant(cfg, q0, 'uam'), make_plant(cfg, q0, 'uam', record=False)
+    tau = kept.arm.gravity(q0)
+    for _ in range(50):
+        kept.step(tau)
+        bare.step(tau)
+    assert np.array_equal(kept.x, bare.x) and np.array_equal(kept.dynamics.thrust(), bare.dynamics.thrust())
+    assert kept.dynamics.vehicle_record()['position'].shape == (51, 3)
+    assert bare.dynamics._rows.size == 0
+    with pytest.raises(RuntimeError, match='keeps no vehicle record'):
+        bare.dynamics.vehicle_record()
+
+
 @pytest.mark.closed_loop
 def test_a_diverging_coupled_run_stops_at_the_same_tick_in_both_loops(tmp_path, monkeypatch):
     """A grasp spring 3000x stiffer than the config's makes RK4 at 0.25 ms unstable: both loops

@@ -71,12 +71,14 @@ class UamEngine:
     ``start``: 'trim' or 'level' (module doc); ``callback``: 'compiled' (default; the Python
     one where it cannot be had) or 'python'; ``grasp=False`` lets go of the target (no grasp
     force: the checks of momentum, test_coupled.py, which a world-tethered or grasped point-mass
-    target would not conserve: module doc of uam_sim.uam_callback).
+    target would not conserve: module doc of uam_sim.uam_callback); ``record=False`` keeps no
+    vehicle record (:meth:`vehicle_record`; the plant node's engine).
     """
 
     name = 'uam'
 
-    def __init__(self, world: World, callback: str = 'compiled', start: str = 'trim', grasp: bool = True):
+    def __init__(self, world: World, callback: str = 'compiled', start: str = 'trim', grasp: bool = True,
+                 record: bool = True):
         if callback not in ('compiled', 'python'):
             raise ValueError(f"callback = {callback!r}: must be 'compiled' or 'python'")
         if start not in ('trim', 'level'):
@@ -157,7 +159,10 @@ class UamEngine:
         # the vehicle's row of every tick stepped: a float64 buffer that doubles when full
         # (a list of per-tick lists made 25 Python objects a tick, which the garbage
         # collector's passes walked: 1.8 million rows in a 30-minute node-stack run)
-        self._rows = np.empty((1024, VEHICLE_SIZE))
+        # (record False: none kept; the plant node's, whose runs may last hours and which
+        # reads none of it: the vehicle goes out on /odometry and /imu)
+        self.record = bool(record)
+        self._rows = np.empty((1024 if self.record else 0, VEHICLE_SIZE))
         self._n_rows = 0
         self.reset()
         self._prime()
@@ -213,7 +218,10 @@ class UamEngine:
 
     def vehicle_record(self, n: int | None = None) -> dict:
         """The vehicle at every tick stepped so far and the current one: {column: (N, w)}
-        (:data:`VEHICLE_COLUMNS`), the first ``n`` rows if given."""
+        (:data:`VEHICLE_COLUMNS`), the first ``n`` rows if given. An engine made with
+        ``record=False`` keeps none: RuntimeError."""
+        if not self.record:
+            raise RuntimeError('this coupled engine keeps no vehicle record (record=False)')
         rows = np.empty((self._n_rows + 1, VEHICLE_SIZE))
         rows[:-1] = self._rows[:self._n_rows]
         self._row(self.data, rows[-1])
@@ -283,7 +291,8 @@ class UamEngine:
         k = int(round(t0 / self.dt))
         self._wind[:] = self.wind.at(k)
         self.fc.step(k, d.qpos[0:3], d.qpos[3:7], d.qvel[0:3], d.qvel[3:6], self._cmd)
-        self._add_row(d)
+        if self.record:
+            self._add_row(d)
         self._put(x, d)
         d.time = t0
         d.ctrl[:3] = ua

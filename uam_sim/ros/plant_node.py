@@ -301,7 +301,9 @@ class PlantNode(RunNode):
             from uam_control.trajectory import case_plan
             from uam_sim.plant import make_plant
             q0 = case_plan(cfg, self.case).q_start
-            plant = make_plant(cfg, q0, engine)
+            # the coupled engine without its vehicle record: nothing here reads it, and a run
+            # of hours would hold it whole (the vehicle goes out on /odometry and /imu)
+            plant = make_plant(cfg, q0, engine, **({'record': False} if engine == 'uam' else {}))
             self.hold = plant.arm.gravity(q0)
             self.latest = (-1, self.hold)
             self.vehicle = plant.dynamics if engine == 'uam' else None
