@@ -156,11 +156,10 @@ class UamEngine:
             self.alpha0 = wrench[1:] / self.fc_inertia
         self.fc = FlightController(truth, self.fc_mass, self.fc_inertia, self._g)
         self._cmd = np.zeros(4)
-        # the vehicle's row of every tick stepped: a float64 buffer that doubles when full
-        # (a list of per-tick lists made 25 Python objects a tick, which the garbage
-        # collector's passes walked: 1.8 million rows in a 30-minute node-stack run)
-        # (record False: none kept; the plant node's, whose runs may last hours and which
-        # reads none of it: the vehicle goes out on /odometry and /imu)
+        # the vehicle's row of every tick stepped, in a float64 buffer that doubles when full
+        # (no per-tick Python objects for the collector to walk: decisions §44); none with
+        # record=False (the plant node's engine: its runs may last hours, and it reads none
+        # of it, the vehicle goes out on /odometry and /imu)
         self.record = bool(record)
         self._rows = np.empty((1024 if self.record else 0, VEHICLE_SIZE))
         self._n_rows = 0

@@ -240,7 +240,8 @@ def write_end_record(path: str | os.PathLike, record: Mapping[str, Any]) -> None
     'ended', 'reason', 'published': {topic: n}, 'rejected': {'topic kind': n},
     'acknowledged': bool}], 'scheduling': {...}}`` (see :func:`uam_control.ros.spin.end_record`;
     ``scheduling``: the real-time scheduling in force, :func:`uam_control.realtime.in_force`;
-    ``gc``: ``{'frozen': objects, 'collections': [per generation]}``, ``spin.gc_record``).
+    ``gc``: ``{'frozen': objects, 'freeze_s': s, 'collections': [per generation]}``,
+    ``spin.gc_record``).
     """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
