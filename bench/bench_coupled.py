@@ -27,10 +27,13 @@ sys.path.insert(0, str(Path(os.environ.get("UAM_CODE_ROOT", Path(__file__).resol
 
 import time  # noqa: E402
 
+# uam_control before MuJoCo (which imports numpy): numpy's CPU dispatch as the package sets
+# it, the kernels every run of the stack uses (docs/decisions.md, section 42)
+from uam_control import registry  # noqa: E402
+
 import mujoco  # noqa: E402
 
 from benchlib import machine, write_json  # noqa: E402
-from uam_control import registry  # noqa: E402
 from uam_control.config import load_config  # noqa: E402
 from uam_sim.plant import make_plant  # noqa: E402
 from uam_sim.simulate import setup_run, simulate  # noqa: E402
